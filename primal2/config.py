@@ -1,0 +1,223 @@
+"""Structured configs: every key, its type, its default and its meaning, in one place.
+
+The dataclasses are registered in Hydra's ConfigStore (:func:`register_configs`); the YAML files
+under ``conf/`` only select and override. A typo (``env.densty=0.5``) or a wrong type fails at once
+with the key's name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from primal2.env.state import Mode
+
+# ------------------------------------------------------------------------------------- env
+
+
+@dataclass
+class EnvConfig:
+    """Common keys of every world."""
+
+    kind: str = MISSING
+    """which world: maze, movingai or warehouse (set by the env/ option)"""
+    num_agents: int = 8
+    """team size"""
+    mode: Mode = Mode.lifelong
+    """lifelong (new goal on arrival), oneshot (agents vanish on arrival) or classic (agents stay)"""
+    max_steps: int = 256
+    """episode length limit in joint moves"""
+    seed: int = 0
+    """fixes the world (when generated), the starts and the whole goal sequence"""
+    corridor_placement: bool = True
+    """at most one agent starts inside any corridor (the paper's placement rule)"""
+    start_goal_distance: float = 2.0
+    """minimum Euclidean distance between an agent's start and its first goal"""
+    new_goal_distance: int = 3
+    """a lifelong goal lies at Chebyshev distance >= this from the goal just reached"""
+    distance_cache_mb: int = 256
+    """memory bound of the BFS distance-field cache"""
+
+
+@dataclass
+class MazeEnvConfig(EnvConfig):
+    """The PRIMAL2 maze generator (a side of ``size`` gives ``(size // 2) * 2 + 3`` cells)."""
+
+    kind: str = "maze"
+    size: int = 40
+    """requested side; the grid is (size // 2) * 2 + 3 cells wide, as in the original"""
+    density: float = 0.3
+    """nominal obstacle density in [0, 1); the real fraction is reported beside it"""
+    corridor_length: int = 10
+    """typical corridor length (the original's wall_components)"""
+    go_straight: float = 0.8
+    """probability that a growing wall keeps its direction"""
+
+
+@dataclass
+class MovingAIEnvConfig(EnvConfig):
+    """A moving.ai benchmark map, with an optional scenario."""
+
+    kind: str = "movingai"
+    map: str = MISSING
+    """path of the .map file"""
+    scen: Optional[str] = None
+    """path of a .scen file whose first num_agents rows give starts and first goals"""
+
+
+@dataclass
+class WarehouseEnvConfig(EnvConfig):
+    """A generated warehouse; the defaults rebuild moving.ai's warehouse-10-20-10-2-1 exactly."""
+
+    kind: str = "warehouse"
+    shelf_width: int = 10
+    """cells per shelf along a row"""
+    shelf_height: int = 2
+    """cells per shelf across rows"""
+    shelves_per_row: int = 10
+    """shelves side by side"""
+    shelf_rows: int = 20
+    """rows of shelves"""
+    aisle_width: int = 1
+    """free cells between neighbouring shelves"""
+    margin: int = 25
+    """free columns left and right of the shelves"""
+    name: str = "warehouse-10-20-10-2-1"
+    """the world's name in episode files and reports"""
+
+
+# ------------------------------------------------------------------------------------- rules
+
+
+@dataclass
+class ConventionsConfig:
+    """The corridor conventions of the valid-action masks (see primal2.env.conventions)."""
+
+    no_return: bool = True
+    """outside corridors, no move back to the cell occupied one step ago"""
+    corridor_blocking: bool = True
+    """no entering a corridor at an endpoint whose blocking value is 1"""
+    no_reversing: bool = True
+    """inside a corridor, no reversing and no waiting unless nothing else is possible"""
+
+
+@dataclass
+class RewardConfig:
+    """Per-step rewards (the paper's Sec. IV-C)."""
+
+    step: float = -0.3
+    """every step off goal"""
+    idle: Optional[float] = None
+    """if set, replaces `step` for a wait off goal (PRIMAL v1 used -0.5)"""
+    goal: float = 5.0
+    """on arrival at a goal"""
+    collision: float = -2.0
+    """to a mover that collided and stayed"""
+
+
+@dataclass
+class ObservationConfig:
+    """Which observation channels, in which order (see primal2.env.observation)."""
+
+    channels: list[str] = field(
+        default_factory=lambda: [
+            "agents", "own_goal", "others_goals", "obstacles",
+            "path_length", "blocking", "delta_x", "delta_y", "predictions",
+        ]
+    )
+    """channel families in order; `predictions` expands to n_pred maps"""
+    fov: int = 11
+    """side of the square field of view (odd)"""
+    n_pred: int = 3
+    """number of A* prediction maps (future steps)"""
+    corridor_radius: int = 2
+    """corridor channels are filled only at cells within this many moves"""
+    max_goal_distance: float = 60.0
+    """the goal vector's magnitude is clipped here"""
+
+
+# ------------------------------------------------------------------------------------- planners
+
+
+@dataclass
+class PlannerConfig:
+    """Keys every planner has."""
+
+    name: str = MISSING
+    """registry name of the planner"""
+    time_limit: float = 60.0
+    """seconds per planning call; a call over it ends a lifelong episode as timed out"""
+
+
+@dataclass
+class RandomPlannerConfig(PlannerConfig):
+    name: str = "random"
+    valid_only: bool = True
+    """sample uniformly among the valid actions (else among all five)"""
+    seed: int = 0
+    """seed of the action sampler"""
+
+
+@dataclass
+class GreedyPlannerConfig(PlannerConfig):
+    name: str = "greedy"
+
+
+# ------------------------------------------------------------------------------------- tasks
+
+
+@dataclass
+class TaskConfig:
+    name: str = MISSING
+    """which task runs: rollout, ..."""
+
+
+@dataclass
+class RolloutTaskConfig(TaskConfig):
+    name: str = "rollout"
+    quiet: bool = False
+    """print only the summary JSON line"""
+
+
+@dataclass
+class RecordConfig:
+    """What a rollout writes beside its summary."""
+
+    mcap: bool = True
+    """write episode.mcap"""
+    rerun: bool = True
+    """write episode.rrd beside episode.mcap"""
+    out_dir: Optional[str] = None
+    """where episode files go (default: the Hydra run dir)"""
+
+
+@dataclass
+class Config:
+    """The root of every composed config."""
+
+    env: Any = MISSING
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    conventions: ConventionsConfig = field(default_factory=ConventionsConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    planner: Any = MISSING
+    task: Any = MISSING
+    record: RecordConfig = field(default_factory=RecordConfig)
+
+
+def register_configs() -> None:
+    """Register every schema in Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)
+    cs.store(group="env", name="base_maze", node=MazeEnvConfig)
+    cs.store(group="env", name="base_movingai", node=MovingAIEnvConfig)
+    cs.store(group="env", name="base_warehouse", node=WarehouseEnvConfig)
+    cs.store(group="observation", name="base_observation", node=ObservationConfig)
+    cs.store(group="planner", name="base_random", node=RandomPlannerConfig)
+    cs.store(group="planner", name="base_greedy", node=GreedyPlannerConfig)
+    cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)
+
+
+register_configs()

@@ -1,0 +1,1 @@
+"""Dynamic state, the step, goals, conventions and observations."""

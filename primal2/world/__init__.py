@@ -1,0 +1,1 @@
+"""Static worlds: grids, the maze and warehouse generators, moving.ai IO, corridors, distances."""
