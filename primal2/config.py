@@ -124,8 +124,15 @@ class ObservationConfig:
 
     channels: list[str] = field(
         default_factory=lambda: [
-            "agents", "own_goal", "others_goals", "obstacles",
-            "path_length", "blocking", "delta_x", "delta_y", "predictions",
+            "agents",
+            "own_goal",
+            "others_goals",
+            "obstacles",
+            "path_length",
+            "blocking",
+            "delta_x",
+            "delta_y",
+            "predictions",
         ]
     )
     """channel families in order; `predictions` expands to n_pred maps"""

@@ -170,7 +170,9 @@ def count_predictions(
             for a in range(s):
                 for b in range(s):
                     if pred[i, t, a, b]:
-                        counts[t, (positions[i, 0] + a - r) * width + positions[i, 1] + b - r] += 1.0
+                        counts[t, (positions[i, 0] + a - r) * width + positions[i, 1] + b - r] += (
+                            1.0
+                        )
 
 
 @numba.njit(cache=True, parallel=True)

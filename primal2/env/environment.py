@@ -17,13 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from primal2.config import ConventionsConfig, ObservationConfig, RewardConfig
 from primal2.env.collisions import resolve_moves
 from primal2.env.conventions import blocking_map, valid_actions
 from primal2.env.goals import GoalSequences, place_agents
 from primal2.env.observation import Observation, Observer
 from primal2.env.state import Mode, State
 from primal2.errors import ConfigError, Primal2Error
-from primal2.config import ConventionsConfig, ObservationConfig, RewardConfig
 from primal2.world.grid import Grid
 
 
@@ -123,7 +123,9 @@ class Environment:
         for what, arr in (("start", starts), ("goal", goals)):
             bad = np.flatnonzero(~self.grid.is_free(arr))
             if bad.size:
-                raise ConfigError(f"agent {bad[0]}'s {what} {tuple(arr[bad[0]])} is not a free cell")
+                raise ConfigError(
+                    f"agent {bad[0]}'s {what} {tuple(arr[bad[0]])} is not a free cell"
+                )
         flat = self.grid.flat(starts)
         if np.unique(flat).size != flat.size:
             raise ConfigError("two agents share a start cell")
@@ -161,6 +163,12 @@ class Environment:
         if on.any() and self.mode != Mode.lifelong:
             self.state.arrival_time[on] = 0
         return self.state
+
+    def warm_up(self) -> None:
+        """Compute the distance fields of the current and next goals (and load the compiled
+        kernels) so that the first planning step is not charged for them."""
+        s = self.state
+        self.grid.distances.slots(self.grid.flat(np.concatenate([s.goals, s.next_goals])))
 
     # ---------------------------------------------------------------------------------- views
     @property

@@ -127,7 +127,11 @@ def place_agents(
         pool = comps.cells[comps.offsets[goal_comp[a]] : comps.offsets[goal_comp[a] + 1]]
         ok = pool[acceptable(np.full(pool.size, a), pool)]
         if ok.size == 0:
-            rule = " with env.corridor_placement=true (at most one agent per corridor)" if corridor_rule else ""
+            rule = (
+                " with env.corridor_placement=true (at most one agent per corridor)"
+                if corridor_rule
+                else ""
+            )
             raise ConfigError(
                 f"cannot place env.num_agents={num_agents} agents on {grid.name}{rule}: agent {a} "
                 "has no free start left"
@@ -186,7 +190,9 @@ class GoalSequences:
             todo = todo[~far]
         # Components of two cells can still miss by chance: take the other cell.
         for a in todo:
-            pool = self._comps.cells[self._comps.offsets[comp[a]] : self._comps.offsets[comp[a] + 1]]
+            pool = self._comps.cells[
+                self._comps.offsets[comp[a]] : self._comps.offsets[comp[a] + 1]
+            ]
             other = pool[pool != self.grid.flat(goal[a])]
             out[a] = self.grid.unflat(other[0] if other.size else pool[0])
         return out

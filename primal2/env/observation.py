@@ -50,8 +50,15 @@ if TYPE_CHECKING:
 
 #: Every channel family, in the canonical order.
 CHANNEL_FAMILIES = (
-    "agents", "own_goal", "others_goals", "obstacles",
-    "path_length", "blocking", "delta_x", "delta_y", "predictions",
+    "agents",
+    "own_goal",
+    "others_goals",
+    "obstacles",
+    "path_length",
+    "blocking",
+    "delta_x",
+    "delta_y",
+    "predictions",
 )
 
 
@@ -164,10 +171,25 @@ class Observer:
         pred = np.zeros((n, k, s, s), dtype=bool)
         counts = np.zeros((k, grid.num_cells), dtype=np.float32)
         if k:
-            mode = {Mode.lifelong: _render.LIFELONG, Mode.oneshot: _render.ONESHOT,
-                    Mode.classic: _render.CLASSIC}[self.mode]
-            _render.predict(pos, active, table, slot_goal, slot_next, d_next, dist.unreachable,
-                            h, w, k, mode, pred)
+            mode = {
+                Mode.lifelong: _render.LIFELONG,
+                Mode.oneshot: _render.ONESHOT,
+                Mode.classic: _render.CLASSIC,
+            }[self.mode]
+            _render.predict(
+                pos,
+                active,
+                table,
+                slot_goal,
+                slot_next,
+                d_next,
+                dist.unreachable,
+                h,
+                w,
+                k,
+                mode,
+                pred,
+            )
             _render.count_predictions(pos, pred, h, w, counts)
         corridor = any(c in cfg.channels for c in ("blocking", "delta_x", "delta_y"))
         if corridor and blocking is None:
@@ -176,9 +198,26 @@ class Observer:
             blocking = np.zeros(grid.shape, dtype=bool)
         maps = np.zeros((n, self.num_channels, f, f), dtype=np.float32)
         _render.render(
-            maps, pos, goals, active, self._slots, h, w, occupant, self._obstacles,
-            table, slot_goal, dist.unreachable, self._cid, self._endpoint, self._dx, self._dy,
-            blocking.ravel(), cfg.corridor_radius if corridor else 0, counts, pred,
+            maps,
+            pos,
+            goals,
+            active,
+            self._slots,
+            h,
+            w,
+            occupant,
+            self._obstacles,
+            table,
+            slot_goal,
+            dist.unreachable,
+            self._cid,
+            self._endpoint,
+            self._dx,
+            self._dy,
+            blocking.ravel(),
+            cfg.corridor_radius if corridor else 0,
+            counts,
+            pred,
         )
         return Observation(maps=maps, goal_vector=self.goal_vector(state))
 

@@ -138,8 +138,11 @@ def find_corridors(grid: Grid) -> Corridors:
         while True:
             nxt = -1
             for m in nbr[cur]:
-                if m >= 0 and m != prev and lab_flat[m] == member_set_lab and (
-                    len(order) < 2 or m != order[0]
+                if (
+                    m >= 0
+                    and m != prev
+                    and lab_flat[m] == member_set_lab
+                    and (len(order) < 2 or m != order[0])
                 ):
                     nxt = int(m)
                     break
@@ -157,9 +160,9 @@ def find_corridors(grid: Grid) -> Corridors:
         lengths.append(order_arr.size)
         all_cells.append(np.stack([rr, cc], axis=1))
 
-        def outer(cell: int) -> int:
+        def outer(cell: int, run: int = run) -> int:
             for m in nbr[cell]:
-                if m >= 0 and lab_flat[m] != member_set_lab:
+                if m >= 0 and lab_flat[m] != run:
                     return int(m)
             return -1
 
@@ -197,8 +200,13 @@ def find_corridors(grid: Grid) -> Corridors:
     is_endpoint = np.zeros((h, w), dtype=bool)
     is_decision = np.zeros((h, w), dtype=bool)
     is_tip = np.zeros((h, w), dtype=bool)
-    for arr, mask in ((endpoint_a, is_endpoint), (endpoint_b, is_endpoint), (decision_a, is_decision),
-                      (decision_b, is_decision), (tip, is_tip)):
+    for arr, mask in (
+        (endpoint_a, is_endpoint),
+        (endpoint_b, is_endpoint),
+        (decision_a, is_decision),
+        (decision_b, is_decision),
+        (tip, is_tip),
+    ):
         ok = arr[:, 0] >= 0
         mask[arr[ok, 0], arr[ok, 1]] = True
     delta_x = np.zeros((h, w), dtype=np.int32)

@@ -52,7 +52,9 @@ class Grid:
     def __init__(self, obstacles: np.ndarray, name: str = "grid", meta: dict | None = None):
         obstacles = np.asarray(obstacles, dtype=bool)
         if obstacles.ndim != 2 or obstacles.shape[0] < 1 or obstacles.shape[1] < 1:
-            raise ValueError(f"obstacles must be a non-empty 2-D array, got shape {obstacles.shape}")
+            raise ValueError(
+                f"obstacles must be a non-empty 2-D array, got shape {obstacles.shape}"
+            )
         self.obstacles = obstacles
         self.obstacles.setflags(write=False)
         self.name = name
@@ -107,8 +109,11 @@ class Grid:
 
     def in_bounds(self, rc: np.ndarray) -> np.ndarray:
         rc = np.asarray(rc)
-        return (rc[..., 0] >= 0) & (rc[..., 0] < self.height) & (rc[..., 1] >= 0) & (
-            rc[..., 1] < self.width
+        return (
+            (rc[..., 0] >= 0)
+            & (rc[..., 0] < self.height)
+            & (rc[..., 1] >= 0)
+            & (rc[..., 1] < self.width)
         )
 
     def is_free(self, rc: np.ndarray) -> np.ndarray:

@@ -82,7 +82,9 @@ def write_map(grid: Grid, path: str | Path) -> None:
     Path(path).write_text("\n".join(lines) + "\n")
 
 
-def read_scen(path: str | Path, num_agents: int, grid: Grid | None = None) -> tuple[np.ndarray, np.ndarray]:
+def read_scen(
+    path: str | Path, num_agents: int, grid: Grid | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Read the first ``num_agents`` rows of a ``.scen`` file.
 
     Returns:
@@ -111,7 +113,9 @@ def read_scen(path: str | Path, num_agents: int, grid: Grid | None = None) -> tu
     for k, (lineno, line) in enumerate(body[:num_agents]):
         parts = line.split("\t") if "\t" in line else line.split()
         if len(parts) < 8:
-            raise MapFormatError(f"{path}:{lineno}: expected 9 tab-separated fields, got {len(parts)}")
+            raise MapFormatError(
+                f"{path}:{lineno}: expected 9 tab-separated fields, got {len(parts)}"
+            )
         try:
             sx, sy, gx, gy = (int(p) for p in parts[4:8])
         except ValueError:

@@ -23,9 +23,13 @@ def generate_warehouse(
     name: str = "warehouse-10-20-10-2-1",
 ) -> Grid:
     """Build the warehouse grid; see the module docstring for the layout."""
-    for key, v in (("shelf_width", shelf_width), ("shelf_height", shelf_height),
-                   ("shelves_per_row", shelves_per_row), ("shelf_rows", shelf_rows),
-                   ("aisle_width", aisle_width)):
+    for key, v in (
+        ("shelf_width", shelf_width),
+        ("shelf_height", shelf_height),
+        ("shelves_per_row", shelves_per_row),
+        ("shelf_rows", shelf_rows),
+        ("aisle_width", aisle_width),
+    ):
         if v < 1:
             raise ConfigError(f"env.{key}={v} must be >= 1")
     if margin < 0:
@@ -41,8 +45,12 @@ def generate_warehouse(
             c0 = 1 + margin + j * (shelf_width + aisle_width)
             z[r0 : r0 + shelf_height, c0 : c0 + shelf_width] = True
     meta = {
-        "shelf_width": shelf_width, "shelf_height": shelf_height, "shelves_per_row": shelves_per_row,
-        "shelf_rows": shelf_rows, "aisle_width": aisle_width, "margin": margin,
+        "shelf_width": shelf_width,
+        "shelf_height": shelf_height,
+        "shelves_per_row": shelves_per_row,
+        "shelf_rows": shelf_rows,
+        "aisle_width": aisle_width,
+        "margin": margin,
         "obstacle_fraction": float(z.mean()),
     }
     return Grid(z, name=name, meta=meta)

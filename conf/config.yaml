@@ -1,0 +1,8 @@
+# The root config. Groups select a schema-checked option; keys override with `group.key=value`.
+defaults:
+  - base_config
+  - env: maze
+  - observation: primal2
+  - planner: greedy
+  - task: rollout
+  - _self_

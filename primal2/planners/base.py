@@ -1,0 +1,92 @@
+"""The one Planner interface, and the planner registry.
+
+Every planner, centralized or learned, answers one question: given the environment (its grid and
+current state: positions, goals, next goals where known) and a time budget, what is the next joint
+action ``(N,)``? Planners read ``env.grid`` and ``env.state`` (and, if learned,
+``env.observe()`` / ``env.valid_actions()``) and never change the environment.
+
+A planner registers itself under a name with :func:`register_planner`; ``planner=NAME`` in the
+config picks it, and ``planner.*`` keys reach its constructor as its config node.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from primal2.env.state import Mode
+from primal2.errors import ConfigError
+
+if TYPE_CHECKING:
+    from primal2.env.environment import Environment
+
+_REGISTRY: dict[str, type[Planner]] = {}
+
+
+class Planner(ABC):
+    """Base class of every planner.
+
+    Attributes:
+        name: the registry name.
+        modes: the env modes the planner can serve.
+        last_info: diagnostics of the latest :meth:`act` (e.g. ``timed_out``), for the summary.
+    """
+
+    name: ClassVar[str] = ""
+    modes: ClassVar[frozenset[Mode]] = frozenset(Mode)
+
+    def __init__(self, cfg: Any = None):
+        self.cfg = cfg
+        self.last_info: dict = {}
+
+    def reset(self, env: Environment) -> None:
+        """Called once before an episode; check the mode and precompute what the planner needs."""
+        if env.mode not in self.modes:
+            served = ", ".join(sorted(m.value for m in self.modes))
+            raise ConfigError(
+                f"planner={self.name} cannot serve env.mode={env.mode.value} (it serves: {served})"
+            )
+
+    @abstractmethod
+    def act(self, env: Environment, budget: float) -> np.ndarray:
+        """The next joint action.
+
+        Args:
+            env: the environment, read only.
+            budget: seconds this call may take.
+
+        Returns:
+            ``(N,)`` int64 actions in 0..4.
+        """
+
+
+def register_planner(name: str):
+    """Class decorator: make a planner available as ``planner=name``."""
+
+    def deco(cls: type[Planner]) -> type[Planner]:
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+def planner_names() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def make_planner(cfg: Any) -> Planner:
+    """Build the planner named by ``cfg.name``, raising a clear error for an unknown name."""
+    _load_builtin()
+    name = cfg.name if hasattr(cfg, "name") else str(cfg)
+    if name not in _REGISTRY:
+        raise ConfigError(f"unknown planner {name!r}; known: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name](cfg)
+
+
+def _load_builtin() -> None:
+    # Importing the modules runs their @register_planner decorators.
+    from primal2.planners import simple  # noqa: F401

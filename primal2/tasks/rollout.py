@@ -1,0 +1,85 @@
+"""``task=rollout``: one episode of one planner, written to ``episode.mcap``, with a summary line.
+
+The LAST stdout line is one JSON object with at least: ``planner``, ``mode``, ``map``,
+``num_agents``, ``steps``, ``goals_reached``, ``throughput``, ``success``, ``makespan``,
+``sum_of_costs``, ``mean_step_seconds``, ``max_step_seconds``, ``episode`` (the MCAP path).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from primal2.data.episode import EpisodeWriter
+from primal2.env.factory import make_env, world_meta
+from primal2.eval.episode import run_episode
+from primal2.planners.base import make_planner
+from primal2.tasks.common import run_dir
+
+
+def summarize(cfg: Any, env, result, episode_path: Path | None) -> dict:
+    """The rollout summary dict (the firm contract of ``DESIGN.md``)."""
+    m = result.metrics
+    out = {
+        "planner": cfg.planner.name,
+        "mode": env.mode.value,
+        "map": env.grid.name,
+        "num_agents": env.num_agents,
+        "steps": m["steps"],
+        "goals_reached": m["goals_reached"],
+        "throughput": m["throughput"],
+        "success": m["success"],
+        "makespan": m["makespan"],
+        "sum_of_costs": m["sum_of_costs"],
+        "mean_step_seconds": result.mean_step_seconds,
+        "max_step_seconds": result.max_step_seconds,
+        "timed_out": result.timed_out,
+        "failed": result.failed,
+        "collisions": m["collisions"],
+        "seed": env.seed,
+        "obstacle_fraction": round(env.grid.obstacle_fraction, 4),
+        "episode": None if episode_path is None else str(episode_path),
+    }
+    if result.valid_rate is not None:
+        out["valid_rate"] = result.valid_rate
+    if result.interrupted:
+        out["interrupted"] = True
+    return out
+
+
+def run(cfg: Any) -> dict:
+    env = make_env(cfg)
+    planner = make_planner(cfg.planner)
+    out_dir = Path(cfg.record.out_dir) if cfg.record.out_dir else run_dir()
+    writer = None
+    episode_path = None
+    if cfg.record.mcap:
+        episode_path = out_dir / "episode.mcap"
+        meta = {"planner": cfg.planner.name, **world_meta(env, cfg.env)}
+        writer = EpisodeWriter(episode_path, env.grid, meta)
+
+    def on_step(e, actions, reached):
+        if writer is not None:
+            s = e.state
+            writer.write_step(s.t, s.positions, s.goals, s.active, actions, reached)
+
+    try:
+        result = run_episode(env, planner, on_step=on_step, track_valid=True)
+    finally:
+        if writer is not None:
+            writer.close(complete=True, extra={})
+    summary = summarize(cfg, env, result, episode_path)
+    if not cfg.task.quiet:
+        print(
+            f"{summary['planner']} on {summary['map']} ({summary['mode']}, {summary['num_agents']} agents): "
+            f"{summary['steps']} steps, {summary['goals_reached']} goals, "
+            f"throughput {summary['throughput']:.3f}, success {summary['success']}, "
+            f"{summary['mean_step_seconds'] * 1e3:.1f} ms/step (max {summary['max_step_seconds'] * 1e3:.1f})"
+        )
+        if episode_path is not None:
+            print(f"episode: {episode_path}")
+    print(json.dumps(summary))
+    if result.interrupted:
+        raise KeyboardInterrupt
+    return summary
