@@ -214,6 +214,12 @@ class Config:
     record: RecordConfig = field(default_factory=RecordConfig)
 
 
+def _store_planner(cs: ConfigStore, name: str, node: type) -> None:
+    """A planner schema serves both ``planner=NAME`` and ``expert=NAME`` (demonstrations)."""
+    cs.store(group="planner", name=f"base_{name}", node=node)
+    cs.store(group="expert", name=f"base_{name}", node=node)
+
+
 def register_configs() -> None:
     """Register every schema in Hydra's ConfigStore (idempotent)."""
     cs = ConfigStore.instance()
@@ -222,8 +228,8 @@ def register_configs() -> None:
     cs.store(group="env", name="base_movingai", node=MovingAIEnvConfig)
     cs.store(group="env", name="base_warehouse", node=WarehouseEnvConfig)
     cs.store(group="observation", name="base_observation", node=ObservationConfig)
-    cs.store(group="planner", name="base_random", node=RandomPlannerConfig)
-    cs.store(group="planner", name="base_greedy", node=GreedyPlannerConfig)
+    _store_planner(cs, "random", RandomPlannerConfig)
+    _store_planner(cs, "greedy", GreedyPlannerConfig)
     cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)
 
 
