@@ -173,6 +173,15 @@ class GreedyPlannerConfig(PlannerConfig):
     name: str = "greedy"
 
 
+@dataclass
+class PIBTConfig(PlannerConfig):
+    """PIBT, priority inheritance with backtracking (primal2.planners.pibt)."""
+
+    name: str = "pibt"
+    seed: int = 0
+    """seed of the priority tie-breakers and of the tie-breaks among equally good cells"""
+
+
 # ------------------------------------------------------------------------------------- tasks
 
 
@@ -230,6 +239,7 @@ def register_configs() -> None:
     cs.store(group="observation", name="base_observation", node=ObservationConfig)
     _store_planner(cs, "random", RandomPlannerConfig)
     _store_planner(cs, "greedy", GreedyPlannerConfig)
+    _store_planner(cs, "pibt", PIBTConfig)
     cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)
 
 

@@ -1,0 +1,157 @@
+"""Compiled PIBT step (numba): priority inheritance with backtracking over flat arrays.
+
+One call plans one joint move for every active agent (Okumura et al., "Priority Inheritance with
+Backtracking for Iterative Multi-agent Path Finding"). The recursion of the paper's ``PIBT(a_i,
+a_j)`` runs on an explicit stack, so a chain of thousands of agents cannot overflow anything.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def _sorted_candidates(
+    i: int,
+    cell: int,
+    neighbors: np.ndarray,
+    table: np.ndarray,
+    slot: int,
+    occ_now: np.ndarray,
+    noise: np.ndarray,
+    cand: np.ndarray,
+) -> int:
+    """Write agent ``i``'s candidate cells (own cell and free neighbours) into ``cand[i]``, best
+    first: shortest distance to goal, then a cell nobody stands on now, then ``noise``. Returns
+    the number of candidates."""
+    keys_d = np.empty(5, dtype=np.int64)
+    keys_o = np.empty(5, dtype=np.int64)
+    keys_r = np.empty(5, dtype=np.float64)
+    m = 0
+    for a in range(5):
+        u = neighbors[cell, a]
+        if u < 0:
+            continue
+        d = np.int64(table[slot, u])
+        o = np.int64(1) if occ_now[u] >= 0 else np.int64(0)
+        r = noise[i, a]
+        # Insertion into the sorted prefix (at most five entries).
+        j = m
+        while j > 0:
+            pd, po, pr = keys_d[j - 1], keys_o[j - 1], keys_r[j - 1]
+            if pd < d or (pd == d and (po < o or (po == o and pr <= r))):
+                break
+            keys_d[j], keys_o[j], keys_r[j] = pd, po, pr
+            cand[i, j] = cand[i, j - 1]
+            j -= 1
+        keys_d[j], keys_o[j], keys_r[j] = d, o, r
+        cand[i, j] = u
+        m += 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def pibt_step(
+    neighbors: np.ndarray,
+    table: np.ndarray,
+    slots: np.ndarray,
+    cells: np.ndarray,
+    active: np.ndarray,
+    order: np.ndarray,
+    noise: np.ndarray,
+    occ_now: np.ndarray,
+    occ_next: np.ndarray,
+    next_cells: np.ndarray,
+) -> None:
+    """Plan one joint move with PIBT.
+
+    Args:
+        neighbors: ``(H*W, 5)`` int64 ``Grid.neighbors`` (column 0 = own cell, -1 blocked).
+        table: ``(R, H*W)`` distance-field table (``DistanceFields.table``).
+        slots: ``(N,)`` int64 table row of each agent's goal (read for active agents only).
+        cells: ``(N,)`` int64 flat current cells.
+        active: ``(N,)`` bool; inactive agents are absent from the world.
+        order: ``(M,)`` int64 the active agents, highest priority first.
+        noise: ``(N, 5)`` float64 in [0, 1), the tie-break among equally good candidates.
+        occ_now, occ_next: ``(H*W,)`` int64 scratch, all -1 on entry and on return.
+        next_cells: ``(N,)`` int64 output: the flat cell of each agent after the move (its
+            current cell for inactive agents).
+
+    Every active agent gets a distinct next cell, no two agents swap cells, and every move goes
+    to a free neighbour. An agent that wants the cell of a lower-priority agent makes that agent
+    plan next with inherited priority (it must not take the parent's cell); if the child finds no
+    cell, the parent tries its next candidate (backtracking), and an agent with no candidate left
+    stays.
+    """
+    n = cells.shape[0]
+    for i in range(n):
+        next_cells[i] = -1
+        if active[i]:
+            occ_now[cells[i]] = i
+    cand = np.empty((n, 5), dtype=np.int64)
+    ncand = np.zeros(n, dtype=np.int64)
+    pos = np.zeros(n, dtype=np.int64)  # next candidate to try, per agent on the stack
+    stack = np.empty(n, dtype=np.int64)
+    parent = np.empty(n, dtype=np.int64)
+
+    for root in order:
+        if next_cells[root] >= 0:
+            continue
+        stack[0] = root
+        parent[0] = -1
+        ncand[root] = _sorted_candidates(
+            root, cells[root], neighbors, table, slots[root], occ_now, noise, cand
+        )
+        pos[root] = 0
+        depth = 1
+        child_ok = False  # the result of the frame that just returned
+        returned = False
+        while depth > 0:
+            i = stack[depth - 1]
+            if returned and child_ok:
+                # The child moved out of the way: i keeps the cell it reserved.
+                depth -= 1
+                continue
+            returned = False
+            pushed = False
+            ok = False
+            while pos[i] < ncand[i]:
+                u = cand[i, pos[i]]
+                pos[i] += 1
+                if occ_next[u] >= 0:
+                    continue
+                p = parent[depth - 1]
+                if p >= 0 and u == cells[p]:
+                    continue  # no swap with the agent that pushed me
+                occ_next[u] = i
+                next_cells[i] = u
+                k = occ_now[u]
+                if k >= 0 and next_cells[k] < 0:
+                    stack[depth] = k
+                    parent[depth] = i
+                    ncand[k] = _sorted_candidates(
+                        k, cells[k], neighbors, table, slots[k], occ_now, noise, cand
+                    )
+                    pos[k] = 0
+                    depth += 1
+                    pushed = True
+                    break
+                ok = True
+                break
+            if pushed:
+                continue
+            if not ok:
+                # No cell left: stay (this overrides the parent's reservation of my cell).
+                occ_next[cells[i]] = i
+                next_cells[i] = cells[i]
+            depth -= 1
+            returned = True
+            child_ok = ok
+
+    for i in range(n):
+        if active[i]:
+            occ_now[cells[i]] = -1
+            occ_next[next_cells[i]] = -1
+        else:
+            next_cells[i] = cells[i]

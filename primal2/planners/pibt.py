@@ -1,0 +1,102 @@
+"""PIBT: priority inheritance with backtracking (Okumura et al.), ``planner=pibt``.
+
+Every step, agents in priority order pick the best free cell among their own cell and its free
+neighbours, by the BFS distance to their goal (``grid.distances``), ties broken by preferring a
+cell nobody stands on and then by seeded noise. An agent that wants the cell of a lower-priority
+agent that has not planned yet makes it plan next, inheriting the priority; that agent may not
+take its parent's cell (no swaps), and if it finds no cell the parent tries its next candidate
+(backtracking). The joint move has no vertex conflicts and no swaps; following into a cell that
+is being vacated, and rotations of three or more agents, are legal (:mod:`primal2.env.collisions`).
+
+Priority: ``elapsed + tie``, where ``elapsed`` counts the steps since the agent last reached a
+goal (reset to 0 on arrival, and held at 0 while a classic-MAPF agent stands on its goal, so it
+can be pushed away and comes back), and ``tie`` is a distinct seeded fraction in [0, 1) per agent.
+The highest-priority agent always moves along a shortest path, which, on graphs where every edge
+lies on a cycle (the warehouse), makes every agent reach its goals in lifelong MAPF.
+
+Serves all three modes: vanished one-shot agents are absent from the world. The kernel is
+:func:`primal2.planners._pibt.pibt_step`; one step for 2048 agents takes about a millisecond.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from primal2.planners._pibt import pibt_step
+from primal2.planners.base import Planner, register_planner
+
+if TYPE_CHECKING:
+    from primal2.env.environment import Environment
+
+
+@register_planner("pibt")
+class PIBTPlanner(Planner):
+    """PIBT over the grid's distance fields; ``planner.seed`` fixes the tie-breaks.
+
+    Attributes:
+        elapsed: ``(N,)`` int64 steps since each agent's last arrival (the priority's integer
+            part).
+        tie: ``(N,)`` float64 distinct fractions in [0, 1) (the priority's tie-breaker).
+    """
+
+    def reset(self, env: Environment) -> None:
+        super().reset(env)
+        n = env.num_agents
+        seed = int(getattr(self.cfg, "seed", 0))
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, env.seed]))
+        self.tie = self.rng.permutation(n).astype(np.float64) / max(n, 1)
+        self.elapsed = np.zeros(n, dtype=np.int64)
+        self._reached = env.state.goals_reached.copy()
+        self._occ_now = np.full(env.grid.num_cells, -1, dtype=np.int64)
+        self._occ_next = np.full(env.grid.num_cells, -1, dtype=np.int64)
+        self._next = np.empty(n, dtype=np.int64)
+        self.last_info = {}
+        # Load the compiled kernel now, so that the first timed step is not charged for it.
+        none = np.zeros(0, dtype=np.int64)
+        pibt_step(
+            env.grid.neighbors,
+            env.grid.distances.table,
+            none,
+            none,
+            np.zeros(0, dtype=bool),
+            none,
+            np.zeros((0, 5)),
+            self._occ_now,
+            self._occ_next,
+            none,
+        )
+
+    def priorities(self, env: Environment) -> np.ndarray:
+        """Update and return the ``(N,)`` priorities ``elapsed + tie`` of the current state."""
+        s = env.state
+        arrived = s.goals_reached != self._reached
+        self._reached = s.goals_reached.copy()
+        self.elapsed = np.where(arrived | s.on_goal(), 0, self.elapsed + 1)
+        return self.elapsed + self.tie
+
+    def act(self, env: Environment, budget: float) -> np.ndarray:
+        grid, s = env.grid, env.state
+        n = env.num_agents
+        cells = grid.flat(s.positions)
+        priority = self.priorities(env)
+        agents = np.flatnonzero(s.active)
+        order = agents[np.argsort(-priority[agents], kind="stable")]
+        slots = np.zeros(n, dtype=np.int64)
+        slots[agents] = grid.distances.slots(grid.flat(s.goals[agents]))
+        noise = self.rng.random((n, 5))
+        pibt_step(
+            grid.neighbors,
+            grid.distances.table,
+            slots,
+            cells,
+            s.active,
+            order,
+            noise,
+            self._occ_now,
+            self._occ_next,
+            self._next,
+        )
+        # The action is the column of Grid.neighbors that leads to the planned cell (0 = stay).
+        return (grid.neighbors[cells] == self._next[:, None]).argmax(axis=1).astype(np.int64)
