@@ -124,7 +124,7 @@ class Environment:
             bad = np.flatnonzero(~self.grid.is_free(arr))
             if bad.size:
                 raise ConfigError(
-                    f"agent {bad[0]}'s {what} {tuple(arr[bad[0]])} is not a free cell"
+                    f"agent {bad[0]}'s {what} {tuple(arr[bad[0]].tolist())} is not a free cell"
                 )
         flat = self.grid.flat(starts)
         if np.unique(flat).size != flat.size:
@@ -133,7 +133,8 @@ class Environment:
         apart = comp[starts[:, 0], starts[:, 1]] != comp[goals[:, 0], goals[:, 1]]
         if apart.any():
             a = int(np.flatnonzero(apart)[0])
-            raise ConfigError(f"agent {a}'s goal {tuple(goals[a])} is unreachable from its start")
+            goal = tuple(goals[a].tolist())
+            raise ConfigError(f"agent {a}'s goal {goal} is unreachable from its start")
 
     def reset(self) -> State:
         """Put the team back on its starts and first goals (the same every time)."""

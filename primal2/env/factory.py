@@ -93,6 +93,7 @@ def world_meta(env: Environment, env_cfg: Any) -> dict:
             density=env_cfg.density,
             corridor_length=env_cfg.corridor_length,
             go_straight=env_cfg.go_straight,
+            interior_obstacle_fraction=env.grid.meta.get("interior_obstacle_fraction"),
         )
     elif env_cfg.kind == "movingai":
         meta.update(

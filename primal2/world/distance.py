@@ -82,7 +82,8 @@ class DistanceFields:
         if missing.size:
             if not self._free[missing].all():
                 bad = missing[~self._free[missing]][0]
-                raise ValueError(f"goal cell {tuple(self.grid.unflat(bad))} is not a free cell")
+                cell = tuple(self.grid.unflat(bad).tolist())
+                raise ValueError(f"goal cell {cell} is not a free cell")
             self._insert(missing, keep=uniq)
         slots = self._slot_of[flat]
         self._stamp[slots] = self._clock

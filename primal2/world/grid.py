@@ -217,7 +217,7 @@ class Grid:
         bad = ~np.isin(arr, list(FREE_CHARS + BLOCKED_CHARS))
         if bad.any():
             r, c = np.argwhere(bad)[0]
-            raise ValueError(f"unknown character {arr[r, c]!r} at row {r}, col {c}")
+            raise ValueError(f"unknown character {str(arr[r, c])!r} at row {r}, col {c}")
         return cls(np.isin(arr, list(BLOCKED_CHARS)), name=name, meta=meta)
 
     def __repr__(self) -> str:

@@ -10,8 +10,11 @@ cell in between. The first direction is uniform; after it the walk goes straight
 ``go_straight``, never reverses, and otherwise turns left or right with equal chance. A step onto an
 existing wall is skipped, so separate walls never join and the free space stays connected.
 
-The nominal ``density`` is not the obstacle fraction (0.3 gives about 0.3, 0.65 about 0.4); the
-real fraction is :attr:`Grid.obstacle_fraction` and goes into every episode's metadata.
+The nominal ``density`` is not the obstacle fraction. Inside the wall border, nominal 0.3 gives
+about 0.25-0.34 and 0.65 about 0.36-0.42 (at size 40; longer corridors give less); counting the
+border, as :attr:`Grid.obstacle_fraction` does, adds about 0.06 at size 40. Both real fractions go
+into the grid's ``meta`` (``obstacle_fraction``, ``interior_obstacle_fraction``) and the episode
+metadata.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ def generate_maze(
 
     Returns:
         A :class:`Grid` named ``maze`` whose ``meta`` holds the parameters and the real obstacle
-        fraction.
+        fractions (of all cells, and inside the wall border).
     """
     if not 0.0 <= density < 1.0:
         raise ConfigError(f"env.density={density} is outside [0, 1)")
@@ -101,5 +104,6 @@ def generate_maze(
         "go_straight": float(go_straight),
         "seed": int(seed),
         "obstacle_fraction": float(z.mean()),
+        "interior_obstacle_fraction": float(z[1:-1, 1:-1].mean()),
     }
     return Grid(z, name="maze", meta=meta)
