@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
@@ -12,8 +13,12 @@ from primal2.errors import Primal2Error
 
 register_configs()
 
+# An absolute path: a relative one resolves against the calling module, which differs between
+# ``python -m primal2`` and the ``primal2`` console script.
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
-@hydra.main(config_path="../conf", config_name="config", version_base="1.3")
+
+@hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
 def app(cfg: DictConfig) -> None:
     from primal2.tasks import run_task
 
