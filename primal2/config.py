@@ -66,6 +66,8 @@ class MovingAIEnvConfig(EnvConfig):
     """path of the .map file"""
     scen: Optional[str] = None
     """path of a .scen file whose first num_agents rows give starts and first goals"""
+    goals_file: Optional[str] = None
+    """path of a goals file (JSON, from task=export) holding every agent's lifelong goal sequence"""
 
 
 @dataclass
@@ -199,6 +201,19 @@ class RolloutTaskConfig(TaskConfig):
 
 
 @dataclass
+class ExportTaskConfig(TaskConfig):
+    """Writes the env's world and scenario as moving.ai files (see primal2.world.exchange)."""
+
+    name: str = "export"
+    dir: Optional[str] = None
+    """the folder of the .map, .scen and .goals.json files (default: the Hydra run dir)"""
+    goals: Optional[int] = None
+    """goals per agent in the goals file (default: as many as env.max_steps may need)"""
+    stem: Optional[str] = None
+    """file names STEM.map, STEM.scen, STEM.goals.json (default: the world's name)"""
+
+
+@dataclass
 class RecordConfig:
     """What a rollout writes beside its summary."""
 
@@ -241,6 +256,7 @@ def register_configs() -> None:
     _store_planner(cs, "greedy", GreedyPlannerConfig)
     _store_planner(cs, "pibt", PIBTConfig)
     cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)
+    cs.store(group="task", name="base_export", node=ExportTaskConfig)
 
 
 register_configs()
