@@ -9,6 +9,7 @@ import numpy as np
 from primal2.env.environment import Environment
 from primal2.env.state import Mode
 from primal2.errors import ConfigError
+from primal2.world.exchange import use_goals_file
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.movingai import read_map, read_scen
@@ -58,7 +59,7 @@ def make_env(cfg: Any, grid: Grid | None = None) -> Environment:
     starts = goals = None
     if grid is None:
         grid, starts, goals = make_grid(e)
-    return Environment(
+    env = Environment(
         grid,
         num_agents=e.num_agents,
         mode=Mode(e.mode.value if hasattr(e.mode, "value") else e.mode),
@@ -73,6 +74,10 @@ def make_env(cfg: Any, grid: Grid | None = None) -> Environment:
         start_goal_distance=e.start_goal_distance,
         new_goal_distance=e.new_goal_distance,
     )
+    if getattr(e, "goals_file", None):
+        # An imported scenario: the lifelong goals come from the file, not from the seed.
+        use_goals_file(env, e.goals_file)
+    return env
 
 
 def world_meta(env: Environment, env_cfg: Any) -> dict:
@@ -97,6 +102,8 @@ def world_meta(env: Environment, env_cfg: Any) -> dict:
         )
     elif env_cfg.kind == "movingai":
         meta.update(
-            map_path=str(env_cfg.map), scen=None if env_cfg.scen is None else str(env_cfg.scen)
+            map_path=str(env_cfg.map),
+            scen=None if env_cfg.scen is None else str(env_cfg.scen),
+            goals_file=getattr(env_cfg, "goals_file", None),
         )
     return meta
