@@ -7,7 +7,7 @@ from typing import Any
 
 from primal2.errors import ConfigError
 
-TASKS = ("rollout",)
+TASKS = ("rollout", "export")
 
 
 def run_task(cfg: Any) -> Any:
