@@ -35,7 +35,6 @@ def corridor_headings(grid: Grid, state: State) -> tuple[np.ndarray, np.ndarray,
         has not moved since it was placed) counts as heading both ways, as in the original.
     """
     cor = grid.corridors
-    w = grid.width
     pos = state.positions
     cid = np.where(state.active, cor.corridor_id[pos[:, 0], pos[:, 1]], -1)
     idx = cor.index[pos[:, 0], pos[:, 1]]
@@ -48,11 +47,12 @@ def corridor_headings(grid: Grid, state: State) -> tuple[np.ndarray, np.ndarray,
     same = inside & known & (last_cid == cid)
     toward_b = same & (last_idx < idx)
     toward_a = same & (last_idx > idx)
-    # Entered from outside: through the decision point next to A (heading to B) or next to B.
+    # Entered from outside: at endpoint A (heading to B) or at endpoint B. The endpoint, not the
+    # decision point, tells which: both ends of a loop may open onto the same decision point.
     entered = inside & known & ~same
     ci = np.maximum(cid, 0)
-    from_a = entered & (lr * w + lc == grid.flat(cor.decision_a[ci]))
-    from_b = entered & (lr * w + lc == grid.flat(cor.decision_b[ci])) & (cor.decision_b[ci, 0] >= 0)
+    from_a = entered & (idx == 0)
+    from_b = entered & (idx == cor.length[ci] - 1) & (cor.endpoint_b[ci, 0] >= 0)
     toward_b |= from_a
     toward_a |= from_b
     unknown = inside & ~known
