@@ -18,34 +18,37 @@ def _sorted_candidates(
     neighbors: np.ndarray,
     table: np.ndarray,
     slot: int,
+    parent_slot: int,
     occ_now: np.ndarray,
     noise: np.ndarray,
     cand: np.ndarray,
+    keys: np.ndarray,
 ) -> int:
     """Write agent ``i``'s candidate cells (own cell and free neighbours) into ``cand[i]``, best
-    first: shortest distance to goal, then a cell nobody stands on now, then ``noise``. Returns
-    the number of candidates."""
-    keys_d = np.empty(5, dtype=np.int64)
-    keys_o = np.empty(5, dtype=np.int64)
-    keys_r = np.empty(5, dtype=np.float64)
+    first: shortest distance to its goal; then, for an agent pushed by a parent (``parent_slot``
+    >= 0, the table row of the parent's goal), the cell farthest from the parent's goal, which
+    steps out of the parent's way (into a side pocket rather than ahead of it along a corridor);
+    then a cell nobody stands on now; then ``noise``. ``keys`` is ``(4, 5)`` float64 scratch.
+    Returns the number of candidates."""
     m = 0
     for a in range(5):
         u = neighbors[cell, a]
         if u < 0:
             continue
-        d = np.int64(table[slot, u])
-        o = np.int64(1) if occ_now[u] >= 0 else np.int64(0)
+        d = np.float64(table[slot, u])
+        q = -np.float64(table[parent_slot, u]) if parent_slot >= 0 else 0.0
+        o = 1.0 if occ_now[u] >= 0 else 0.0
         r = noise[i, a]
         # Insertion into the sorted prefix (at most five entries).
         j = m
         while j > 0:
-            pd, po, pr = keys_d[j - 1], keys_o[j - 1], keys_r[j - 1]
-            if pd < d or (pd == d and (po < o or (po == o and pr <= r))):
+            pd, pq, po, pr = keys[0, j - 1], keys[1, j - 1], keys[2, j - 1], keys[3, j - 1]
+            if (pd, pq, po, pr) <= (d, q, o, r):
                 break
-            keys_d[j], keys_o[j], keys_r[j] = pd, po, pr
+            keys[0, j], keys[1, j], keys[2, j], keys[3, j] = pd, pq, po, pr
             cand[i, j] = cand[i, j - 1]
             j -= 1
-        keys_d[j], keys_o[j], keys_r[j] = d, o, r
+        keys[0, j], keys[1, j], keys[2, j], keys[3, j] = d, q, o, r
         cand[i, j] = u
         m += 1
     return m
@@ -94,6 +97,7 @@ def pibt_step(
     pos = np.zeros(n, dtype=np.int64)  # next candidate to try, per agent on the stack
     stack = np.empty(n, dtype=np.int64)
     parent = np.empty(n, dtype=np.int64)
+    keys = np.empty((4, 5), dtype=np.float64)
 
     for root in order:
         if next_cells[root] >= 0:
@@ -101,7 +105,7 @@ def pibt_step(
         stack[0] = root
         parent[0] = -1
         ncand[root] = _sorted_candidates(
-            root, cells[root], neighbors, table, slots[root], occ_now, noise, cand
+            root, cells[root], neighbors, table, slots[root], -1, occ_now, noise, cand, keys
         )
         pos[root] = 0
         depth = 1
@@ -131,7 +135,16 @@ def pibt_step(
                     stack[depth] = k
                     parent[depth] = i
                     ncand[k] = _sorted_candidates(
-                        k, cells[k], neighbors, table, slots[k], occ_now, noise, cand
+                        k,
+                        cells[k],
+                        neighbors,
+                        table,
+                        slots[k],
+                        slots[i],
+                        occ_now,
+                        noise,
+                        cand,
+                        keys,
                     )
                     pos[k] = 0
                     depth += 1

@@ -1,21 +1,27 @@
 """PIBT: priority inheritance with backtracking (Okumura et al.), ``planner=pibt``.
 
 Every step, agents in priority order pick the best free cell among their own cell and its free
-neighbours, by the BFS distance to their goal (``grid.distances``), ties broken by preferring a
-cell nobody stands on and then by seeded noise. An agent that wants the cell of a lower-priority
-agent that has not planned yet makes it plan next, inheriting the priority; that agent may not
-take its parent's cell (no swaps), and if it finds no cell the parent tries its next candidate
-(backtracking). The joint move has no vertex conflicts and no swaps; following into a cell that
-is being vacated, and rotations of three or more agents, are legal (:mod:`primal2.env.collisions`).
+neighbours by the BFS distance to their goal (``grid.distances``). An agent that wants the cell of
+a lower-priority agent that has not planned yet makes it plan next, inheriting the priority; that
+agent may not take its parent's cell (no swaps), and if it finds no cell the parent tries its next
+candidate (backtracking). The joint move has no vertex conflicts and no swaps; following into a
+cell being vacated, and rotations of three or more agents, are legal (:mod:`primal2.env.collisions`).
+
+Ties among cells equally close to an agent's goal go, in order, to the cell farthest from the
+goal of the agent pushing it (a pushed agent steps out of the way, into a side pocket, rather
+than ahead of its pusher along a corridor), to a cell nobody stands on, and to seeded noise.
 
 Priority: ``elapsed + tie``, where ``elapsed`` counts the steps since the agent last reached a
 goal (reset to 0 on arrival, and held at 0 while a classic-MAPF agent stands on its goal, so it
 can be pushed away and comes back), and ``tie`` is a distinct seeded fraction in [0, 1) per agent.
-The highest-priority agent always moves along a shortest path, which, on graphs where every edge
-lies on a cycle (the warehouse), makes every agent reach its goals in lifelong MAPF.
+The highest-priority agent always moves along a shortest path on graphs where every edge lies on
+a cycle (the warehouse); as an agent's priority grows while it is away from its goal, in lifelong
+MAPF every agent keeps reaching goals there. PIBT is not complete for one-shot or classic MAPF: in
+dead-end corridors agents can block each other for good.
 
 Serves all three modes: vanished one-shot agents are absent from the world. The kernel is
-:func:`primal2.planners._pibt.pibt_step`; one step for 2048 agents takes about a millisecond.
+:func:`primal2.planners._pibt.pibt_step`; a step for 2048 agents on the warehouse takes a few
+milliseconds (``benchmarks/bench_pibt.py``).
 """
 
 from __future__ import annotations
@@ -82,7 +88,7 @@ class PIBTPlanner(Planner):
         cells = grid.flat(s.positions)
         priority = self.priorities(env)
         agents = np.flatnonzero(s.active)
-        order = agents[np.argsort(-priority[agents], kind="stable")]
+        order = agents[np.argsort(-priority[agents])]  # priorities are distinct
         slots = np.zeros(n, dtype=np.int64)
         slots[agents] = grid.distances.slots(grid.flat(s.goals[agents]))
         noise = self.rng.random((n, 5))
