@@ -125,12 +125,15 @@ def predict(
                         v2 = table[slot_next[i], r * width + c]
                         dnxt[a, b] = -1 if v2 == unreachable else v2
         d0 = dcur[k, k]
+        # Three fixed buffers, copied between steps: numba hoists array allocations out of
+        # loops, so rebinding ``cur = nxt`` to a fresh array each step would alias them.
         cur = np.zeros((s, s), dtype=np.bool_)
+        nxt = np.zeros((s, s), dtype=np.bool_)
         grow = np.zeros((s, s), dtype=np.bool_)
         cur[k, k] = True
         for t in range(1, k + 1):
             _dilate(cur, grow)
-            nxt = np.zeros((s, s), dtype=np.bool_)
+            nxt[:, :] = False
             anyset = False
             if d0 < 0:
                 pass  # unreachable goal: predicted to stay
@@ -154,7 +157,7 @@ def predict(
             for a in range(s):
                 for b in range(s):
                     out[i, t - 1, a, b] = nxt[a, b]
-            cur = nxt
+            cur[:, :] = nxt
 
 
 @numba.njit(cache=True)
