@@ -5,4 +5,5 @@ defaults:
   - observation: primal2
   - planner: greedy
   - task: rollout
+  - suite: smoke
   - _self_

@@ -184,6 +184,60 @@ class PIBTConfig(PlannerConfig):
     """seed of the priority tie-breakers and of the tie-breaks among equally good cells"""
 
 
+# ------------------------------------------------------------------------------------- evaluation
+
+
+@dataclass
+class SuiteConfig:
+    """A test suite: the scenario cells every planner faces (see primal2.eval.suites).
+
+    Each list is one axis of the grid of cells. An empty list (a None value) takes the matching
+    env.* key; an env.* key given on the command line replaces the suite's list with its value, so
+    that ``-m env.density=0.3,0.65`` sweeps a suite one density per job.
+    """
+
+    name: str = MISSING
+    """the suite's name in results and reports"""
+    world: str = "maze"
+    """maze (the generated worlds of the paper's Sec. VI) or movingai (maps under maps_dir)"""
+    mode: Optional[Mode] = None
+    """lifelong or oneshot (None: env.mode)"""
+    num_agents: list[int] = field(default_factory=list)
+    """team sizes (empty: [env.num_agents])"""
+    sizes: list[int] = field(default_factory=list)
+    """maze: requested world sides (empty: [env.size])"""
+    densities: list[float] = field(default_factory=list)
+    """maze: nominal obstacle densities (empty: [env.density])"""
+    corridor_lengths: list[int] = field(default_factory=list)
+    """maze: typical corridor lengths (empty: [env.corridor_length])"""
+    max_agents: dict[int, int] = field(default_factory=dict)
+    """maze: the largest team per world side; larger teams are left out (the paper's exclusions)"""
+    maps: list[str] = field(default_factory=list)
+    """movingai: map names under maps_dir, or .map paths (empty: [env.map])"""
+    maps_dir: str = "/work/shared/movingai"
+    """movingai: the folder of the benchmark .map and .scen files"""
+    starts: str = "random"
+    """movingai: random (seeded placement) or scen (scenario i reads MAP-random-{i+1}.scen)"""
+    max_fill: float = 0.7
+    """movingai: teams larger than this fraction of a map's free cells are left out"""
+    scenarios_per_cell: int = 50
+    """scenarios per cell; scenario i of every cell has the seed `seed + i`"""
+    seed: Optional[int] = None
+    """base seed of the scenarios (None: env.seed)"""
+    max_steps: Optional[int] = None
+    """episode length (None: the paper's, by mode and world side; env.max_steps on the command line wins)"""
+    success_fraction: float = 0.95
+    """one-shot: the fraction of the team that must arrive for the 95 % success metric"""
+    subsets: int = 10
+    """one-shot, centralized planners: random team subsets of that fraction tried for the 95 % metric"""
+    scenarios: Optional[str] = None
+    """a scenarios .jsonl file to run instead of the suite's cells"""
+    materialize: bool = False
+    """scenarios.jsonl also holds every world, its starts and goal sequences (for other planners)"""
+    save_episodes: int = 1
+    """the first k scenarios of every cell are saved as MCAP episodes (0: none)"""
+
+
 # ------------------------------------------------------------------------------------- tasks
 
 
@@ -198,6 +252,28 @@ class RolloutTaskConfig(TaskConfig):
     name: str = "rollout"
     quiet: bool = False
     """print only the summary JSON line"""
+
+
+@dataclass
+class EvaluateTaskConfig(TaskConfig):
+    name: str = "evaluate"
+    label: Optional[str] = None
+    """the planner's name in results and reports (default: planner.name)"""
+    progress: bool = True
+    """show a progress bar on stderr"""
+    report: bool = True
+    """write the report tables and plots into the run dir at the end"""
+    scenarios_only: bool = False
+    """write scenarios.jsonl into the run dir and stop"""
+
+
+@dataclass
+class ReportTaskConfig(TaskConfig):
+    name: str = "report"
+    bins: list[str] = field(default_factory=lambda: ["4-64", "128-512", "1024-2048"])
+    """team-size bins of the Table I layout, as "lo-hi" (inclusive)"""
+    plots: bool = True
+    """draw the PNG figures beside the tables"""
 
 
 @dataclass
@@ -235,6 +311,8 @@ class Config:
     rewards: RewardConfig = field(default_factory=RewardConfig)
     planner: Any = MISSING
     task: Any = MISSING
+    suite: Any = MISSING
+    """the test suite of task=evaluate (a suite/ option)"""
     record: RecordConfig = field(default_factory=RecordConfig)
 
 
@@ -256,6 +334,9 @@ def register_configs() -> None:
     _store_planner(cs, "greedy", GreedyPlannerConfig)
     _store_planner(cs, "pibt", PIBTConfig)
     cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)
+    cs.store(group="task", name="base_evaluate", node=EvaluateTaskConfig)
+    cs.store(group="task", name="base_report", node=ReportTaskConfig)
+    cs.store(group="suite", name="base_suite", node=SuiteConfig)
     cs.store(group="task", name="base_export", node=ExportTaskConfig)
 
 

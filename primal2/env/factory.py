@@ -52,11 +52,16 @@ def make_grid(env_cfg: Any) -> tuple[Grid, np.ndarray | None, np.ndarray | None]
     return grid, starts, goals
 
 
-def make_env(cfg: Any, grid: Grid | None = None) -> Environment:
+def make_env(
+    cfg: Any,
+    grid: Grid | None = None,
+    starts: np.ndarray | None = None,
+    goals: np.ndarray | None = None,
+) -> Environment:
     """An :class:`Environment` from a full config (``env``, ``observation``, ``conventions``,
-    ``rewards``). A prebuilt ``grid`` skips the world construction."""
+    ``rewards``). A prebuilt ``grid`` (with its scenario's ``starts`` and ``goals``, if any) skips
+    the world construction."""
     e = cfg.env
-    starts = goals = None
     if grid is None:
         grid, starts, goals = make_grid(e)
     env = Environment(

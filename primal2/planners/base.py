@@ -32,10 +32,13 @@ class Planner(ABC):
         name: the registry name.
         modes: the env modes the planner can serve.
         last_info: diagnostics of the latest :meth:`act` (e.g. ``timed_out``), for the summary.
+        centralized: plans the joint paths of the whole team; the relaxed one-shot success
+            metric then plans random 95 % subsets of the team (:mod:`primal2.eval.metrics`).
     """
 
     name: ClassVar[str] = ""
     modes: ClassVar[frozenset[Mode]] = frozenset(Mode)
+    centralized: ClassVar[bool] = False
 
     def __init__(self, cfg: Any = None):
         self.cfg = cfg

@@ -75,6 +75,7 @@ class OneShotPlanner(Planner):
     windowed planner replan every h steps.
     """
 
+    centralized = True
     replan_every: int | None = None
 
     def reset(self, env: Environment) -> None:

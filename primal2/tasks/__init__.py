@@ -7,7 +7,7 @@ from typing import Any
 
 from primal2.errors import ConfigError
 
-TASKS = ("rollout", "export")
+TASKS = ("rollout", "export", "evaluate", "report")
 
 
 def run_task(cfg: Any) -> Any:

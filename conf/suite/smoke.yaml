@@ -1,0 +1,12 @@
+# Tiny, for tests and CI: teams of 4 and 8 on a 13x13 maze, 2 scenarios each, 64 steps.
+# The maze's density and corridor length (and the mode) come from env.*, so
+# `-m env.density=0.3,0.65 env.corridor_length=1,10,20` sweeps it one world per job.
+defaults:
+  - base_suite
+name: smoke
+world: maze
+num_agents: [4, 8]
+sizes: [10]
+scenarios_per_cell: 2
+max_steps: 64
+save_episodes: 1

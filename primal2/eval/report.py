@@ -1,0 +1,335 @@
+"""Report tables and plots of evaluation results (``task=report path=DIR``).
+
+Every ``results.jsonl`` under a run or multirun dir is read (a record per planner and scenario;
+the last one wins where a scenario was run twice). Written into the dir:
+
+- ``report.md``: all tables in Markdown;
+- ``table1.csv``: the layout of the paper's Table I, per suite and mode: one row per planner,
+  one column per map type and team-size bin (4-64 / 128-512 / 1024-2048). Lifelong cells hold
+  the mean throughput, "-" where every episode timed out; one-shot cells the success rate at
+  100 % and at 95 % of the team (``success`` / ``success_95`` rows);
+- ``cells.csv``: one row per suite, mode, world, team size and planner, with every aggregate of
+  :class:`primal2.eval.metrics.CellStats`;
+- PNG plots like the paper's figures, per suite and mode, one panel per world:
+  ``SUITE_MODE_throughput.png`` (lifelong), ``SUITE_MODE_success.png`` (one-shot; solid 100 %,
+  dashed 95 %) and ``SUITE_MODE_planning_time.png`` (mean planning time per step, log scale).
+  A team size where every episode timed out leaves a gap in the line, as in the paper.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import defaultdict
+from collections.abc import Iterable
+from pathlib import Path
+
+from primal2.errors import ConfigError
+from primal2.eval.metrics import CellStats, aggregate
+from primal2.eval.runner import RESULTS_NAME, ResultsFile
+
+NO_DATA = ""
+TIMED_OUT = "-"
+
+
+def load_results(path: str | Path) -> list[dict]:
+    """The records of every ``results.jsonl`` at or under ``path`` (a file or a folder).
+
+    Raises:
+        ConfigError: a missing path, or no results under it.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"path={path}: no such file or folder")
+    files = [path] if path.is_file() else sorted(path.rglob(RESULTS_NAME))
+    if not files:
+        raise ConfigError(f"path={path}: no {RESULTS_NAME} under it (run task=evaluate first)")
+    latest: dict[tuple, dict] = {}
+    for f in files:
+        for r in ResultsFile(f).load():
+            latest[(r.get("label"), r.get("scenario"))] = r
+    return list(latest.values())
+
+
+def world_label(params: dict) -> str:
+    """A world's name in tables: ``maze-s20-d0.3-c10`` for a generated maze, else the map."""
+    if params.get("world") == "maze":
+        return f"maze-s{params['size']}-d{params['density']:g}-c{params['corridor_length']}"
+    return str(params.get("map"))
+
+
+def parse_bins(bins: Iterable[str]) -> list[tuple[int, int, str]]:
+    """``["4-64", ...]`` as ``(lo, hi, label)``, inclusive.
+
+    Raises:
+        ConfigError: a bin that is not ``lo-hi`` with ``lo <= hi``.
+    """
+    out = []
+    for b in bins:
+        try:
+            lo, hi = (int(x) for x in str(b).split("-"))
+        except ValueError:
+            raise ConfigError(f"task.bins: {b!r} is not 'lo-hi' (e.g. 4-64)") from None
+        if lo > hi:
+            raise ConfigError(f"task.bins: {b!r} has lo > hi")
+        out.append((lo, hi, str(b)))
+    return out
+
+
+# ----------------------------------------------------------------------------------- tables
+def _fmt(v: float | None, digits: int = 2) -> str:
+    return NO_DATA if v is None else f"{v:.{digits}f}"
+
+
+def _fmt_time(v: float | None) -> str:
+    return NO_DATA if v is None else f"{v * 1e3:.3g}"
+
+
+def throughput_cell(stats: CellStats) -> str:
+    """A throughput as the paper prints it: "-" when every episode timed out."""
+    if stats.episodes == 0:
+        return NO_DATA
+    return TIMED_OUT if stats.all_timed_out else _fmt(stats.throughput)
+
+
+def cell_rows(records: list[dict]) -> list[dict]:
+    """One row per (suite, mode, world, team size, planner), sorted; values as printed."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        p = r["params"]
+        key = (p.get("suite", ""), p["mode"], world_label(p), int(p["num_agents"]), r["label"])
+        groups[key].append(r)
+    rows = []
+    for (suite, mode, world, n, label), rs in sorted(groups.items()):
+        st = aggregate([r["metrics"] for r in rs])
+        oneshot = mode != "lifelong"
+        rows.append(
+            {
+                "suite": suite,
+                "mode": mode,
+                "world": world,
+                "map_type": rs[0]["params"].get("map_type", ""),
+                "num_agents": n,
+                "planner": label,
+                "episodes": st.episodes,
+                "timeouts": st.timeouts,
+                "throughput": throughput_cell(st),
+                "success": _fmt(st.success) if oneshot else NO_DATA,
+                "success_95": _fmt(st.success_95) if oneshot else NO_DATA,
+                "makespan": _fmt(st.makespan, 1) if oneshot else NO_DATA,
+                "sum_of_costs": _fmt(st.sum_of_costs, 1) if oneshot else NO_DATA,
+                "mean_step_ms": _fmt_time(st.mean_step_seconds),
+                "max_step_ms": _fmt_time(st.max_step_seconds),
+            }
+        )
+    return rows
+
+
+def table1_rows(records: list[dict], bins: list[tuple[int, int, str]]) -> list[dict]:
+    """The paper's Table I layout (see the module docstring), one row per suite, mode, metric
+    and planner; columns ``MAPTYPE (lo-hi)``."""
+    groups: dict[tuple, dict[tuple, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    map_types: dict[tuple, list[str]] = defaultdict(list)
+    for r in records:
+        p = r["params"]
+        n = int(p["num_agents"])
+        b = next((label for lo, hi, label in bins if lo <= n <= hi), None)
+        if b is None:
+            continue
+        sm = (p.get("suite", ""), p["mode"])
+        mt = p.get("map_type", "")
+        if mt not in map_types[sm]:
+            map_types[sm].append(mt)
+        groups[(*sm, r["label"])][(mt, b)].append(r["metrics"])
+    rows = []
+    for suite, mode, label in sorted(groups):
+        cols = [(mt, b) for mt in sorted(map_types[(suite, mode)]) for _, _, b in bins]
+        metrics = ["throughput"] if mode == "lifelong" else ["success", "success_95"]
+        for metric in metrics:
+            row = {"suite": suite, "mode": mode, "metric": metric, "planner": label}
+            for mt, b in cols:
+                st = aggregate(groups[(suite, mode, label)].get((mt, b), []))
+                if metric == "throughput":
+                    row[f"{mt} ({b})"] = throughput_cell(st)
+                else:
+                    row[f"{mt} ({b})"] = _fmt(getattr(st, metric))
+            rows.append(row)
+    return rows
+
+
+def markdown_table(rows: list[dict], columns: list[str] | None = None) -> str:
+    """A Markdown table of ``rows`` (``columns``: default, the keys of the first row)."""
+    if not rows:
+        return "(no results)\n"
+    columns = columns or list(rows[0])
+    lines = [
+        "| " + " | ".join(columns) + " |",
+        "|" + "|".join("---" for _ in columns) + "|",
+    ]
+    for r in rows:
+        lines.append("| " + " | ".join(str(r.get(c, NO_DATA)) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def csv_text(rows: list[dict]) -> str:
+    """CSV of ``rows``, with the union of their keys as the header (first-seen order)."""
+    columns: list[str] = []
+    for r in rows:
+        columns += [k for k in r if k not in columns]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, restval=NO_DATA, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _by_suite(rows: list[dict]) -> dict[tuple, list[dict]]:
+    out: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        out[(r["suite"], r["mode"])].append(r)
+    return out
+
+
+def render_markdown(records: list[dict], bins: list[tuple[int, int, str]]) -> str:
+    """``report.md``: per suite and mode, the Table I layout and the per-cell table."""
+    cells = _by_suite(cell_rows(records))
+    t1 = _by_suite(table1_rows(records, bins))
+    parts = ["# Evaluation report\n"]
+    for suite, mode in sorted(cells):
+        parts.append(f"\n## {suite} ({mode})\n")
+        rows = [
+            {k: v for k, v in r.items() if k not in ("suite", "mode")} for r in t1[(suite, mode)]
+        ]
+        what = "throughput" if mode == "lifelong" else "success rate"
+        parts.append(
+            f'\n{what.capitalize()} by map type and team size ("-": every episode timed out)\n\n'
+        )
+        parts.append(markdown_table(rows))
+        keep = ["world", "num_agents", "planner", "episodes", "timeouts"]
+        if mode == "lifelong":
+            keep += ["throughput"]
+        else:
+            keep += ["success", "success_95", "makespan", "sum_of_costs"]
+        keep += ["mean_step_ms", "max_step_ms"]
+        parts.append("\nPer cell (planning times in ms per step)\n\n")
+        parts.append(markdown_table(cells[(suite, mode)], keep))
+    return "".join(parts)
+
+
+# ----------------------------------------------------------------------------------- plots
+def _series(records: list[dict]) -> dict[tuple, dict[str, dict[int, CellStats]]]:
+    """``{(suite, mode): {world: {label: {num_agents: CellStats}}}}``."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        p = r["params"]
+        key = (p.get("suite", ""), p["mode"], world_label(p), r["label"], int(p["num_agents"]))
+        groups[key].append(r["metrics"])
+    out: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
+    for (suite, mode, world, label, n), ms in groups.items():
+        out[(suite, mode)][world][label][n] = aggregate(ms)
+    return out
+
+
+def plot_figures(records: list[dict], out_dir: str | Path) -> list[Path]:
+    """Draw the PNG figures (see the module docstring) into ``out_dir``; returns their paths."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    out_dir = Path(out_dir)
+    written = []
+    for (suite, mode), worlds in sorted(_series(records).items()):
+        kinds = ["throughput"] if mode == "lifelong" else ["success"]
+        kinds.append("planning_time")
+        for kind in kinds:
+            names = sorted(worlds)
+            ncols = min(3, len(names))
+            nrows = -(-len(names) // ncols)
+            fig = Figure(figsize=(4.2 * ncols, 3.2 * nrows), layout="constrained")
+            FigureCanvasAgg(fig)
+            axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+            for ax, world in zip(axes, names, strict=False):
+                for i, (label, by_n) in enumerate(sorted(worlds[world].items())):
+                    ns = sorted(by_n)
+                    color = f"C{i % 10}"
+                    if kind == "throughput":
+                        ys = [
+                            float("nan") if by_n[n].throughput is None else by_n[n].throughput
+                            for n in ns
+                        ]
+                        ax.plot(ns, ys, "o-", color=color, label=label)
+                        ax.set_ylabel("throughput (goals / step)")
+                    elif kind == "success":
+                        for attr, style, suffix in (
+                            ("success", "o-", ""),
+                            ("success_95", "s--", " 95 %"),
+                        ):
+                            ys = [getattr(by_n[n], attr) for n in ns]
+                            ys = [float("nan") if y is None else y for y in ys]
+                            ax.plot(ns, ys, style, color=color, label=label + suffix)
+                        ax.set_ylabel("success rate")
+                        ax.set_ylim(-0.05, 1.05)
+                    else:
+                        ys = [
+                            float("nan")
+                            if by_n[n].mean_step_seconds is None or by_n[n].all_timed_out
+                            else max(by_n[n].mean_step_seconds, 1e-7)
+                            for n in ns
+                        ]
+                        ax.plot(ns, ys, "o-", color=color, label=label)
+                        ax.set_yscale("log")
+                        ax.set_ylabel("planning time per step (s)")
+                ax.set_xscale("log", base=2)
+                ax.set_xlabel("team size")
+                ax.set_title(world, fontsize=9)
+                ax.grid(True, alpha=0.3)
+                ax.legend(fontsize=7)
+            for ax in axes[len(names) :]:
+                ax.set_visible(False)
+            fig.suptitle(f"{suite} ({mode})")
+            path = out_dir / f"{_safe(suite)}_{mode}_{kind}.png"
+            fig.savefig(path, dpi=100)
+            written.append(path)
+    return written
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "suite"
+
+
+# ----------------------------------------------------------------------------------- all
+def write_report(
+    path: str | Path,
+    records: list[dict] | None = None,
+    bins: Iterable[str] = ("4-64", "128-512", "1024-2048"),
+    plots: bool = True,
+) -> dict:
+    """Write ``report.md``, ``table1.csv``, ``cells.csv`` and the plots into ``path``.
+
+    Args:
+        path: a run or multirun dir.
+        records: the results (default: every ``results.jsonl`` under ``path``).
+        bins: the team-size bins of the Table I layout.
+        plots: also draw the PNG figures.
+
+    Returns:
+        ``{"report", "table1", "cells", "plots"}``: the written paths (as strings), and
+        ``"markdown"``: the report's text.
+    """
+    path = Path(path)
+    if records is None:
+        records = load_results(path)
+    parsed = parse_bins(bins)
+    md = render_markdown(records, parsed)
+    out = {
+        "report": path / "report.md",
+        "table1": path / "table1.csv",
+        "cells": path / "cells.csv",
+    }
+    out["report"].write_text(md)
+    out["table1"].write_text(csv_text(table1_rows(records, parsed)))
+    out["cells"].write_text(csv_text(cell_rows(records)))
+    figures = plot_figures(records, path) if plots else []
+    result = {k: str(v) for k, v in out.items()}
+    result["plots"] = [str(p) for p in figures]
+    result["markdown"] = md
+    return result

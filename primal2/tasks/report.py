@@ -1,0 +1,31 @@
+"""``task=report path=DIR``: tables and plots of every ``results.jsonl`` under a run or multirun
+dir, written into it (:mod:`primal2.eval.report`).
+
+Prints the Markdown report; the LAST stdout line is one JSON object: ``path``, ``records``,
+``planners``, ``suites``, ``report``, ``table1``, ``cells`` and ``plots`` (the written files).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from primal2.errors import ConfigError
+from primal2.eval.report import load_results, write_report
+
+
+def run(cfg: Any) -> dict:
+    if not cfg.path:
+        raise ConfigError("task=report needs path=DIR (a run or multirun dir of task=evaluate)")
+    records = load_results(cfg.path)
+    written = write_report(cfg.path, records=records, bins=cfg.task.bins, plots=cfg.task.plots)
+    print(written.pop("markdown"))
+    summary = {
+        "path": str(cfg.path),
+        "records": len(records),
+        "planners": sorted({r["label"] for r in records}),
+        "suites": sorted({r["params"].get("suite", "") for r in records}),
+        **written,
+    }
+    print(json.dumps(summary))
+    return summary
