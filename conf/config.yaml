@@ -4,6 +4,7 @@ defaults:
   - env: maze
   - observation: primal2
   - planner: greedy
+  - expert: greedy
   - task: rollout
   - suite: smoke
   - _self_

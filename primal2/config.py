@@ -290,6 +290,89 @@ class ExportTaskConfig(TaskConfig):
 
 
 @dataclass
+class RecordTaskConfig(TaskConfig):
+    name: str = "record"
+    progress: bool = True
+    """show a progress bar (episodes/s) on stderr"""
+
+
+@dataclass
+class ReplayTaskConfig(TaskConfig):
+    name: str = "replay"
+
+
+@dataclass
+class DatasetConfig:
+    """An expert-demonstration dataset (``task=record``), drawn with the paper's training
+    randomization (Sec. V-A-3): every episode gets its own maze."""
+
+    name: Optional[str] = None
+    """the dataset's folder under `root` (required by task=record)"""
+    root: str = "datasets"
+    """where datasets live, relative to the working directory"""
+    episodes: int = 100
+    """number of episodes; raising it on an existing dataset records only the new ones"""
+    seed: int = 0
+    """episode i's world, starts and goals come from a seed derived from (seed, i)"""
+    size_range: list[int] = field(default_factory=lambda: [10, 70])
+    """[min, max] requested maze side, drawn uniformly (integers, inclusive)"""
+    density_range: list[float] = field(default_factory=lambda: [0.2, 0.7])
+    """[min, max] nominal obstacle density, drawn uniformly"""
+    corridor_length_range: list[int] = field(default_factory=lambda: [3, 21])
+    """[min, max] typical corridor length, drawn uniformly (integers, inclusive)"""
+    num_agents: int = 8
+    """team size of every episode"""
+    mode: Mode = Mode.lifelong
+    """env mode of every episode"""
+    max_steps: int = 64
+    """episode length (the paper's imitation episodes have 64 steps)"""
+    go_straight: float = 0.8
+    """maze generator: probability that a growing wall keeps its direction"""
+    corridor_placement: bool = True
+    """at most one agent starts inside any corridor"""
+    start_goal_distance: float = 2.0
+    """minimum Euclidean distance between an agent's start and its first goal"""
+    new_goal_distance: int = 3
+    """a lifelong goal lies at Chebyshev distance >= this from the goal just reached"""
+
+
+@dataclass
+class RayConfig:
+    """Where parallel work runs: a local Ray cluster, or an existing one at `address`."""
+
+    enabled: bool = True
+    """run on Ray workers (false: one at a time in this process)"""
+    address: Optional[str] = None
+    """join this cluster (e.g. ray://host:10001 or auto) instead of starting a local one"""
+    num_cpus: int = 2
+    """CPUs (parallel workers) of the local cluster"""
+    object_store_memory: int = 1_000_000_000
+    """bytes of the local cluster's object store"""
+
+
+@dataclass
+class VizConfig:
+    """What a rerun recording (``.rrd``) shows besides the world, agents and goals."""
+
+    trail: int = 8
+    """steps of past positions drawn behind each agent (0: none)"""
+    goal_lines: bool = False
+    """draw a line from each agent to its goal"""
+    corridors: bool = True
+    """overlay corridor cells, endpoints and decision points"""
+
+
+@dataclass
+class ReplayConfig:
+    """``task=replay path=FILE``: convert an episode to ``.rrd`` and show it."""
+
+    spawn: bool = True
+    """open the rerun viewer when a display is available (false: only write the .rrd)"""
+    output: Optional[str] = None
+    """where the .rrd goes (default: beside the .mcap, same stem)"""
+
+
+@dataclass
 class RecordConfig:
     """What a rollout writes beside its summary."""
 
@@ -310,10 +393,18 @@ class Config:
     conventions: ConventionsConfig = field(default_factory=ConventionsConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     planner: Any = MISSING
+    expert: Any = None
+    """the planner that records demonstrations (task=record); any planner schema"""
     task: Any = MISSING
     suite: Any = MISSING
     """the test suite of task=evaluate (a suite/ option)"""
     record: RecordConfig = field(default_factory=RecordConfig)
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
+    viz: VizConfig = field(default_factory=VizConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    path: Optional[str] = None
+    """the file or folder a task reads (task=replay path=FILE.mcap|FILE.rrd, task=report path=DIR)"""
 
 
 def _store_planner(cs: ConfigStore, name: str, node: type) -> None:
@@ -338,6 +429,8 @@ def register_configs() -> None:
     cs.store(group="task", name="base_report", node=ReportTaskConfig)
     cs.store(group="suite", name="base_suite", node=SuiteConfig)
     cs.store(group="task", name="base_export", node=ExportTaskConfig)
+    cs.store(group="task", name="base_record", node=RecordTaskConfig)
+    cs.store(group="task", name="base_replay", node=ReplayTaskConfig)
 
 
 register_configs()

@@ -25,6 +25,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mcap.decoder import DecoderFactory
@@ -35,6 +36,11 @@ from mcap.writer import CompressionType, Writer
 
 from primal2.errors import EpisodeFormatError
 from primal2.world.grid import Grid
+
+if TYPE_CHECKING:
+    from primal2.env.environment import Environment
+    from primal2.eval.episode import EpisodeResult
+    from primal2.planners.base import Planner
 
 FORMAT_VERSION = 1
 METADATA_NAME = "primal2.episode"
@@ -156,6 +162,43 @@ class EpisodeWriter:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         self.close(complete=exc_type is None)
+
+
+def write_rollout(
+    path: str | Path,
+    env: Environment,
+    planner: Planner,
+    meta: dict,
+    track_valid: bool = False,
+) -> EpisodeResult:
+    """Run one episode of ``planner`` (:func:`primal2.eval.episode.run_episode`) and write it.
+
+    The metadata gets, besides ``meta``, the planning time of every step (``step_seconds``) and
+    ``timed_out`` / ``failed``. An interrupted run (Ctrl-C) is finished with ``complete: false``
+    and its result has ``interrupted`` set.
+    """
+    from primal2.eval.episode import run_episode
+
+    writer = EpisodeWriter(path, env.grid, meta)
+
+    def on_step(e: Environment, actions: np.ndarray | None, reached: np.ndarray) -> None:
+        s = e.state
+        writer.write_step(s.t, s.positions, s.goals, s.active, actions, reached)
+
+    try:
+        result = run_episode(env, planner, on_step=on_step, track_valid=track_valid)
+    except BaseException:
+        writer.close(complete=False)
+        raise
+    writer.close(
+        complete=not result.interrupted,
+        extra={
+            "step_seconds": [round(s, 6) for s in result.step_seconds],
+            "timed_out": result.timed_out,
+            "failed": result.failed,
+        },
+    )
+    return result
 
 
 @dataclass

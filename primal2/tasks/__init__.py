@@ -7,7 +7,7 @@ from typing import Any
 
 from primal2.errors import ConfigError
 
-TASKS = ("rollout", "export", "evaluate", "report")
+TASKS = ("rollout", "record", "replay", "export", "evaluate", "report")
 
 
 def run_task(cfg: Any) -> Any:

@@ -2,16 +2,18 @@
 
 The LAST stdout line is one JSON object with at least: ``planner``, ``mode``, ``map``,
 ``num_agents``, ``steps``, ``goals_reached``, ``throughput``, ``success``, ``makespan``,
-``sum_of_costs``, ``mean_step_seconds``, ``max_step_seconds``, ``episode`` (the MCAP path).
+``sum_of_costs``, ``mean_step_seconds``, ``max_step_seconds``, ``episode`` (the MCAP path), and
+``rrd`` (the rerun recording written beside it unless ``record.rerun=false``).
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 from typing import Any
 
-from primal2.data.episode import EpisodeWriter
+from primal2.data.episode import read_episode, write_rollout
 from primal2.env.factory import make_env, world_meta
 from primal2.eval.episode import run_episode
 from primal2.planners.base import make_planner
@@ -52,24 +54,33 @@ def run(cfg: Any) -> dict:
     env = make_env(cfg)
     planner = make_planner(cfg.planner)
     out_dir = Path(cfg.record.out_dir) if cfg.record.out_dir else run_dir()
-    writer = None
-    episode_path = None
-    if cfg.record.mcap:
-        episode_path = out_dir / "episode.mcap"
-        meta = {"planner": cfg.planner.name, **world_meta(env, cfg.env)}
-        writer = EpisodeWriter(episode_path, env.grid, meta)
+    episode_path = mcap_path = None
+    scratch = None
+    if cfg.record.mcap or cfg.record.rerun:
+        if cfg.record.mcap:
+            mcap_path = episode_path = out_dir / "episode.mcap"
+        else:  # the rerun recording is made from an episode file: keep that one private
+            scratch = tempfile.TemporaryDirectory(prefix="primal2-rollout-")
+            mcap_path = Path(scratch.name) / "episode.mcap"
+        meta = {
+            "planner": cfg.planner.name,
+            **world_meta(env, cfg.env),
+            "new_goal_distance": env.goal_sequences.new_goal_distance,
+        }
+        result = write_rollout(mcap_path, env, planner, meta, track_valid=True)
+    else:
+        result = run_episode(env, planner, track_valid=True)
+    rrd_path = None
+    if cfg.record.rerun:
+        from primal2.viz.rerun_log import log_episode
 
-    def on_step(e, actions, reached):
-        if writer is not None:
-            s = e.state
-            writer.write_step(s.t, s.positions, s.goals, s.active, actions, reached)
-
-    try:
-        result = run_episode(env, planner, on_step=on_step, track_valid=True)
-    finally:
-        if writer is not None:
-            writer.close(complete=True, extra={})
+        rrd_path = log_episode(
+            read_episode(mcap_path), out_dir / "episode.rrd", cfg.viz, result.step_seconds
+        )
+    if scratch is not None:
+        scratch.cleanup()
     summary = summarize(cfg, env, result, episode_path)
+    summary["rrd"] = None if rrd_path is None else str(rrd_path)
     if not cfg.task.quiet:
         print(
             f"{summary['planner']} on {summary['map']} ({summary['mode']}, {summary['num_agents']} agents): "
@@ -79,6 +90,8 @@ def run(cfg: Any) -> dict:
         )
         if episode_path is not None:
             print(f"episode: {episode_path}")
+        if rrd_path is not None:
+            print(f"rerun recording: {rrd_path} (view it with: rerun {rrd_path})")
     print(json.dumps(summary))
     if result.interrupted:
         raise KeyboardInterrupt

@@ -1,0 +1,3 @@
+# PIBT as the expert: one-step planning in about a millisecond, for demonstrations of large teams.
+defaults:
+  - base_pibt
