@@ -1,0 +1,14 @@
+# @package _global_
+# PRIMAL (v1) as a configuration: the 4 maps and the goal vector, no conventions, v1 rewards
+# (move -0.3, idle -0.5, collision -2, finish +20).
+defaults:
+  - primal2
+  - override /observation: primal1
+conventions:
+  corridor_blocking: false
+  no_reversing: false
+rewards:
+  step: -0.3
+  idle: -0.5
+  collision: -2.0
+  goal: 20.0

@@ -1,0 +1,6 @@
+# @package _global_
+# PRIMAL2 trained for the one-shot variant (agents vanish on arrival).
+defaults:
+  - primal2
+learner:
+  mode: oneshot

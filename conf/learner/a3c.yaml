@@ -1,0 +1,4 @@
+# Ray-distributed A3C with the valid loss and imitation (the paper's Sec. V).
+defaults:
+  - base_learner
+name: a3c

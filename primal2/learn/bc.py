@@ -1,0 +1,185 @@
+"""Offline imitation (``learner=bc``): behaviour cloning of a recorded expert dataset.
+
+On a small CPU this is the practical way to a good policy, before RL fine-tuning (``learner=a3c
+learner.init=.../final.pt``). Each optimizer step takes ``batch_size`` windows of ``seq_len`` steps
+of single agents (the LSTM unrolled from a zero state at the window's start) and minimises the
+cross-entropy to the expert's actions, plus ``loss.valid_coef`` times the valid loss on the
+convention masks (``bc_valid``). Observations are rendered from the recorded states for the run's
+``observation=`` and ``conventions=`` configs and cached as float16.
+
+For the budget, one bc "episode" is one optimizer step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from primal2.data.reader import DatasetReader
+from primal2.errors import ConfigError
+from primal2.learn.rollouts import ImitationEpisode, imitation_from_states
+from primal2.learn.session import TrainingSession
+from primal2.policy.losses import imitation_loss, valid_loss
+
+
+@dataclass
+class _Sequences:
+    """Every agent's sequence of a set of episodes, padded to the longest. ``S`` sequences."""
+
+    maps: np.ndarray  # (S, T, C, F, F) float16
+    goal_vector: np.ndarray  # (S, T, 3) float32
+    actions: np.ndarray  # (S, T) int64
+    valid: np.ndarray  # (S, T, 5) bool
+    mask: np.ndarray  # (S, T) bool
+
+
+def _to_sequences(episodes: list[ImitationEpisode]) -> _Sequences:
+    t_max = max(e.actions.shape[0] for e in episodes)
+    s = sum(e.actions.shape[1] for e in episodes)
+    c, f = episodes[0].maps.shape[2], episodes[0].maps.shape[3]
+    out = _Sequences(
+        maps=np.zeros((s, t_max, c, f, f), dtype=np.float16),
+        goal_vector=np.zeros((s, t_max, 3), dtype=np.float32),
+        actions=np.zeros((s, t_max), dtype=np.int64),
+        valid=np.ones((s, t_max, 5), dtype=bool),
+        mask=np.zeros((s, t_max), dtype=bool),
+    )
+    k = 0
+    for e in episodes:
+        t, n = e.actions.shape
+        sl = slice(k, k + n)
+        out.maps[sl, :t] = e.maps.transpose(1, 0, 2, 3, 4)
+        out.goal_vector[sl, :t] = e.goal_vector.transpose(1, 0, 2)
+        out.actions[sl, :t] = e.actions.T
+        out.valid[sl, :t] = e.valid.transpose(1, 0, 2)
+        out.mask[sl, :t] = e.mask.T
+        k += n
+    return out
+
+
+def load_sequences(cfg: Any, progress: bool = False) -> tuple[_Sequences, _Sequences | None, dict]:
+    """Render a dataset into training and validation sequences (split by episode)."""
+    learner = cfg.learner
+    if not learner.dataset:
+        raise ConfigError("learner=bc needs learner.dataset=PATH (a folder made by task=record)")
+    reader = DatasetReader(learner.dataset)
+    if len(reader) == 0:
+        raise ConfigError(f"learner.dataset={learner.dataset}: no usable episodes")
+    rng = np.random.default_rng([learner.seed, 99])
+    order = rng.permutation(len(reader))
+    n_val = round(len(reader) * float(learner.val_fraction))
+    n_val = min(n_val, len(reader) - 1)
+    val_idx, train_idx = set(order[:n_val].tolist()), order[n_val:]
+    it = range(len(reader))
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="rendering demonstrations", unit="ep", leave=False)
+    train, val = [], []
+    steps = 0
+    for i in it:
+        ep = imitation_from_states(reader.states(i), cfg.observation, cfg.conventions)
+        steps += int(ep.mask.sum())
+        (val if i in val_idx else train).append(ep)
+    del train_idx
+    info = {"episodes": len(reader), "agent_steps": steps, "val_episodes": len(val)}
+    return _to_sequences(train), (_to_sequences(val) if val else None), info
+
+
+def _batch(seqs: _Sequences, idx: np.ndarray, start: np.ndarray, length: int):
+    t = start[:, None] + np.arange(length)[None, :]  # (B, L)
+    rows = idx[:, None]
+    maps = torch.from_numpy(seqs.maps[rows, t].astype(np.float32)).transpose(0, 1)
+    goal = torch.from_numpy(seqs.goal_vector[rows, t]).transpose(0, 1)
+    actions = torch.from_numpy(seqs.actions[rows, t]).T
+    valid = torch.from_numpy(seqs.valid[rows, t]).transpose(0, 1)
+    mask = torch.from_numpy(seqs.mask[rows, t]).T
+    return maps, goal, actions, valid, mask
+
+
+@torch.inference_mode()
+def evaluate_sequences(net, seqs: _Sequences, batch: int = 64) -> dict:
+    """Accuracy against the expert and valid rate of the argmax action, on whole sequences."""
+    hits = total = valid_hits = 0
+    t_len = seqs.actions.shape[1]
+    for k in range(0, seqs.actions.shape[0], batch):
+        idx = np.arange(k, min(k + batch, seqs.actions.shape[0]))
+        maps, goal, actions, valid, mask = _batch(seqs, idx, np.zeros(idx.size, np.int64), t_len)
+        out = net.unroll(maps, goal)
+        best = out.logits.argmax(dim=-1)
+        hits += int(((best == actions) & mask).sum())
+        valid_hits += int((valid.gather(-1, best.unsqueeze(-1)).squeeze(-1) & mask).sum())
+        total += int(mask.sum())
+    return {"accuracy": hits / max(total, 1), "valid_rate": valid_hits / max(total, 1)}
+
+
+def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSession:
+    """Behaviour cloning until the budget is spent (see the module docstring)."""
+    learner = cfg.learner
+    torch.set_num_threads(max(int(learner.threads), 1))
+    train, val, info = load_sequences(cfg, progress=progress is not None)
+    session.metrics.log(session.episode, "data", {k: float(v) for k, v in info.items()})
+    t_len = train.actions.shape[1]
+    length = min(int(learner.seq_len), t_len)
+    # Windows that hold at least one active step.
+    lengths = train.mask.sum(axis=1)
+    usable = np.flatnonzero(lengths > 0)
+    rng = np.random.default_rng([learner.seed, session.episode])
+    net, opt = session.net, session.optimizer
+    for group in opt.param_groups:
+        group["lr"] = float(learner.bc_lr)
+    session.install_signal_handlers()
+    window: list[dict] = []
+    try:
+        while not session.out_of_budget():
+            idx = rng.choice(usable, size=int(learner.batch_size))
+            start = rng.integers(0, np.maximum(lengths[idx] - length, 0) + 1)
+            maps, goal, actions, valid, mask = _batch(train, idx, start, length)
+            out = net.unroll(maps, goal)
+            logits = out.logits[mask]
+            loss = imitation_loss(logits, actions[mask])
+            stats = {"imitation_loss": float(loss.detach())}
+            if learner.bc_valid:
+                lv = valid_loss(logits, valid[mask])
+                loss = loss + learner.loss.valid_coef * lv
+                stats["valid_loss"] = float(lv.detach())
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            stats["grad_norm"] = float(
+                torch.nn.utils.clip_grad_norm_(net.parameters(), learner.loss.grad_clip)
+            )
+            opt.step()
+            with torch.no_grad():
+                best = logits.argmax(dim=-1)
+                stats["accuracy"] = float((best == actions[mask]).float().mean())
+                stats["valid_rate"] = float(
+                    valid[mask].gather(-1, best.unsqueeze(-1)).float().mean()
+                )
+            window.append(stats)
+            session.episode += 1
+            if progress is not None:
+                progress.update(1)
+            if session.episode % max(int(learner.log_every), 1) == 0:
+                session.metrics.log(
+                    session.episode,
+                    "bc",
+                    {k: float(np.mean([w[k] for w in window])) for k in window[0]},
+                )
+                window = []
+            if session.episode % max(int(learner.checkpoint_every), 1) == 0:
+                if val is not None:
+                    session.metrics.log(session.episode, "bc_val", evaluate_sequences(net, val))
+                session.checkpoint("latest")
+    finally:
+        session.restore_signal_handlers()
+    if val is not None:
+        final = evaluate_sequences(net, val)
+        session.metrics.log(session.episode, "bc_val", final)
+        session.extra["val"] = final
+    session.extra["train"] = (
+        evaluate_sequences(net, train) if train.actions.shape[0] <= 4096 else {}
+    )
+    return session

@@ -1,0 +1,88 @@
+"""Gradients of the training objective on collected experience (computed on the workers).
+
+A gradient travels as a list of float32 arrays, one per parameter of ``net.parameters()`` in
+order, so that the learner can apply it to its own copy of the network.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from primal2.learn.rollouts import ImitationEpisode, Segment
+from primal2.policy.losses import a3c_loss, clip_gradients, imitation_loss, valid_loss
+from primal2.policy.net import Primal2Net
+
+Gradient = list[np.ndarray]
+
+
+def _collect(net: Primal2Net) -> Gradient:
+    return [
+        (p.grad.detach().numpy().copy() if p.grad is not None else np.zeros(p.shape, np.float32))
+        for p in net.parameters()
+    ]
+
+
+def segment_gradient(net: Primal2Net, seg: Segment, loss_cfg: Any) -> tuple[Gradient, dict]:
+    """The A3C gradient of one agent's segment: unroll the network from the segment's starting
+    LSTM state, then back-propagate the combined loss (value, policy, valid, entropy)."""
+    net.zero_grad(set_to_none=True)
+    h0 = torch.from_numpy(seg.state0[0]).unsqueeze(0)
+    c0 = torch.from_numpy(seg.state0[1]).unsqueeze(0)
+    out = net.unroll(
+        torch.from_numpy(seg.maps).unsqueeze(1),
+        torch.from_numpy(seg.goal_vector).unsqueeze(1),
+        (h0, c0),
+    )
+    terms = a3c_loss(
+        out.logits[:, 0],
+        out.value[:, 0],
+        torch.from_numpy(seg.actions),
+        torch.from_numpy(seg.rewards),
+        torch.from_numpy(seg.valid),
+        float(seg.bootstrap),
+        loss_cfg,
+    )
+    terms.total.backward()
+    return _collect(net), terms.as_dict()
+
+
+def imitation_gradient(
+    net: Primal2Net, ep: ImitationEpisode, loss_cfg: Any, with_valid: bool = True
+) -> tuple[Gradient, dict]:
+    """The behaviour-cloning gradient of a team's expert episode (all agents unrolled together,
+    inactive steps left out), optionally with the valid loss."""
+    net.zero_grad(set_to_none=True)
+    out = net.unroll(torch.from_numpy(ep.maps), torch.from_numpy(ep.goal_vector))
+    mask = torch.from_numpy(ep.mask)
+    logits = out.logits[mask]
+    actions = torch.from_numpy(ep.actions)[mask]
+    bc = imitation_loss(logits, actions)
+    total = bc
+    stats = {"imitation_loss": float(bc.detach())}
+    if with_valid:
+        lv = valid_loss(logits, torch.from_numpy(ep.valid)[mask])
+        total = total + loss_cfg.valid_coef * lv
+        stats["valid_loss"] = float(lv.detach())
+    total.backward()
+    with torch.no_grad():
+        stats["imitation_accuracy"] = float((logits.argmax(dim=-1) == actions).float().mean())
+    return _collect(net), stats
+
+
+def apply_gradient(
+    net: Primal2Net, optimizer: torch.optim.Optimizer, grad: Gradient, loss_cfg: Any
+) -> float:
+    """Load ``grad`` into ``net``'s parameters, clip its global norm to ``loss_cfg.grad_clip``
+    and take one optimizer step; returns the norm before clipping."""
+    params = list(net.parameters())
+    if len(grad) != len(params):
+        raise ValueError(f"gradient has {len(grad)} tensors, the network {len(params)} parameters")
+    for p, g in zip(params, grad, strict=True):
+        p.grad = torch.from_numpy(np.ascontiguousarray(g, dtype=np.float32)).reshape(p.shape)
+    norm = clip_gradients(net, loss_cfg)
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    return norm

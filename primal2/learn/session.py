@@ -1,0 +1,114 @@
+"""What every training run shares: the network and optimizer, budgets, checkpoints, metrics and
+signals.
+
+Checkpoints go to ``RUN_DIR/checkpoints/latest.pt`` every ``learner.checkpoint_every`` episodes,
+on SIGINT/SIGTERM and at the end (``final.pt`` too). ``learner.resume=true`` continues from
+``latest.pt`` of the same run dir: the network, the optimizer state, the episode count and the
+training time spent so far, so that the budgets and the learning-rate schedule continue exactly. A
+run killed with SIGKILL resumes from its last periodic checkpoint.
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+
+from primal2.errors import ConfigError
+from primal2.learn.metrics import MetricsLog, plot_curves
+from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
+from primal2.policy.losses import make_optimizer
+from primal2.policy.net import make_net
+
+
+class TrainingSession:
+    """The state of one training run.
+
+    Args:
+        cfg: the full config (``learner``, ``policy``, ``observation``, ...).
+        out_dir: the run dir.
+        optimizer_factory: builds the optimizer for a network (default: the A3C NAdam schedule).
+    """
+
+    def __init__(self, cfg: Any, out_dir: str | Path, optimizer_factory=None):
+        self.cfg = cfg
+        self.learner = cfg.learner
+        self.dir = Path(out_dir)
+        self.ckpt_dir = self.dir / "checkpoints"
+        self.net = make_net(cfg.policy, cfg.observation)
+        self.episode = 0
+        elapsed = 0.0
+        self.extra: dict = {}
+        latest = self.ckpt_dir / "latest.pt"
+        make_opt = optimizer_factory or (lambda net: make_optimizer(net, self.learner.loss))
+        if self.learner.resume:
+            if not latest.exists():
+                raise ConfigError(
+                    f"learner.resume=true but {latest} does not exist (rerun with the same "
+                    "hydra.run.dir as the run to continue)"
+                )
+            ck = load_checkpoint(latest, cfg.observation, cfg.policy)
+            self.net.load_state_dict(ck.net)
+            self.optimizer = make_opt(self.net)
+            ck.restore_optimizer(self.optimizer)
+            self.episode = int(ck.episode)
+            self.extra = dict(ck.extra)
+            elapsed = float(self.extra.get("elapsed", 0.0))
+        else:
+            if self.learner.init:
+                ck = load_checkpoint(self.learner.init, cfg.observation, cfg.policy)
+                self.net.load_state_dict(ck.net)
+            self.optimizer = make_opt(self.net)
+        self.metrics = MetricsLog(
+            self.dir, tensorboard=self.learner.tensorboard, start_time=elapsed
+        )
+        self.stop_requested = False
+        self._old_handlers: dict = {}
+
+    # ---------------------------------------------------------------------------------- budgets
+    def out_of_budget(self) -> bool:
+        if self.stop_requested or self.episode >= self.learner.max_episodes:
+            return True
+        minutes = self.learner.max_minutes
+        return minutes is not None and self.metrics.elapsed >= 60.0 * float(minutes)
+
+    def remaining_episodes(self) -> int:
+        return max(int(self.learner.max_episodes) - self.episode, 0)
+
+    # ---------------------------------------------------------------------------------- signals
+    def install_signal_handlers(self) -> None:
+        """SIGINT and SIGTERM ask the loop to stop; the run then checkpoints and exits."""
+
+        def handler(signum, frame):
+            self.stop_requested = True
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old_handlers[sig] = signal.signal(sig, handler)
+
+    def restore_signal_handlers(self) -> None:
+        for sig, h in self._old_handlers.items():
+            signal.signal(sig, h)
+        self._old_handlers = {}
+
+    # ---------------------------------------------------------------------------------- files
+    def checkpoint(self, name: str = "latest") -> Path:
+        cfg = (
+            OmegaConf.to_container(self.cfg, resolve=True)
+            if OmegaConf.is_config(self.cfg)
+            else self.cfg
+        )
+        extra = {**self.extra, "elapsed": self.metrics.elapsed}
+        return save_checkpoint(
+            self.ckpt_dir / f"{name}.pt", self.net, self.optimizer, self.episode, cfg, extra
+        )
+
+    def finish(self, plot: bool = True) -> Path:
+        """Write ``latest.pt`` and ``final.pt``, close the metrics, draw the curves."""
+        self.checkpoint("latest")
+        path = self.checkpoint("final")
+        self.metrics.close()
+        if plot:
+            plot_curves(self.metrics.path, self.dir / "training_curves.png")
+        return path

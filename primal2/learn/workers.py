@@ -1,0 +1,119 @@
+"""Training workers (the paper's meta-agents): each plays one episode per job and returns gradients.
+
+An RL worker runs a team of ``learner.num_agents`` with the current weights and returns one A3C
+gradient per segment (:mod:`primal2.learn.rollouts`). An imitation worker returns one behaviour
+cloning gradient per expert episode, the expert being live (the ``expert=`` planner, ODrM* eps=2
+in the paper) or a recorded dataset. Workers run as Ray actors (:mod:`primal2.learn.a3c`) or in
+the learner's own process.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from primal2.errors import ConfigError
+from primal2.learn.gradients import imitation_gradient, segment_gradient
+from primal2.learn.randomization import training_env
+from primal2.learn.rollouts import (
+    collect_imitation_episode,
+    collect_rl_episode,
+    imitation_from_states,
+)
+from primal2.policy.net import make_net
+
+RL, IL = "rl", "il"
+
+
+class TrainingWorker:
+    """Plays episodes of one kind and computes their gradients.
+
+    Args:
+        cfg: the full config (a plain dict or a DictConfig).
+        kind: ``rl`` or ``il``.
+        worker_id: the worker's index, mixed into its random source.
+    """
+
+    def __init__(self, cfg: Any, kind: str, worker_id: int = 0):
+        self.cfg: DictConfig = cfg if isinstance(cfg, DictConfig) else OmegaConf.create(cfg)
+        learner = self.cfg.learner
+        torch.set_num_threads(int(learner.threads))
+        if kind not in (RL, IL):
+            raise ConfigError(f"worker kind {kind!r}: expected rl or il")
+        self.kind = kind
+        self.worker_id = int(worker_id)
+        self.net = make_net(self.cfg.policy, self.cfg.observation)
+        self.expert = None
+        self.reader = None
+        if kind == IL:
+            if learner.il_source == "live":
+                from primal2.planners.base import make_planner
+
+                if self.cfg.get("expert") is None:
+                    raise ConfigError("learner.il_source=live needs an expert= planner")
+                self.expert = make_planner(self.cfg.expert)
+            elif learner.il_source == "dataset":
+                from primal2.data.reader import DatasetReader
+
+                if not learner.dataset:
+                    raise ConfigError("learner.il_source=dataset needs learner.dataset=PATH")
+                self.reader = DatasetReader(learner.dataset)
+                if len(self.reader) == 0:
+                    raise ConfigError(f"learner.dataset={learner.dataset}: no usable episodes")
+            else:
+                raise ConfigError(
+                    f"learner.il_source={learner.il_source!r}: expected live or dataset"
+                )
+
+    def pid(self) -> int:
+        """The worker's process id (tests kill it to check that training survives)."""
+        return os.getpid()
+
+    def job(self, weights: dict, episode: int) -> dict:
+        """Play episode ``episode`` with ``weights`` and return its gradients.
+
+        Returns:
+            ``{"kind", "episode", "gradients": [list of arrays, ...], "stats": {...}}``; an
+            imitation episode whose expert timed out from the start has no gradients.
+        """
+        self.net.load_state_dict(weights)
+        learner = self.cfg.learner
+        loss_cfg = learner.loss
+        if self.kind == RL:
+            env = training_env(self.cfg, episode, learner.rl_steps)
+            rng = np.random.default_rng(np.random.SeedSequence([learner.seed, episode, 7]))
+            ep = collect_rl_episode(env, self.net, rng, max_segment=learner.max_segment)
+            grads, losses = [], []
+            for seg in ep.segments:
+                g, terms = segment_gradient(self.net, seg, loss_cfg)
+                grads.append(g)
+                losses.append(terms)
+            stats = dict(ep.stats)
+            for key in ("value", "policy", "valid", "entropy"):
+                if losses:
+                    stats[f"{key}_loss"] = float(np.mean([t[key] for t in losses]))
+            stats["segments"] = float(len(grads))
+            return {"kind": RL, "episode": episode, "gradients": grads, "stats": stats}
+        if self.reader is not None:
+            k = int(np.random.default_rng([learner.seed, episode]).integers(len(self.reader)))
+            ep = imitation_from_states(
+                self.reader.states(k), self.cfg.observation, self.cfg.conventions
+            )
+        else:
+            env = training_env(self.cfg, episode, learner.il_steps)
+            ep = collect_imitation_episode(
+                env, self.expert, float(self.cfg.expert.get("time_limit", 60.0))
+            )
+        if ep is None:
+            return {
+                "kind": IL,
+                "episode": episode,
+                "gradients": [],
+                "stats": {"expert_timed_out": 1.0},
+            }
+        g, stats = imitation_gradient(self.net, ep, loss_cfg, with_valid=learner.bc_valid)
+        return {"kind": IL, "episode": episode, "gradients": [g], "stats": {**ep.stats, **stats}}

@@ -1,0 +1,70 @@
+"""``task=train``: train a policy (``learner=a3c`` on Ray, or ``learner=bc`` from a dataset).
+
+The ``+experiment=NAME`` files select this task. The run dir receives ``checkpoints/*.pt``,
+``metrics.jsonl``, TensorBoard events (``tb/``) and ``training_curves.png``; the last stdout line is
+a JSON summary.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from primal2.errors import ConfigError
+from primal2.learn.session import TrainingSession
+from primal2.tasks.common import run_dir
+
+
+def run(cfg: Any) -> dict:
+    from primal2.env.observation import validate
+
+    learner = cfg.learner
+    validate(cfg.observation)
+    out = run_dir()
+    if learner.name == "a3c":
+        from primal2.learn.a3c import train_a3c as train
+
+        session = TrainingSession(cfg, out)
+    elif learner.name == "bc":
+        import torch
+
+        from primal2.learn.bc import train_bc as train
+
+        session = TrainingSession(
+            cfg,
+            out,
+            optimizer_factory=lambda net: torch.optim.NAdam(net.parameters(), lr=learner.bc_lr),
+        )
+    else:
+        raise ConfigError(f"learner.name={learner.name!r}: expected a3c or bc")
+    start = session.episode
+    progress = None
+    if cfg.task.progress:
+        from tqdm import tqdm
+
+        progress = tqdm(
+            total=max(int(learner.max_episodes) - start, 0),
+            desc=f"train ({learner.name})",
+            unit="ep",
+            dynamic_ncols=True,
+        )
+    try:
+        train(cfg, session, progress=progress)
+    finally:
+        if progress is not None:
+            progress.close()
+        final = session.finish(plot=cfg.task.plot)
+    summary = {
+        "learner": learner.name,
+        "episodes": session.episode,
+        "episodes_this_run": session.episode - start,
+        "minutes": round(session.metrics.elapsed / 60.0, 3),
+        "stopped_by_signal": session.stop_requested,
+        "checkpoint": str(final),
+        "metrics": str(session.metrics.path),
+    }
+    for key in ("val", "train"):
+        if session.extra.get(key):
+            summary[key] = session.extra[key]
+    print(json.dumps(summary))
+    return summary
