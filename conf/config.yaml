@@ -3,6 +3,8 @@ defaults:
   - base_config
   - env: maze
   - observation: primal2
+  - policy: default
+  - learner: a3c
   - planner: greedy
   - expert: greedy
   - task: rollout

@@ -148,6 +148,114 @@ class ObservationConfig:
     """the goal vector's magnitude is clipped here"""
 
 
+# ------------------------------------------------------------------------------------- policy
+
+
+@dataclass
+class PolicyConfig:
+    """Widths of the PRIMAL2 actor-critic network (the paper's Sec. IV-D; primal2.policy.net)."""
+
+    name: str = "default"
+    """the option's name (policy=default|primal2_paper), kept in checkpoints"""
+    conv_channels: int = 32
+    """outputs of each of the six 3x3 convolutions of the two VGG blocks (paper: 128)"""
+    hidden: int = 256
+    """width of the concatenated features, the two FC layers and the LSTM (paper: 512)"""
+    goal_fc: int = 12
+    """width of the goal-vector FC layer; the last convolution gives hidden - goal_fc features"""
+
+
+@dataclass
+class LossConfig:
+    """The A3C, valid and imitation objective and its optimizer (Sec. IV-D, V-A;
+    primal2.policy.losses)."""
+
+    value_coef: float = 0.1
+    """weight of the L2 value loss (masked where the argmax action is invalid)"""
+    policy_coef: float = 0.5
+    """weight of the policy-gradient loss -log pi(a|o) A"""
+    valid_coef: float = 16.0
+    """weight of the valid loss: BCE of sigmoid(logits) against the valid-action mask (Eq. 3)"""
+    entropy_coef: float = 0.01
+    """weight of the entropy bonus (subtracted from the loss)"""
+    gamma: float = 0.95
+    """discount factor of returns and advantages"""
+    grad_clip: float = 10.0
+    """gradients are clipped to this global L2 norm"""
+    lr: float = 2e-5
+    """NAdam learning rate at episode 0"""
+    lr_decay: float = 5e-5
+    """learning rate at episode e: lr / sqrt(1 + lr_decay * e)"""
+
+
+# ------------------------------------------------------------------------------------- learner
+
+
+@dataclass
+class LearnerConfig:
+    """Training (the paper's Sec. V): Ray-distributed A3C with imitation (a3c), or offline
+    imitation from a recorded dataset (bc). See primal2.learn."""
+
+    name: str = "a3c"
+    """a3c (RL workers + imitation workers on Ray) or bc (behaviour cloning from `dataset`)"""
+    max_episodes: int = 35000
+    """stop after this many episodes (a3c: RL + IL episodes; bc: dataset episodes consumed)"""
+    max_minutes: Optional[float] = None
+    """stop after this many minutes of training, earlier sittings included (None: no limit)"""
+    checkpoint_every: int = 100
+    """write checkpoints/latest.pt every this many episodes (and on SIGINT/SIGTERM and at the end)"""
+    resume: bool = False
+    """continue from checkpoints/latest.pt in the run dir (rerun with the same hydra.run.dir)"""
+    init: Optional[str] = None
+    """start from the weights of this checkpoint (e.g. a bc model before RL fine-tuning)"""
+    seed: int = 0
+    """episode i's world is drawn from (seed, i)"""
+    num_agents: int = 8
+    """agents per training environment"""
+    mode: Mode = Mode.lifelong
+    """env mode of the training episodes"""
+    size_range: list[int] = field(default_factory=lambda: [10, 70])
+    """[min, max] requested maze side, drawn uniformly per episode"""
+    density_range: list[float] = field(default_factory=lambda: [0.2, 0.7])
+    """[min, max] nominal obstacle density, drawn uniformly per episode"""
+    corridor_length_range: list[int] = field(default_factory=lambda: [3, 21])
+    """[min, max] typical corridor length, drawn uniformly per episode"""
+    rl_steps: int = 256
+    """length of an RL episode"""
+    il_steps: int = 64
+    """length of an imitation episode"""
+    rl_workers: int = 1
+    """Ray workers running RL episodes"""
+    il_workers: int = 1
+    """Ray workers running imitation episodes (the RL/IL ratio; the paper: 5 RL, 4 IL)"""
+    il_source: str = "live"
+    """live (the expert= planner, e.g. ODrM* eps=2) or dataset (episodes of `dataset`)"""
+    dataset: Optional[str] = None
+    """a recorded dataset folder (datasets/NAME) for il_source=dataset and learner=bc"""
+    max_segment: int = 256
+    """an agent's RL experience is cut into segments of at most this many steps"""
+    threads: int = 1
+    """torch threads per worker"""
+    batch_size: int = 32
+    """bc: sequences per optimizer step"""
+    seq_len: int = 32
+    """bc: steps per training sequence (truncated backpropagation through time)"""
+    bc_lr: float = 1e-3
+    """bc: NAdam learning rate"""
+    bc_valid: bool = True
+    """bc: also train the valid head (loss.valid_coef times the valid loss)"""
+    val_fraction: float = 0.05
+    """bc: fraction of the dataset's episodes held out to measure accuracy"""
+    cache_mb: int = 4096
+    """bc: memory for rendered observations (float16); beyond it they are rendered per batch"""
+    log_every: int = 10
+    """episodes between metric records"""
+    tensorboard: bool = True
+    """also write TensorBoard events into the run dir"""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """loss weights, discount and optimizer"""
+
+
 # ------------------------------------------------------------------------------------- planners
 
 
@@ -182,6 +290,24 @@ class PIBTConfig(PlannerConfig):
     name: str = "pibt"
     seed: int = 0
     """seed of the priority tie-breakers and of the tie-breaks among equally good cells"""
+
+
+@dataclass
+class PolicyPlannerConfig(PlannerConfig):
+    """A learned policy as a decentralized planner (planner=primal2|primal;
+    primal2.planners.learned)."""
+
+    name: str = "primal2"
+    checkpoint: Optional[str] = None
+    """path of the .pt checkpoint to run (required); its observation config must match observation="""
+    greedy: bool = True
+    """take each agent's most probable action (else sample from the policy)"""
+    mask_invalid: bool = True
+    """choose among env.valid_actions() only (the policy renormalised over the valid actions)"""
+    threads: int = 2
+    """torch.set_num_threads for the forward passes"""
+    seed: int = 0
+    """seed of the action sampler (with greedy=false)"""
 
 
 # ------------------------------------------------------------------------------------- evaluation
@@ -248,10 +374,32 @@ class TaskConfig:
 
 
 @dataclass
+class TrainTaskConfig(TaskConfig):
+    name: str = "train"
+    progress: bool = True
+    """show a progress bar on stderr"""
+    plot: bool = True
+    """draw training_curves.png into the run dir at the end"""
+
+
+@dataclass
 class RolloutTaskConfig(TaskConfig):
     name: str = "rollout"
     quiet: bool = False
     """print only the summary JSON line"""
+
+
+@dataclass
+class ExportTaskConfig(TaskConfig):
+    """Writes the env's world and scenario as moving.ai files (see primal2.world.exchange)."""
+
+    name: str = "export"
+    dir: Optional[str] = None
+    """the folder of the .map, .scen and .goals.json files (default: the Hydra run dir)"""
+    goals: Optional[int] = None
+    """goals per agent in the goals file (default: as many as env.max_steps may need)"""
+    stem: Optional[str] = None
+    """file names STEM.map, STEM.scen, STEM.goals.json (default: the world's name)"""
 
 
 @dataclass
@@ -274,19 +422,6 @@ class ReportTaskConfig(TaskConfig):
     """team-size bins of the Table I layout, as "lo-hi" (inclusive)"""
     plots: bool = True
     """draw the PNG figures beside the tables"""
-
-
-@dataclass
-class ExportTaskConfig(TaskConfig):
-    """Writes the env's world and scenario as moving.ai files (see primal2.world.exchange)."""
-
-    name: str = "export"
-    dir: Optional[str] = None
-    """the folder of the .map, .scen and .goals.json files (default: the Hydra run dir)"""
-    goals: Optional[int] = None
-    """goals per agent in the goals file (default: as many as env.max_steps may need)"""
-    stem: Optional[str] = None
-    """file names STEM.map, STEM.scen, STEM.goals.json (default: the world's name)"""
 
 
 @dataclass
@@ -392,6 +527,10 @@ class Config:
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     conventions: ConventionsConfig = field(default_factory=ConventionsConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    """the network's widths (a policy/ option)"""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """training (task=train; the +experiment= files)"""
     planner: Any = MISSING
     expert: Any = None
     """the planner that records demonstrations (task=record); any planner schema"""
@@ -424,11 +563,15 @@ def register_configs() -> None:
     _store_planner(cs, "random", RandomPlannerConfig)
     _store_planner(cs, "greedy", GreedyPlannerConfig)
     _store_planner(cs, "pibt", PIBTConfig)
+    _store_planner(cs, "primal2", PolicyPlannerConfig)
+    cs.store(group="policy", name="base_policy", node=PolicyConfig)
     cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)
+    cs.store(group="task", name="base_train", node=TrainTaskConfig)
+    cs.store(group="learner", name="base_learner", node=LearnerConfig)
+    cs.store(group="task", name="base_export", node=ExportTaskConfig)
     cs.store(group="task", name="base_evaluate", node=EvaluateTaskConfig)
     cs.store(group="task", name="base_report", node=ReportTaskConfig)
     cs.store(group="suite", name="base_suite", node=SuiteConfig)
-    cs.store(group="task", name="base_export", node=ExportTaskConfig)
     cs.store(group="task", name="base_record", node=RecordTaskConfig)
     cs.store(group="task", name="base_replay", node=ReplayTaskConfig)
 
