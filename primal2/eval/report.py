@@ -82,7 +82,11 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 
 
 def _fmt_time(v: float | None) -> str:
-    return NO_DATA if v is None else f"{v * 1e3:.3g}"
+    """Seconds as milliseconds, three significant digits (whole ones from 100 ms)."""
+    if v is None:
+        return NO_DATA
+    ms = v * 1e3
+    return f"{ms:.0f}" if ms >= 100 else f"{ms:.3g}"
 
 
 def throughput_cell(stats: CellStats) -> str:
@@ -200,10 +204,12 @@ def render_markdown(records: list[dict], bins: list[tuple[int, int, str]]) -> st
         rows = [
             {k: v for k, v in r.items() if k not in ("suite", "mode")} for r in t1[(suite, mode)]
         ]
-        what = "throughput" if mode == "lifelong" else "success rate"
-        parts.append(
-            f'\n{what.capitalize()} by map type and team size ("-": every episode timed out)\n\n'
-        )
+        if mode == "lifelong":
+            parts.append(
+                '\nThroughput by map type and team size ("-": every episode timed out)\n\n'
+            )
+        else:
+            parts.append("\nSuccess rate (all agents / 95 % of them) by map type and team size\n\n")
         parts.append(markdown_table(rows))
         keep = ["world", "num_agents", "planner", "episodes", "timeouts"]
         if mode == "lifelong":
@@ -279,6 +285,9 @@ def plot_figures(records: list[dict], out_dir: str | Path) -> list[Path]:
                         ax.set_yscale("log")
                         ax.set_ylabel("planning time per step (s)")
                 ax.set_xscale("log", base=2)
+                sizes = sorted({n for by_n in worlds[world].values() for n in by_n})
+                ax.set_xticks(sizes, [str(n) for n in sizes], minor=False)
+                ax.minorticks_off()
                 ax.set_xlabel("team size")
                 ax.set_title(world, fontsize=9)
                 ax.grid(True, alpha=0.3)

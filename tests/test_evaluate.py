@@ -1,0 +1,206 @@
+"""``task=evaluate`` end to end: the smoke suite, identical scenarios, resuming, multirun, Ray."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize
+
+import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.data.episode import read_episode
+from primal2.errors import ConfigError
+from primal2.eval.metrics import score_recorded
+from primal2.eval.report import load_results
+from primal2.eval.runner import RESULTS_NAME, ResultsFile, run_scenarios
+from primal2.eval.scenarios import read_scenarios, write_scenarios
+from primal2.eval.suites import expand_suite
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _has_ray_launcher() -> bool:
+    try:
+        return importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def cfg_of(*overrides: str):
+    with initialize(version_base="1.3", config_path="../conf"):
+        return compose(
+            "config",
+            overrides=["task=evaluate", "suite=smoke", "ray.enabled=false", *overrides],
+        )
+
+
+def smoke(cfg):
+    return expand_suite(cfg.suite, cfg.env, set())
+
+
+def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(
+        [sys.executable, "-m", "primal2", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_smoke_suite_two_planners_face_identical_scenarios(tmp_path):
+    runs = {}
+    for planner in ("greedy", "pibt"):
+        cfg = cfg_of(f"planner={planner}", "record.rerun=false")
+        s = run_scenarios(smoke(cfg), cfg, tmp_path / planner, progress=False)
+        assert s.ran == 4 and s.skipped == 0 and len(s.records) == 4
+        runs[planner] = s.records
+    key = [(r["scenario"], r["world"]["digest"], r["params"]["seed"]) for r in runs["greedy"]]
+    assert key == [(r["scenario"], r["world"]["digest"], r["params"]["seed"]) for r in runs["pibt"]]
+    for r in runs["pibt"]:
+        m = r["metrics"]
+        assert m["steps"] == 64 and m["throughput"] == m["goals_reached"] / 64
+        assert r["label"] == "pibt" and not r["centralized"]
+    # PIBT, unlike greedy, never deadlocks for long: it reaches more goals on every cell
+    total = {p: sum(r["metrics"]["goals_reached"] for r in rs) for p, rs in runs.items()}
+    assert total["pibt"] > total["greedy"]
+
+
+def test_saved_episode_replays_to_the_recorded_metrics(tmp_path):
+    cfg = cfg_of("planner=pibt", "env.mode=oneshot", "record.rerun=false")
+    s = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    saved = [r for r in s.records if r["episode"]]
+    assert [r["params"]["index"] for r in saved] == [0, 0]  # the first scenario of each cell
+    for r in saved:
+        ep = read_episode(tmp_path / r["episode"])
+        assert ep.meta["scenario"] == r["scenario"]
+        again = score_recorded(ep)
+        for k in ("steps", "success", "makespan", "sum_of_costs", "arrived"):
+            assert getattr(again, k) == r["metrics"][k]
+    assert all(r["metrics"]["success"] is not None for r in s.records)
+
+
+def test_resume_skips_finished_scenarios_and_repairs_a_torn_line(tmp_path):
+    cfg = cfg_of("planner=greedy", "suite.save_episodes=0")
+    first = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    assert first.ran == 4
+    again = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    assert again.ran == 0 and again.skipped == 4 and len(again.records) == 4
+    # a crash mid-write leaves half a line: that scenario runs again, the others do not
+    path = tmp_path / RESULTS_NAME
+    text = path.read_text()
+    path.write_text(text[: len(text) - len(text.splitlines()[-1]) // 2 - 1])
+    third = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    assert third.ran == 1 and third.skipped == 3
+    records = ResultsFile(path).load()
+    assert len(records) == 4 and len({r["scenario"] for r in records}) == 4
+    # another planner config is another agent: nothing is skipped
+    other = cfg_of("planner=greedy", "planner.time_limit=30", "suite.save_episodes=0")
+    assert run_scenarios(smoke(other), other, tmp_path, progress=False).ran == 4
+
+
+def test_evaluate_task_runs_a_scenario_file(tmp_path, monkeypatch):
+    from primal2.tasks.evaluate import run
+
+    cfg = cfg_of("suite.num_agents=[4]", "suite.scenarios_per_cell=1")
+    path = write_scenarios(tmp_path / "mine.jsonl", smoke(cfg), materialize=True)
+    monkeypatch.chdir(tmp_path)
+    out = run(cfg_of(f"suite.scenarios={path}", "task.report=false", "task.progress=false"))
+    assert out["scenarios"] == 1 and out["ran"] == 1
+    assert read_scenarios(tmp_path / "scenarios.jsonl")[0].hash == read_scenarios(path)[0].hash
+    # a materialized world that this package no longer builds alike is refused
+    d = json.loads(path.read_text())
+    d["digest"] = "0" * 16
+    path.write_text(json.dumps(d) + "\n")
+    (tmp_path / RESULTS_NAME).unlink()
+    with pytest.raises(ConfigError, match="differ from the file's"):
+        run(cfg_of(f"suite.scenarios={path}", "task.report=false", "task.progress=false"))
+
+
+@pytest.mark.slow
+def test_multirun_two_jobs_then_report(tmp_path):
+    sweep = tmp_path / "sweep"
+    r = cli(
+        "-m",
+        "task=evaluate",
+        "suite=smoke",
+        "planner=greedy,random",
+        "ray.enabled=false",
+        "task.report=false",
+        "task.progress=false",
+        "suite.save_episodes=0",
+        f"hydra.sweep.dir={sweep}",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    for job, planner in (("0", "greedy"), ("1", "random")):
+        recs = ResultsFile(sweep / job / RESULTS_NAME).load()
+        assert len(recs) == 4 and {x["label"] for x in recs} == {planner}
+    records = load_results(sweep)
+    assert len(records) == 8
+    by_planner = {}
+    for x in records:
+        by_planner.setdefault(x["label"], set()).add(x["scenario"])
+    assert by_planner["greedy"] == by_planner["random"]
+
+
+def test_unknown_suite_key_fails_with_its_name():
+    with pytest.raises(Exception, match="densityy"):
+        cfg_of("suite.densityy=[0.3]")
+
+
+@pytest.mark.slow
+def test_smoke_on_ray_matches_in_process(tmp_path):
+    """Ray workers give the same results as this process (the planners are deterministic)."""
+    local = cfg_of("planner=pibt", "record.rerun=false")
+    a = run_scenarios(smoke(local), local, tmp_path / "local", progress=False)
+    ray_cfg = cfg_of("planner=pibt", "ray.enabled=true", "ray.num_cpus=2")
+    b = run_scenarios(smoke(ray_cfg), ray_cfg, tmp_path / "ray", progress=False)
+    assert b.workers == 2 and b.ran == 4
+    strip = ("mean_step_seconds", "max_step_seconds")
+
+    def metrics(records):
+        return {
+            x["scenario"]: {k: v for k, v in x["metrics"].items() if k not in strip}
+            for x in records
+        }
+
+    assert metrics(a.records) == metrics(b.records)
+    import ray
+
+    assert not ray.is_initialized()  # shut down at the end
+    rrd = [x["rerun"] for x in b.records if x["rerun"]]
+    assert len(rrd) == 2 and all((tmp_path / "ray" / p).stat().st_size > 0 for p in rrd)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not _has_ray_launcher(),
+    reason="hydra-ray-launcher is not installed (pip install -e '.[sweep]')",
+)
+def test_multirun_on_the_ray_launcher(tmp_path):
+    sweep = tmp_path / "sweep"
+    r = cli(
+        "-m",
+        "hydra/launcher=ray",
+        "+hydra.launcher.ray.init.num_cpus=2",
+        "+hydra.launcher.ray.init.include_dashboard=false",
+        "task=evaluate",
+        "suite=smoke",
+        "planner=greedy,pibt",
+        "task.report=false",
+        "task.progress=false",
+        "suite.save_episodes=0",
+        f"hydra.sweep.dir={sweep}",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    records = load_results(sweep)
+    assert len(records) == 8 and {x["label"] for x in records} == {"greedy", "pibt"}

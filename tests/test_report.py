@@ -1,0 +1,135 @@
+"""Report tables and plots from the fixture results (tests/fixtures/results/sweep)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize
+
+import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.errors import ConfigError
+from primal2.eval.report import (
+    cell_rows,
+    load_results,
+    parse_bins,
+    table1_rows,
+    write_report,
+)
+
+FIXTURE = Path(__file__).parent / "fixtures" / "results" / "sweep"
+BINS = parse_bins(["4-64", "128-512", "1024-2048"])
+
+
+def row(rows, **match):
+    (r,) = [r for r in rows if all(r[k] == v for k, v in match.items())]
+    return r
+
+
+def test_load_results_reads_every_file_under_a_sweep():
+    records = load_results(FIXTURE)
+    assert len(records) == 14
+    assert {r["label"] for r in records} == {"alpha", "beta"}
+
+
+def test_table1_layout_and_cells():
+    rows = table1_rows(load_results(FIXTURE), BINS)
+    a = row(rows, suite="movingai", planner="alpha")
+    cols = [k for k in a if "(" in k]
+    assert cols == [
+        "maze (4-64)",
+        "maze (128-512)",
+        "maze (1024-2048)",
+        "warehouse (4-64)",
+        "warehouse (128-512)",
+        "warehouse (1024-2048)",
+    ]
+    # (0.2 + 0.4 + 1.0) / 3; every 128-512 episode timed out; a partial timeout still counts
+    assert [a[c] for c in cols] == ["0.53", "-", "", "", "", "2.50"]
+    b = row(rows, suite="movingai", planner="beta")
+    assert [b[c] for c in cols] == ["0.10", "0.90", "", "", "", "3.36"]
+    one = row(rows, suite="paper_oneshot", planner="alpha", metric="success")
+    assert one["maze (4-64)"] == "0.50"
+    one95 = row(rows, suite="paper_oneshot", planner="alpha", metric="success_95")
+    assert one95["maze (4-64)"] == "0.50"  # 3 of 4 agents is below 95 %
+    assert row(rows, suite="paper_oneshot", planner="beta", metric="success")["maze (4-64)"] == (
+        "1.00"
+    )
+
+
+def test_cell_rows():
+    rows = cell_rows(load_results(FIXTURE))
+    t = row(rows, planner="alpha", world="maze-32-32-4", num_agents=128)
+    assert (t["throughput"], t["timeouts"], t["episodes"], t["max_step_ms"]) == ("-", 2, 2, "62000")
+    t = row(rows, planner="alpha", world="maze-32-32-4", num_agents=4)
+    assert t["throughput"] == "0.30" and t["mean_step_ms"] == "20" and t["max_step_ms"] == "30"
+    o = row(rows, planner="beta", world="maze-s20-d0.3-c1", num_agents=4)
+    assert (o["success"], o["success_95"], o["makespan"], o["sum_of_costs"]) == (
+        "1.00",
+        "1.00",
+        "6.5",
+        "18.0",
+    )
+    o = row(rows, planner="alpha", world="maze-s20-d0.3-c1", num_agents=4)
+    assert (o["makespan"], o["sum_of_costs"], o["throughput"]) == ("9.0", "24.0", o["throughput"])
+
+
+def test_write_report_files(tmp_path):
+    shutil.copytree(FIXTURE, tmp_path / "sweep")
+    out = write_report(tmp_path / "sweep")
+    md = Path(out["report"]).read_text()
+    assert "| throughput | alpha | 0.53 | - |  |  |  | 2.50 |" in md
+    assert "## paper_oneshot (oneshot)" in md and "## movingai (lifelong)" in md
+    with open(out["table1"]) as f:
+        t1 = list(csv.DictReader(f))
+    assert row(t1, suite="movingai", planner="beta")["warehouse (1024-2048)"] == "3.36"
+    with open(out["cells"]) as f:
+        assert len(list(csv.DictReader(f))) == 9
+    names = sorted(Path(p).name for p in out["plots"])
+    assert names == [
+        "movingai_lifelong_planning_time.png",
+        "movingai_lifelong_throughput.png",
+        "paper_oneshot_oneshot_planning_time.png",
+        "paper_oneshot_oneshot_success.png",
+    ]
+    for p in out["plots"]:
+        assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_last_record_of_a_scenario_wins(tmp_path):
+    shutil.copytree(FIXTURE, tmp_path / "sweep")
+    f = tmp_path / "sweep" / "1" / "results.jsonl"
+    first = json.loads(f.read_text().splitlines()[0])
+    first["metrics"]["throughput"] = 0.7
+    with open(f, "a") as fh:
+        fh.write(json.dumps(first) + "\n")
+    records = load_results(tmp_path / "sweep")
+    assert len(records) == 14
+    rows = table1_rows(records, BINS)
+    assert row(rows, suite="movingai", planner="beta")["maze (4-64)"] == "0.70"
+
+
+def test_report_task(tmp_path, capsys):
+    from primal2.tasks.report import run
+
+    shutil.copytree(FIXTURE, tmp_path / "sweep")
+    with initialize(version_base="1.3", config_path="../conf"):
+        cfg = compose(
+            "config", overrides=["task=report", f"path={tmp_path / 'sweep'}", "task.plots=false"]
+        )
+    out = run(cfg)
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["records"] == 14 and last["planners"] == ["alpha", "beta"]
+    assert last["plots"] == [] and Path(out["table1"]).is_file()
+
+
+def test_report_errors(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_results(tmp_path / "missing")
+    with pytest.raises(ConfigError, match=r"no results\.jsonl"):
+        load_results(tmp_path)
+    with pytest.raises(ConfigError, match="lo-hi"):
+        parse_bins(["4to64"])
