@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -33,6 +34,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
+from zstandard import ZstdError
 
 from primal2.errors import EpisodeFormatError
 from primal2.world.grid import Grid
@@ -43,6 +45,8 @@ if TYPE_CHECKING:
     from primal2.planners.base import Planner
 
 FORMAT_VERSION = 1
+#: What a damaged file raises inside the MCAP reader (bad records, CRCs, compressed chunks).
+_READ_ERRORS = (McapError, ValueError, OSError, EOFError, KeyError, ZstdError, struct.error)
 METADATA_NAME = "primal2.episode"
 
 WORLD_SCHEMA = {
@@ -251,7 +255,7 @@ def read_metadata(path: str | Path) -> dict:
             for rec in reader.iter_metadata():
                 if rec.name == METADATA_NAME:
                     return _decode_meta(dict(rec.metadata))
-    except (McapError, ValueError, OSError, EOFError, KeyError) as e:
+    except _READ_ERRORS as e:
         raise EpisodeFormatError(
             f"{path}: not a readable MCAP file ({type(e).__name__}: {e})"
         ) from None
@@ -284,7 +288,7 @@ def read_episode(path: str | Path) -> Episode:
                     world = decoded
                 else:
                     steps.append(decoded)
-    except (McapError, ValueError, OSError, EOFError, KeyError) as e:
+    except _READ_ERRORS as e:
         raise EpisodeFormatError(
             f"{path}: corrupt or truncated ({type(e).__name__}: {e})"
         ) from None

@@ -14,6 +14,8 @@ config, so one dataset serves every ablation.
   :func:`collate_agent_steps` concatenates items into a batch of agent-steps.
 - :class:`AgentStepDataset` (iterable) yields single agent-step samples, sharded over DataLoader
   workers by episode, optionally shuffled.
+- :func:`make_loader` builds a DataLoader of agent-step batches for either, with workers that are
+  safe to start after the compiled kernels have run.
 
 A sample is ``(maps (C, F, F) float32, goal_vector (3,) float32, valid (5,) bool, action int64)``:
 what the agent saw, which actions the conventions allowed, and what the expert did. Samples are
@@ -32,7 +34,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, IterableDataset, get_worker_info
+from torch.utils.data import DataLoader, Dataset, IterableDataset, get_worker_info
 
 from primal2.config import ConventionsConfig, ObservationConfig
 from primal2.data.dataset import MANIFEST_NAME, DatasetError, Manifest
@@ -355,6 +357,37 @@ class AgentStepDataset(IterableDataset):
         yield from buf
 
 
+def _worker_init(_worker_id: int) -> None:
+    # One CPU per loader worker: its compiled parallel kernels run on one thread.
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def make_loader(
+    dataset: DemonstrationDataset | AgentStepDataset,
+    batch_size: int,
+    num_workers: int = 0,
+    shuffle: bool = False,
+    **kwargs: Any,
+) -> DataLoader:
+    """A DataLoader of agent-step batches ``(maps, goal_vector, valid, action)`` for either dataset.
+
+    For a :class:`DemonstrationDataset`, ``batch_size`` counts recorded states (each holds all
+    its active agents) and ``shuffle`` shuffles them; an :class:`AgentStepDataset` shuffles
+    itself (its ``shuffle`` argument). Workers are started by a fork server, not forked from this
+    process: the compiled parallel kernels use GNU OpenMP, which does not survive a fork once it
+    has run. Each worker runs those kernels on one thread.
+    """
+    if isinstance(dataset, DemonstrationDataset):
+        kwargs.setdefault("collate_fn", collate_agent_steps)
+        kwargs["shuffle"] = shuffle
+    if num_workers > 0:
+        kwargs.setdefault("multiprocessing_context", "forkserver")
+        kwargs.setdefault("worker_init_fn", _worker_init)
+    return DataLoader(dataset, batch_size=batch_size, num_workers=num_workers, **kwargs)
+
+
 def read_states(path: str | Path) -> EpisodeStates:
     """One episode file's full states (a shortcut for :class:`EpisodeStates` of
     :func:`read_episode`)."""
@@ -368,5 +401,6 @@ __all__ = [
     "DemonstrationDataset",
     "EpisodeRenderer",
     "collate_agent_steps",
+    "make_loader",
     "read_states",
 ]
