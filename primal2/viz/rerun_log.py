@@ -98,7 +98,9 @@ def episode_blueprint(name: str, one_shot: bool, has_timing: bool) -> rrb.Bluepr
             rrb.Vertical(*plots),
             column_shares=[3, 1],
         ),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
     )
 
 
@@ -199,7 +201,7 @@ def _log_static(rec: rr.RecordingStream, episode: Episode, viz: Any) -> None:
     rec.log("world/agents", rr.Points2D.from_fields(radii=0.38, draw_order=4.0), static=True)
     rec.log(
         "world/goals",
-        rr.Boxes2D.from_fields(half_sizes=[[0.42, 0.42]], radii=0.06, draw_order=2.0),
+        rr.Boxes2D.from_fields(radii=0.07, show_labels=False, draw_order=2.0),
         static=True,
     )
     rec.log(
@@ -227,12 +229,15 @@ def _log_agents(
             lengths
         ),
     )
+    # half_sizes is the boxes' required component: one per box, or only one box is drawn.
     rec.send_columns(
         "world/goals",
         indexes=[steps],
-        columns=rr.Boxes2D.columns(centers=cell_centers(goals[active]), class_ids=ids).partition(
-            lengths
-        ),
+        columns=rr.Boxes2D.columns(
+            half_sizes=np.full((ids.size, 2), 0.42, dtype=np.float32),
+            centers=cell_centers(goals[active]),
+            class_ids=ids,
+        ).partition(lengths),
     )
     if viz.trail <= 0 and not viz.goal_lines:
         return
@@ -245,13 +250,25 @@ def _log_agents(
             window = xy[max(0, t - viz.trail) : t + 1, live].transpose(1, 0, 2)  # (n, k, 2)
             rec.log(
                 "world/trails",
-                rr.LineStrips2D(window, radii=0.08, class_ids=live + AGENT_CLASS, draw_order=3.0),
+                rr.LineStrips2D(
+                    window,
+                    radii=0.08,
+                    class_ids=live + AGENT_CLASS,
+                    show_labels=False,
+                    draw_order=3.0,
+                ),
             )
         if viz.goal_lines:
             lines = np.stack([xy[t, live], gxy[t, live]], axis=1)  # (n, 2, 2)
             rec.log(
                 "world/goal_lines",
-                rr.LineStrips2D(lines, radii=0.04, class_ids=live + AGENT_CLASS, draw_order=2.5),
+                rr.LineStrips2D(
+                    lines,
+                    radii=0.04,
+                    class_ids=live + AGENT_CLASS,
+                    show_labels=False,
+                    draw_order=2.5,
+                ),
             )
     rec.reset_time()
 
