@@ -132,6 +132,8 @@ def test_multirun_two_jobs_then_report(tmp_path):
         "task=evaluate",
         "suite=smoke",
         "planner=greedy,random",
+        "suite.densities=[0.3]",
+        "env.density=0.65",  # on the command line: it replaces the suite's densities
         "ray.enabled=false",
         "task.report=false",
         "task.progress=false",
@@ -143,6 +145,7 @@ def test_multirun_two_jobs_then_report(tmp_path):
     for job, planner in (("0", "greedy"), ("1", "random")):
         recs = ResultsFile(sweep / job / RESULTS_NAME).load()
         assert len(recs) == 4 and {x["label"] for x in recs} == {planner}
+        assert {x["params"]["density"] for x in recs} == {0.65}
     records = load_results(sweep)
     assert len(records) == 8
     by_planner = {}

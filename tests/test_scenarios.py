@@ -21,7 +21,7 @@ from primal2.eval.scenarios import (
     scenario_hash,
     write_scenarios,
 )
-from primal2.eval.suites import expand_suite, paper_episode_length
+from primal2.eval.suites import env_override_keys, expand_suite, paper_episode_length
 from primal2.planners.simple import GreedyPlanner
 
 
@@ -88,6 +88,13 @@ def test_command_line_env_keys_restrict_a_suite():
     assert len(sc) == 4 * 3 * 50
     # the same value in the config but not on the command line does not restrict
     assert len(expand("suite=paper_lifelong", "env.density=0.65")) == 8100
+
+
+def test_env_override_keys():
+    keys = env_override_keys(
+        ["task=evaluate", "env=movingai", "env.density=0.3", "+env.max_steps=9", "planner=x"]
+    )
+    assert keys == {"density", "max_steps"}
 
 
 def test_command_line_max_steps_replaces_the_papers_length():

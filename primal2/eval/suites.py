@@ -20,14 +20,21 @@ The env keys select and restrict a suite:
 3. otherwise the suite's list holds.
 
 The other env keys (the placement rules ``corridor_placement``, ``start_goal_distance``,
-``new_goal_distance``, and ``go_straight``) come from the env config as they are.
+``new_goal_distance``, and ``go_straight``) come from the env config as they are; ``env.scen``
+is not used: with ``suite.starts=scen``, scenario ``i`` of a moving.ai cell reads
+``MAP-random-{i+1}.scen`` beside the map, where it exists and has a row per agent (else its
+starts are drawn from the seed).
 
 Episode lengths follow the paper unless ``suite.max_steps`` is set: one-shot (and classic) 320 /
 480 / 640 steps, lifelong 128 / 192 / 256 steps, for worlds of side <= 43 / <= 83 / larger cells
 (the paper's 20 and 40 / 80 / 160 worlds are 23 and 43 / 83 / 163 cells; a moving.ai map counts
-its longer side). Left out: maze teams larger than ``max_agents[size]`` (the paper's exclusions:
-no >= 64 agents at size 20, no >= 256 at 40, no 1024 at 80), and moving.ai teams larger than
-``max_fill`` of the map's free cells.
+its longer side). Every planner gets the same step limit: the paper states its one-shot limits for
+PRIMAL and PRIMAL2 and bounds its centralized planners by their 60 s timeout; here a centralized
+plan longer than the limit counts as a failure too.
+
+Left out: maze teams larger than ``max_agents[size]`` (the paper's exclusions: no >= 64 agents at
+size 20, no >= 256 at 40, no 1024 at 80), and moving.ai teams larger than ``max_fill`` of the
+map's free cells.
 """
 
 from __future__ import annotations
@@ -66,11 +73,16 @@ def env_overrides() -> set[str]:
     from hydra.core.hydra_config import HydraConfig
 
     try:
-        task = list(HydraConfig.get().overrides.task)
+        return env_override_keys(HydraConfig.get().overrides.task)
     except ValueError:
         return set()
+
+
+def env_override_keys(overrides: Collection[str]) -> set[str]:
+    """The ``env.*`` keys set by Hydra overrides (``env.density=0.3``, ``+env.x=1`` -> ``density``,
+    ``x``); group choices such as ``env=movingai`` set no key."""
     out = set()
-    for o in task:
+    for o in overrides:
         key = o.split("=", 1)[0].lstrip("+~")
         if key.startswith("env."):
             out.add(key[4:])
