@@ -394,3 +394,16 @@ def test_goals_that_do_not_follow_the_seed_are_refused(tmp_path):
             )
     with pytest.raises(EpisodeFormatError, match=r"forged\.mcap: agent \d's goal .* goal sequence"):
         EpisodeStates(read_episode(path))
+
+
+def test_the_shipped_fixture_dataset_still_reads():
+    """``datasets/fixtures/tiny`` was recorded by an earlier primal2: it must stay readable, and
+    its goals must still follow from its seeds."""
+    folder = Path(__file__).resolve().parents[1] / "datasets" / "fixtures" / "tiny"
+    reader = DatasetReader(folder, strict=True)
+    assert len(reader) == 3 and reader.steps == [32, 32, 32]
+    assert reader.manifest.data["expert"] == "pibt"
+    for states in reader:
+        assert states.num_agents == 8 and states.goals_reached[-1].sum() > 0
+    ds = DemonstrationDataset(reader, observation=observation_cfg("no_corridor"))
+    assert len(ds) == 96 and ds[95][0].shape == (8, 8, 11, 11)

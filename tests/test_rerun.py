@@ -71,6 +71,8 @@ def test_an_episode_recording_holds_the_world_agents_goals_and_metrics(tmp_path)
     assert ids[5] == list(range(AGENT_CLASS, AGENT_CLASS + 6))
     goals = columns(rrd, "/world/goals", "Boxes2D:centers")
     assert np.allclose(goals[30], cell_centers(ep.goals[30]))
+    # half_sizes is the boxes' required component: one per goal, or only one box is drawn.
+    assert len(columns(rrd, "/world/goals", "Boxes2D:half_sizes")[30]) == 6
     context = columns(rrd, "/world", "AnnotationContext:context")[-1][0]
     agents = [c["class_description"]["info"] for c in context if c["class_id"] >= AGENT_CLASS]
     colors = agent_colors(6).astype(np.uint32)
