@@ -21,3 +21,7 @@ class MapFormatError(Primal2Error):
 
 class EpisodeFormatError(Primal2Error):
     """A missing, truncated, corrupt or foreign episode (MCAP) file."""
+
+
+class CheckpointError(Primal2Error):
+    """A missing, corrupt or mismatched policy checkpoint (``.pt``) file."""

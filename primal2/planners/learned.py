@@ -1,0 +1,109 @@
+"""A learned policy as a planner: ``planner=primal2`` and ``planner=primal`` (PRIMAL v1).
+
+The policy is decentralized: every agent acts on its own observation (``env.observe()``, the
+paper's Sec. IV-A) and its own LSTM state, with no communication and no central search. For
+speed, the whole team goes through the network in one batched forward pass per step
+(:class:`primal2.policy.net.InferenceNet`); agents do not see each other's network state.
+
+Per step, for the active agents:
+
+1. observe: maps ``(N, C, 11, 11)`` and goal vectors ``(N, 3)``;
+2. forward: logits ``(N, 5)`` and the new per-agent LSTM states ``(h, c)``, ``(N, hidden)``
+   each (zero at the start of an episode; vanished one-shot agents keep theirs frozen);
+3. act: with ``planner.mask_invalid`` (default), the policy renormalised over
+   ``env.valid_actions()``; then the argmax (``planner.greedy``, default) or a sample.
+
+The network and its observation config come from ``planner.checkpoint`` (required until a
+trained model ships): the env's ``observation=`` must be the checkpoint's, or the rollout stops
+with a :class:`primal2.errors.CheckpointError` naming the key. ``planner=primal`` selects the
+4-map ``primal1`` observation for that reason.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from primal2.errors import ConfigError
+from primal2.planners.base import Planner, register_planner
+from primal2.policy.checkpoint import load_checkpoint
+from primal2.policy.losses import sample_actions
+from primal2.policy.net import InferenceNet
+
+if TYPE_CHECKING:
+    from primal2.env.environment import Environment
+
+
+@register_planner("primal2")
+class LearnedPlanner(Planner):
+    """A trained PRIMAL2-style policy, run decentralized (see the module docstring).
+
+    Config keys: :class:`primal2.config.PolicyPlannerConfig` (``checkpoint``, ``greedy``,
+    ``mask_invalid``, ``threads``, ``seed``).
+    """
+
+    def __init__(self, cfg=None):
+        super().__init__(cfg)
+        path = getattr(cfg, "checkpoint", None)
+        if not path:
+            raise ConfigError(
+                f"planner={self.name} needs a trained policy: pass planner.checkpoint=PATH.pt"
+            )
+        self.checkpoint = load_checkpoint(path)
+        self.net = InferenceNet(self.checkpoint.build_net())
+        self.greedy = bool(getattr(cfg, "greedy", True))
+        self.mask_invalid = bool(getattr(cfg, "mask_invalid", True))
+        self.threads = int(getattr(cfg, "threads", 2))
+        if self.threads < 1:
+            raise ConfigError(f"planner.threads={self.threads} must be >= 1")
+        self.state: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def reset(self, env: Environment) -> None:
+        super().reset(env)
+        self.checkpoint.check(observation=env.observation_cfg)
+        torch.set_num_threads(self.threads)
+        self.state = self.net.initial_state(env.num_agents)
+        seed = int(getattr(self.cfg, "seed", 0))
+        words = np.random.SeedSequence([seed, env.seed]).generate_state(2, dtype=np.uint32)
+        self.generator = torch.Generator().manual_seed(int(words[0]) << 32 | int(words[1]))
+
+    def act(self, env: Environment, budget: float) -> np.ndarray:
+        n = env.num_agents
+        if self.state is None or self.state[0].shape[0] != n:
+            raise RuntimeError("LearnedPlanner.act before reset(env)")
+        actions = np.zeros(n, dtype=np.int64)
+        active = env.state.active
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            return actions
+        obs = env.observe()
+        with torch.inference_mode():
+            chosen = self._choose(env, obs, idx)
+        actions[idx] = chosen.numpy()
+        return actions
+
+    def _choose(self, env: Environment, obs, idx: np.ndarray) -> torch.Tensor:
+        """Forward the agents ``idx`` (carrying their LSTM states) and pick their actions."""
+        everyone = idx.size == env.num_agents
+        maps = torch.from_numpy(obs.maps if everyone else obs.maps[idx])
+        goal = torch.from_numpy(obs.goal_vector if everyone else obs.goal_vector[idx])
+        h, c = self.state
+        sel = torch.from_numpy(idx)
+        out = self.net(maps, goal, (h, c) if everyone else (h[sel], c[sel]))
+        if everyone:
+            self.state = out.state
+        else:
+            h[sel], c[sel] = out.state
+        valid = None
+        if self.mask_invalid:
+            mask = env.valid_actions()
+            valid = torch.from_numpy(mask if everyone else mask[idx])
+        return sample_actions(out.logits, valid, greedy=self.greedy, generator=self.generator)
+
+
+@register_planner("primal")
+class PrimalPlanner(LearnedPlanner):
+    """PRIMAL (v1) as a planner: the same decentralized policy, run on a checkpoint trained on
+    the 4-map ``primal1`` observation (``conf/planner/primal.yaml`` selects it)."""

@@ -1,0 +1,252 @@
+"""Policy checkpoints: one ``.pt`` file holds a network, its optimizer and how it was made.
+
+A checkpoint is a ``torch.save`` dict (readable with ``weights_only=True``)::
+
+    {"format": "primal2.checkpoint", "format_version": 1,
+     "net": state_dict, "optimizer": state_dict | None, "episode": int,
+     "config": {...the full config, with complete "observation" and "policy" sections...},
+     "extra": {...}}
+
+The ``observation`` section (channels, fov, n_pred, ...) and the ``policy`` widths
+(``conv_channels``, ``hidden``, ``goal_fc``) fix the network's shape; :func:`load_checkpoint`
+checks them against the requested ones and raises a :class:`CheckpointError` that names the file
+and the first key that differs. Files are written to a temporary file beside the target and
+renamed, so a crash never leaves half a checkpoint under the real name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from primal2.config import ObservationConfig, PolicyConfig
+from primal2.errors import CheckpointError, ConfigError
+from primal2.policy.net import NetSpec, Primal2Net
+
+FORMAT = "primal2.checkpoint"
+FORMAT_VERSION = 1
+#: The policy keys that fix the network's shape (``name`` does not).
+WIDTH_KEYS = ("conv_channels", "hidden", "goal_fc")
+_KEYS = ("net", "optimizer", "episode", "config", "extra")
+
+
+def _plain(node: Any) -> dict:
+    """A plain dict (enums as strings) of a DictConfig, a config dataclass or a mapping."""
+    if node is None:
+        return {}
+    if dataclasses.is_dataclass(node) and not isinstance(node, type):
+        node = OmegaConf.structured(node)
+    elif not isinstance(node, DictConfig):
+        node = OmegaConf.create(dict(node))
+    return OmegaConf.to_container(node, resolve=True, enum_to_str=True)
+
+
+def _complete(schema: type, node: Any) -> dict:
+    """``node`` merged over the schema's defaults: every key present, types checked."""
+    merged = OmegaConf.merge(OmegaConf.structured(schema), OmegaConf.create(_plain(node)))
+    return OmegaConf.to_container(merged, resolve=True, enum_to_str=True)
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint.
+
+    Attributes:
+        path: the file it came from.
+        net_state: the network's ``state_dict``.
+        optimizer_state: the optimizer's ``state_dict`` (None if not saved).
+        episode: training episodes done when it was saved.
+        config: the full config it was trained with (plain dict).
+        extra: whatever the trainer added (metrics, ...).
+    """
+
+    path: Path
+    net_state: dict
+    optimizer_state: dict | None
+    episode: int
+    config: dict
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def observation(self) -> dict:
+        """The complete ``observation`` section."""
+        return self.config["observation"]
+
+    @property
+    def policy(self) -> dict:
+        """The complete ``policy`` section."""
+        return self.config["policy"]
+
+    @property
+    def spec(self) -> NetSpec:
+        return NetSpec.from_config(
+            OmegaConf.create(self.policy), OmegaConf.create(self.observation)
+        )
+
+    def build_net(self) -> Primal2Net:
+        """The network with the saved weights (in eval mode)."""
+        try:
+            net = Primal2Net(self.spec)
+        except ConfigError as e:
+            raise CheckpointError(
+                f"{self.path}: impossible network in the checkpoint ({e})"
+            ) from None
+        try:
+            net.load_state_dict(self.net_state)
+        except (RuntimeError, KeyError) as e:
+            first = str(e).strip().splitlines()[0]
+            raise CheckpointError(
+                f"{self.path}: the saved weights do not fit the saved policy widths ({first})"
+            ) from None
+        return net.eval()
+
+    def restore_optimizer(self, optimizer: torch.optim.Optimizer) -> None:
+        """Load the saved optimizer state into ``optimizer`` (built on :meth:`build_net`'s
+        parameters)."""
+        if self.optimizer_state is None:
+            raise CheckpointError(f"{self.path}: the checkpoint holds no optimizer state")
+        try:
+            optimizer.load_state_dict(self.optimizer_state)
+        except (ValueError, KeyError) as e:
+            raise CheckpointError(f"{self.path}: optimizer state does not fit ({e})") from None
+
+    def check(self, observation: Any = None, policy: Any = None) -> None:
+        """Raise a :class:`CheckpointError` naming the first key where the checkpoint's
+        observation config (every key) or policy widths differ from the requested ones."""
+        if observation is not None:
+            want = _complete(ObservationConfig, observation)
+            for key, have in self.observation.items():
+                if want.get(key) != have:
+                    raise CheckpointError(
+                        f"{self.path}: observation.{key} is {have!r} in the checkpoint but "
+                        f"{want.get(key)!r} was requested (pass observation options that match "
+                        f"the checkpoint)"
+                    )
+        if policy is not None:
+            want = _complete(PolicyConfig, policy)
+            for key in WIDTH_KEYS:
+                if want[key] != self.policy[key]:
+                    raise CheckpointError(
+                        f"{self.path}: policy.{key} is {self.policy[key]!r} in the checkpoint but "
+                        f"{want[key]!r} was requested"
+                    )
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    net: Primal2Net,
+    optimizer: torch.optim.Optimizer | None,
+    episode: int,
+    cfg_dict: Any,
+    extra: dict | None = None,
+) -> Path:
+    """Write a checkpoint atomically (temporary file, fsync, rename).
+
+    Args:
+        path: the ``.pt`` file (its folder is created).
+        net: the network.
+        optimizer: its optimizer, or None.
+        episode: training episodes done.
+        cfg_dict: the full config (DictConfig, dataclass or mapping) with ``observation`` and
+            ``policy`` sections that describe ``net``; missing keys take the schema defaults.
+        extra: plain data to keep beside (numbers, strings, lists, dicts).
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: ``cfg_dict`` does not describe ``net``.
+    """
+    path = Path(path)
+    config = _plain(cfg_dict)
+    config["observation"] = _complete(ObservationConfig, config.get("observation"))
+    config["policy"] = _complete(PolicyConfig, config.get("policy"))
+    described = NetSpec.from_config(
+        OmegaConf.create(config["policy"]), OmegaConf.create(config["observation"])
+    )
+    if described != net.spec:
+        raise ValueError(f"the config describes {described}, but the network is {net.spec}")
+    data = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "net": net.state_dict(),
+        "optimizer": None if optimizer is None else optimizer.state_dict(),
+        "episode": int(episode),
+        "config": config,
+        "extra": dict(extra or {}),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(data, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def load_checkpoint(
+    path: str | os.PathLike, observation: Any = None, policy: Any = None
+) -> Checkpoint:
+    """Read a checkpoint, and check it against the requested configs.
+
+    Args:
+        path: the ``.pt`` file.
+        observation: the requested observation config node; None skips the check.
+        policy: the requested policy config node (its widths are checked); None skips it.
+
+    Returns:
+        :class:`Checkpoint` (on the CPU).
+
+    Raises:
+        CheckpointError: missing, unreadable, foreign or mismatched file; the message names the
+            file and the key.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many kinds on a damaged file
+        first = (str(e).strip().splitlines() or [""])[0][:200]
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(e).__name__}: {first})"
+        ) from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a primal2 checkpoint (no 'format: {FORMAT}' entry)")
+    version = data.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format_version {version!r} is not supported (at most "
+            f"{FORMAT_VERSION})"
+        )
+    missing = [k for k in _KEYS if k not in data]
+    config = data.get("config")
+    if not missing and isinstance(config, dict):
+        missing = [f"config.{k}" for k in ("observation", "policy") if k not in config]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint lacks the entry {missing[0]!r}")
+    try:
+        config["observation"] = _complete(ObservationConfig, config["observation"])
+        config["policy"] = _complete(PolicyConfig, config["policy"])
+    except Exception as e:
+        raise CheckpointError(f"{path}: malformed config in the checkpoint ({e})") from None
+    ckpt = Checkpoint(
+        path=path,
+        net_state=data["net"],
+        optimizer_state=data["optimizer"],
+        episode=int(data["episode"]),
+        config=config,
+        extra=data["extra"] or {},
+    )
+    ckpt.check(observation, policy)
+    return ckpt
