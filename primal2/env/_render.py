@@ -13,65 +13,71 @@ import numpy as np
 LIFELONG, ONESHOT, CLASSIC = 0, 1, 2
 
 
-@numba.njit(cache=True, nogil=True)
-def _dilate(cur: np.ndarray, out: np.ndarray) -> None:
-    s = cur.shape[0]
-    for a in range(s):
-        for b in range(s):
-            v = cur[a, b]
-            if a > 0:
-                v = v or cur[a - 1, b]
-            if a < s - 1:
-                v = v or cur[a + 1, b]
-            if b > 0:
-                v = v or cur[a, b - 1]
-            if b < s - 1:
-                v = v or cur[a, b + 1]
-            out[a, b] = v
+#: Agents per parallel work item: scratch buffers are allocated once per chunk, not per agent.
+CHUNK = 32
 
 
 @numba.njit(cache=True, nogil=True)
-def _dense_rank(raw: np.ndarray, out: np.ndarray) -> None:
+def _dense_rank(raw: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
     """``out = rank(raw) / distinct`` for positive entries (dense rank from 1), else ``raw``.
 
-    A counting pass over the value range when it is small (the usual case in an 11x11 view),
-    else a sort.
+    Args:
+        raw: ``(F, F)`` int64 distances (-1 where none, 0 at the goal).
+        out: ``(F, F)`` float32 destination.
+        scratch: int64 work space; a counting pass over the value range is used when the range
+            fits in it (the usual case in an 11x11 view), else a sort.
     """
-    m = raw.shape[0]
+    f = raw.shape[0]
     vmin = np.iinfo(np.int64).max
     vmax = 0
-    for q in range(m):
-        v = raw[q]
-        if v > 0:
-            vmin = min(vmin, v)
-            vmax = max(vmax, v)
+    for a in range(f):
+        for b in range(f):
+            v = raw[a, b]
+            if v > 0:
+                vmin = min(vmin, v)
+                vmax = max(vmax, v)
     if vmax == 0:
-        for q in range(m):
-            out[q] = raw[q]
+        for a in range(f):
+            for b in range(f):
+                out[a, b] = raw[a, b]
         return
     span = vmax - vmin + 1
-    if span <= 16 * m:
-        rank = np.zeros(span, dtype=np.int64)
-        for q in range(m):
-            if raw[q] > 0:
-                rank[raw[q] - vmin] = 1
+    if span <= scratch.shape[0]:
+        rank = scratch[:span]
+        rank[:] = 0
+        for a in range(f):
+            for b in range(f):
+                if raw[a, b] > 0:
+                    rank[raw[a, b] - vmin] = 1
         distinct = 0
         for x in range(span):
             distinct += rank[x]
             rank[x] = distinct
-        for q in range(m):
-            v = raw[q]
-            out[q] = rank[v - vmin] / distinct if v > 0 else v
+        inv = 1.0 / distinct
+        for a in range(f):
+            for b in range(f):
+                v = raw[a, b]
+                out[a, b] = rank[v - vmin] * inv if v > 0 else v
         return
-    srt = np.sort(raw)
+    srt = np.sort(raw.ravel())
     distinct = 0
-    for q in range(m):
+    for q in range(srt.size):
         if srt[q] > 0 and (distinct == 0 or srt[q] != srt[distinct - 1]):
             srt[distinct] = srt[q]
             distinct += 1
-    for q in range(m):
-        v = raw[q]
-        out[q] = (np.searchsorted(srt[:distinct], v) + 1) / distinct if v > 0 else v
+    for a in range(f):
+        for b in range(f):
+            v = raw[a, b]
+            out[a, b] = (np.searchsorted(srt[:distinct], v) + 1) / distinct if v > 0 else v
+
+
+def max_predicted_cells(k: int) -> int:
+    """An upper bound on the cells predicted for one agent at one step ``t <= k``.
+
+    They lie within ``t`` moves of the agent with the parity of ``t`` (or repeat an earlier
+    step's set), so ``(k + 1) ** 2`` bounds them.
+    """
+    return (k + 1) ** 2
 
 
 @numba.njit(cache=True, parallel=True)
@@ -89,8 +95,8 @@ def predict(
     mode: int,
     out: np.ndarray,
 ) -> None:
-    """Single-agent A* predictions: ``out[i, t-1]`` is the ``(2k+1)^2`` window around agent ``i``
-    of the cells it may occupy ``t`` steps ahead (all tied shortest-path successors).
+    """Single-agent A* predictions: ``out[i, t-1]`` lists the flat cells agent ``i`` may occupy
+    ``t`` steps ahead (all tied shortest-path successors), padded with -1.
 
     Args:
         positions: ``(N, 2)`` cells.
@@ -99,83 +105,78 @@ def predict(
             ``slot_next[i]`` the row of its next goal (-1 if not needed).
         d_next_from_goal: ``(N,)`` distance from the current goal to the next one.
         mode: LIFELONG, ONESHOT or CLASSIC (what happens after an arrival).
-        out: ``(N, k, 2k+1, 2k+1)`` bool, written in place.
+        out: ``(N, k, M)`` int64 with ``M >= max_predicted_cells(k)``, written in place.
     """
     n = positions.shape[0]
-    s = 2 * k + 1
+    m = out.shape[2]
     for i in numba.prange(n):
         for t in range(k):
-            for a in range(s):
-                for b in range(s):
-                    out[i, t, a, b] = False
+            for q in range(m):
+                out[i, t, q] = -1
         if not active[i]:
             continue
-        r0 = positions[i, 0]
-        c0 = positions[i, 1]
-        dcur = np.full((s, s), -1, dtype=np.int64)
-        dnxt = np.full((s, s), -1, dtype=np.int64)
-        for a in range(s):
-            for b in range(s):
-                r = r0 + a - k
-                c = c0 + b - k
-                if 0 <= r < height and 0 <= c < width:
-                    v = table[slot_cur[i], r * width + c]
-                    dcur[a, b] = -1 if v == unreachable else v
-                    if slot_next[i] >= 0:
-                        v2 = table[slot_next[i], r * width + c]
-                        dnxt[a, b] = -1 if v2 == unreachable else v2
-        d0 = dcur[k, k]
-        # Three fixed buffers, copied between steps: numba hoists array allocations out of
-        # loops, so rebinding ``cur = nxt`` to a fresh array each step would alias them.
-        cur = np.zeros((s, s), dtype=np.bool_)
-        nxt = np.zeros((s, s), dtype=np.bool_)
-        grow = np.zeros((s, s), dtype=np.bool_)
-        cur[k, k] = True
+        start = positions[i, 0] * width + positions[i, 1]
+        v = table[slot_cur[i], start]
+        d0 = -1 if v == unreachable else np.int64(v)
+        cur = np.empty(m, dtype=np.int64)
+        nxt = np.empty(m, dtype=np.int64)
+        cur[0] = start
+        ncur = 1
         for t in range(1, k + 1):
-            _dilate(cur, grow)
-            nxt[:, :] = False
-            anyset = False
+            row = -1
+            want = -1
             if d0 < 0:
                 pass  # unreachable goal: predicted to stay
             elif t <= d0:
-                for a in range(s):
-                    for b in range(s):
-                        if grow[a, b] and dcur[a, b] == d0 - t:
-                            nxt[a, b] = True
-                            anyset = True
+                row = slot_cur[i]
+                want = d0 - t
             elif mode == LIFELONG and slot_next[i] >= 0:
+                row = slot_next[i]
                 want = d_next_from_goal[i] - (t - d0)
-                for a in range(s):
-                    for b in range(s):
-                        if grow[a, b] and dnxt[a, b] >= 0 and dnxt[a, b] == want:
-                            nxt[a, b] = True
-                            anyset = True
             elif mode == ONESHOT:
-                anyset = True  # vanished: an empty set, and nothing more to predict
-            if not anyset:
-                nxt[:, :] = cur
-            for a in range(s):
-                for b in range(s):
-                    out[i, t - 1, a, b] = nxt[a, b]
-            cur[:, :] = nxt
+                break  # vanished on arrival: nothing more to predict
+            nn = 0
+            if row >= 0 and want >= 0:
+                for q in range(ncur):
+                    r, c = cur[q] // width, cur[q] % width
+                    for j in range(4):
+                        rr = r + (j == 1) - (j == 0)
+                        cc = c + (j == 3) - (j == 2)
+                        if rr < 0 or rr >= height or cc < 0 or cc >= width:
+                            continue
+                        cell = rr * width + cc
+                        if table[row, cell] != want:
+                            continue
+                        seen = False
+                        for u in range(nn):
+                            if nxt[u] == cell:
+                                seen = True
+                                break
+                        if not seen:
+                            nxt[nn] = cell
+                            nn += 1
+            if nn == 0:  # no successor (arrived in classic mode, or nothing known): stay
+                for q in range(ncur):
+                    nxt[q] = cur[q]
+                nn = ncur
+            for q in range(nn):
+                out[i, t - 1, q] = nxt[q]
+                cur[q] = nxt[q]
+            ncur = nn
 
 
 @numba.njit(cache=True)
-def count_predictions(
-    positions: np.ndarray, pred: np.ndarray, height: int, width: int, counts: np.ndarray
-) -> None:
-    """Sum every agent's predictions into global ``counts (k, H*W)``."""
-    n, k, s, _ = pred.shape
-    r = (s - 1) // 2
+def count_predictions(pred: np.ndarray, counts: np.ndarray) -> None:
+    """Sum every agent's predicted cells ``pred (N, k, M)`` into global ``counts (k, H*W)``."""
+    n, k, m = pred.shape
     counts[:, :] = 0.0
     for i in range(n):
         for t in range(k):
-            for a in range(s):
-                for b in range(s):
-                    if pred[i, t, a, b]:
-                        counts[t, (positions[i, 0] + a - r) * width + positions[i, 1] + b - r] += (
-                            1.0
-                        )
+            for q in range(m):
+                c = pred[i, t, q]
+                if c < 0:
+                    break
+                counts[t, c] += 1.0
 
 
 @numba.njit(cache=True, parallel=True)
@@ -206,8 +207,8 @@ def render(
     ``slots`` holds the channel index of each family, -1 when absent, in the order agents,
     own_goal, others_goals, obstacles, path_length, blocking, delta_x, delta_y, predictions (the
     first of ``k`` consecutive channels). Maps are flat ``(H*W,)``; ``occupant`` holds agent ids
-    (-1 free); ``counts (k, H*W)`` the global predictions and ``pred (N, k, s, s)`` each agent's
-    own, which is subtracted.
+    (-1 free); ``counts (k, H*W)`` the global predictions and ``pred (N, k, M)`` each agent's own
+    predicted cells (-1 padded), which are subtracted.
     """
     n = positions.shape[0]
     f = out.shape[2]
@@ -215,94 +216,94 @@ def render(
     s_agents, s_own, s_others, s_obst = slots[0], slots[1], slots[2], slots[3]
     s_path, s_block, s_dx, s_dy, s_pred = slots[4], slots[5], slots[6], slots[7], slots[8]
     k = counts.shape[0] if s_pred >= 0 else 0
-    sp = pred.shape[2]
-    rp = (sp - 1) // 2
-    for i in numba.prange(n):
-        if not active[i]:
-            continue
-        r0 = positions[i, 0]
-        c0 = positions[i, 1]
-        raw = np.full(f * f, -1, dtype=np.int64)
-        for a in range(f):
-            for b in range(f):
-                r = r0 + a - p
-                c = c0 + b - p
-                inside = 0 <= r < height and 0 <= c < width
-                if not inside:
-                    if s_obst >= 0:
-                        out[i, s_obst, a, b] = 1.0
-                    continue
-                cell = r * width + c
-                if s_obst >= 0 and obstacles[cell]:
-                    out[i, s_obst, a, b] = 1.0
-                j = occupant[cell]
-                if j >= 0:
-                    if s_agents >= 0:
-                        out[i, s_agents, a, b] = 1.0
-                    if s_others >= 0 and j != i:
-                        gr = min(max(goals[j, 0] - r0, -p), p) + p
-                        gc = min(max(goals[j, 1] - c0, -p), p) + p
-                        out[i, s_others, gr, gc] = 1.0
-                if s_path >= 0 and not obstacles[cell]:
-                    v = table[goal_slot[i], cell]
-                    if v != unreachable:
-                        raw[a * f + b] = v
-                for t in range(k):
-                    out[i, s_pred + t, a, b] = counts[t, cell]
-        if s_own >= 0:
-            gr = goals[i, 0] - r0 + p
-            gc = goals[i, 1] - c0 + p
-            if 0 <= gr < f and 0 <= gc < f:
-                out[i, s_own, gr, gc] = 1.0
-        if s_path >= 0:
-            ranked = np.empty(f * f, dtype=np.float64)
-            _dense_rank(raw, ranked)
+    mp = pred.shape[2]
+    sz = 2 * radius + 1
+    for chunk in numba.prange((n + CHUNK - 1) // CHUNK):
+        raw = np.empty((f, f), dtype=np.int64)
+        scratch = np.empty(16 * f * f, dtype=np.int64)
+        dist = np.empty((sz, sz), dtype=np.int64)
+        qa = np.empty(sz * sz, dtype=np.int64)
+        qb = np.empty(sz * sz, dtype=np.int64)
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            if not active[i]:
+                continue
+            r0 = positions[i, 0]
+            c0 = positions[i, 1]
+            raw[:] = -1
             for a in range(f):
                 for b in range(f):
-                    out[i, s_path, a, b] = ranked[a * f + b]
-        for t in range(k):
-            for a in range(sp):
-                for b in range(sp):
-                    if pred[i, t, a, b]:
-                        out[i, s_pred + t, a - rp + p, b - rp + p] -= 1.0
-        if (s_block >= 0 or s_dx >= 0 or s_dy >= 0) and radius > 0:
-            own = corridor_id[r0 * width + c0]
-            sz = 2 * radius + 1
-            dist = np.full((sz, sz), -1, dtype=np.int64)
-            qa = np.empty(sz * sz, dtype=np.int64)
-            qb = np.empty(sz * sz, dtype=np.int64)
-            dist[radius, radius] = 0
-            qa[0] = radius
-            qb[0] = radius
-            head, tail = 0, 1
-            while head < tail:
-                a0, b0 = qa[head], qb[head]
-                head += 1
-                if dist[a0, b0] == radius:
-                    continue
-                for da, db in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-                    a1, b1 = a0 + da, b0 + db
-                    if a1 < 0 or a1 >= sz or b1 < 0 or b1 >= sz or dist[a1, b1] >= 0:
+                    r = r0 + a - p
+                    c = c0 + b - p
+                    inside = 0 <= r < height and 0 <= c < width
+                    if not inside:
+                        if s_obst >= 0:
+                            out[i, s_obst, a, b] = 1.0
                         continue
-                    r = r0 + a1 - radius
-                    c = c0 + b1 - radius
-                    if not (0 <= r < height and 0 <= c < width) or obstacles[r * width + c]:
+                    cell = r * width + c
+                    if s_obst >= 0 and obstacles[cell]:
+                        out[i, s_obst, a, b] = 1.0
+                    j = occupant[cell]
+                    if j >= 0:
+                        if s_agents >= 0:
+                            out[i, s_agents, a, b] = 1.0
+                        if s_others >= 0 and j != i:
+                            gr = min(max(goals[j, 0] - r0, -p), p) + p
+                            gc = min(max(goals[j, 1] - c0, -p), p) + p
+                            out[i, s_others, gr, gc] = 1.0
+                    if s_path >= 0 and not obstacles[cell]:
+                        v = table[goal_slot[i], cell]
+                        if v != unreachable:
+                            raw[a, b] = v
+                    for t in range(k):
+                        out[i, s_pred + t, a, b] = counts[t, cell]
+            if s_own >= 0:
+                gr = goals[i, 0] - r0 + p
+                gc = goals[i, 1] - c0 + p
+                if 0 <= gr < f and 0 <= gc < f:
+                    out[i, s_own, gr, gc] = 1.0
+            if s_path >= 0:
+                _dense_rank(raw, out[i, s_path], scratch)
+            for t in range(k):
+                for q in range(mp):
+                    cell = pred[i, t, q]
+                    if cell < 0:
+                        break
+                    out[i, s_pred + t, cell // width - r0 + p, cell % width - c0 + p] -= 1.0
+            if (s_block >= 0 or s_dx >= 0 or s_dy >= 0) and radius > 0:
+                own = corridor_id[r0 * width + c0]
+                dist[:, :] = -1
+                dist[radius, radius] = 0
+                qa[0] = radius
+                qb[0] = radius
+                head, tail = 0, 1
+                while head < tail:
+                    a0, b0 = qa[head], qb[head]
+                    head += 1
+                    if dist[a0, b0] == radius:
                         continue
-                    dist[a1, b1] = dist[a0, b0] + 1
-                    qa[tail] = a1
-                    qb[tail] = b1
-                    tail += 1
-            for q in range(1, tail):
-                a1, b1 = qa[q], qb[q]
-                cell = (r0 + a1 - radius) * width + (c0 + b1 - radius)
-                if not endpoint[cell] or corridor_id[cell] == own:
-                    continue
-                oa, ob = a1 - radius + p, b1 - radius + p
-                if oa < 0 or oa >= f or ob < 0 or ob >= f:
-                    continue
-                if s_block >= 0:
-                    out[i, s_block, oa, ob] = 1.0 if blocking[cell] else 0.0
-                if s_dx >= 0:
-                    out[i, s_dx, oa, ob] = delta_x[cell]
-                if s_dy >= 0:
-                    out[i, s_dy, oa, ob] = delta_y[cell]
+                    for da, db in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                        a1, b1 = a0 + da, b0 + db
+                        if a1 < 0 or a1 >= sz or b1 < 0 or b1 >= sz or dist[a1, b1] >= 0:
+                            continue
+                        r = r0 + a1 - radius
+                        c = c0 + b1 - radius
+                        if not (0 <= r < height and 0 <= c < width) or obstacles[r * width + c]:
+                            continue
+                        dist[a1, b1] = dist[a0, b0] + 1
+                        qa[tail] = a1
+                        qb[tail] = b1
+                        tail += 1
+                for q in range(1, tail):
+                    a1, b1 = qa[q], qb[q]
+                    cell = (r0 + a1 - radius) * width + (c0 + b1 - radius)
+                    if not endpoint[cell] or corridor_id[cell] == own:
+                        continue
+                    oa, ob = a1 - radius + p, b1 - radius + p
+                    if oa < 0 or oa >= f or ob < 0 or ob >= f:
+                        continue
+                    if s_block >= 0:
+                        out[i, s_block, oa, ob] = 1.0 if blocking[cell] else 0.0
+                    if s_dx >= 0:
+                        out[i, s_dx, oa, ob] = delta_x[cell]
+                    if s_dy >= 0:
+                        out[i, s_dy, oa, ob] = delta_y[cell]

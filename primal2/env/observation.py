@@ -37,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from primal2.env import _render
@@ -47,6 +48,11 @@ from primal2.errors import ConfigError
 if TYPE_CHECKING:
     from primal2.config import ObservationConfig
     from primal2.world.grid import Grid
+
+#: Teams smaller than this render on the calling thread alone: for them the parallel kernels'
+#: start-up and synchronisation cost more than they save (more so on a busy machine, and in the
+#: many single-team processes of distributed training).
+PARALLEL_MIN_AGENTS = 256
 
 #: Every channel family, in the canonical order.
 CHANNEL_FAMILIES = (
@@ -139,6 +145,17 @@ class Observer:
         Returns:
             :class:`Observation` with ``maps (N, C, F, F)`` and ``goal_vector (N, 3)``.
         """
+        threads = numba.get_num_threads()
+        serial = state.num_agents < PARALLEL_MIN_AGENTS and threads > 1
+        if serial:
+            numba.set_num_threads(1)
+        try:
+            return self._observe(state, blocking)
+        finally:
+            if serial:
+                numba.set_num_threads(threads)
+
+    def _observe(self, state: State, blocking: np.ndarray | None) -> Observation:
         grid, cfg = self.grid, self.cfg
         n, f = state.num_agents, cfg.fov
         h, w = grid.shape
@@ -167,8 +184,7 @@ class Observer:
             if need_next.any():
                 d_next[need_next] = dist.table[all_slots[n:], goal_cells[need_next]]
         table = dist.table if (want_path or k) else np.zeros((1, 1), dtype=dist.dtype)
-        s = 2 * k + 1
-        pred = np.zeros((n, k, s, s), dtype=bool)
+        pred = np.full((n, k, _render.max_predicted_cells(k)), -1, dtype=np.int64)
         counts = np.zeros((k, grid.num_cells), dtype=np.float32)
         if k:
             mode = {
@@ -190,7 +206,7 @@ class Observer:
                 mode,
                 pred,
             )
-            _render.count_predictions(pos, pred, h, w, counts)
+            _render.count_predictions(pred, counts)
         corridor = any(c in cfg.channels for c in ("blocking", "delta_x", "delta_y"))
         if corridor and blocking is None:
             blocking = blocking_map(grid, state)

@@ -1,0 +1,97 @@
+"""Environment speed: agent-steps per second of a full lifelong step loop, and peak memory.
+
+One timed step = ``env.observe()`` (all 11 PRIMAL2 channels and the goal vector, for every agent)
++ ``env.valid_actions()`` + ``env.step()`` with uniformly random valid actions. Worlds: a 163x163
+maze (size 160, density 0.3, corridor length 10) and warehouse-10-20-10-2-1; teams of 8 to 2048.
+Prints the median over repetitions, the split between the three calls, and the speed-up over the
+original PRIMAL2 environment (740 agent-steps/s at 128 agents on an 83x83 maze, measured with the
+same loop; see REFERENCE.md). The peak RSS is that of this process, whose largest runs are the
+2048-agent ones.
+
+    python benchmarks/bench_env.py [--quick] [--threads N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numba
+import numpy as np
+
+from primal2.env.environment import Environment
+from primal2.world.maze import generate_maze
+from primal2.world.warehouse import generate_warehouse
+
+ORIGINAL_AGENT_STEPS_PER_S = 740.0
+TEAMS = (8, 128, 1024, 2048)
+
+
+def bench(grid, n: int, steps: int, reps: int, seed: int = 0) -> dict:
+    env = Environment(grid, n, seed=seed, max_steps=10**9)
+    rng = np.random.default_rng(seed)
+    env.warm_up()
+    env.observe()  # compiled kernels and the first distance fields
+    rates, parts = [], np.zeros(3)
+    for _ in range(reps):
+        t_obs = t_valid = t_step = 0.0
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            env.observe()
+            t1 = time.perf_counter()
+            mask = env.valid_actions()
+            t2 = time.perf_counter()
+            env.step((rng.random(mask.shape) * mask + mask).argmax(axis=1))
+            t3 = time.perf_counter()
+            t_obs += t1 - t0
+            t_valid += t2 - t1
+            t_step += t3 - t2
+        total = t_obs + t_valid + t_step
+        rates.append(n * steps / total)
+        parts += np.array([t_obs, t_valid, t_step]) / steps
+    return {
+        "rate": float(np.median(rates)),
+        "ms": parts / reps * 1e3,
+        "goals": env.stats.goals_reached,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer steps and repetitions")
+    ap.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
+    args = ap.parse_args()
+    if args.threads:
+        numba.set_num_threads(args.threads)
+    steps, reps = (5, 3) if args.quick else (20, 7)
+    worlds = {
+        "maze-160-0.3-10": generate_maze(160, 0.3, 10, seed=0),
+        "warehouse-10-20-10-2-1": generate_warehouse(),
+    }
+    print(
+        f"lifelong, observe + valid_actions + step, random valid actions; median of {reps} x "
+        f"{steps} steps; numba threads: {numba.get_num_threads()}"
+    )
+    head = (
+        f"{'world':<24} {'agents':>6} {'agent-steps/s':>14} {'vs 740':>8} "
+        f"{'observe ms':>11} {'valid ms':>9} {'step ms':>8}"
+    )
+    print(head)
+    print("-" * len(head))
+    for name, grid in worlds.items():
+        for n in TEAMS:
+            r = bench(grid, n, steps, reps)
+            obs, valid, step = r["ms"]
+            print(
+                f"{name:<24} {n:>6} {r['rate']:>14,.0f} "
+                f"{r['rate'] / ORIGINAL_AGENT_STEPS_PER_S:>7.0f}x "
+                f"{obs:>11.2f} {valid:>9.2f} {step:>8.2f}"
+            )
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
+    print(f"peak RSS: {peak:,.0f} MiB (goal <= 2048 MiB)")
+    print("goal: >= 100,000 agent-steps/s at 1024 agents")
+
+
+if __name__ == "__main__":
+    main()
