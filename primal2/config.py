@@ -293,6 +293,38 @@ class PIBTConfig(PlannerConfig):
 
 
 @dataclass
+class CBSHConfig(PlannerConfig):
+    """CBSH-RCT, optimal conflict-based search with symmetry reasoning (primal2.planners.cbsh)."""
+
+    name: str = "cbsh"
+    prioritize_conflicts: bool = True
+    """split cardinal conflicts first, then semi-cardinal, then non-cardinal (MDD classification)"""
+    bypass: bool = True
+    """adopt a child's paths into its parent when they cost the same and conflict less"""
+    heuristic: str = "wdg"
+    """admissible high-level heuristic: none, cg (conflict graph), dg (dependency graph) or wdg"""
+    rectangle: bool = True
+    """rectangle reasoning (barrier constraints for agents crossing an open area)"""
+    corridor: bool = True
+    """corridor reasoning (range constraints for agents meeting head on in a corridor)"""
+    target: bool = True
+    """target reasoning (length constraints for agents crossing a finished agent's goal)"""
+    wdg_node_limit: int = 64
+    """expansions of each two-agent search behind a WDG edge weight"""
+
+
+@dataclass
+class PBSConfig(PlannerConfig):
+    """Windowed priority-based search, RHCR (primal2.planners.pbs)."""
+
+    name: str = "pbs"
+    window: int = 5
+    """w: conflicts are resolved within this many steps; beyond it agents follow shortest paths"""
+    horizon: int = 5
+    """h: replan every this many steps (and at every goal arrival)"""
+
+
+@dataclass
 class PolicyPlannerConfig(PlannerConfig):
     """A learned policy as a decentralized planner (planner=primal2|primal;
     primal2.planners.learned)."""
@@ -563,6 +595,8 @@ def register_configs() -> None:
     _store_planner(cs, "random", RandomPlannerConfig)
     _store_planner(cs, "greedy", GreedyPlannerConfig)
     _store_planner(cs, "pibt", PIBTConfig)
+    _store_planner(cs, "cbsh", CBSHConfig)
+    _store_planner(cs, "pbs", PBSConfig)
     _store_planner(cs, "primal2", PolicyPlannerConfig)
     cs.store(group="policy", name="base_policy", node=PolicyConfig)
     cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)

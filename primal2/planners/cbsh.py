@@ -1,0 +1,770 @@
+"""CBSH-RCT: optimal conflict-based search with heuristics and symmetry reasoning (``planner=cbsh``).
+
+Conflict-based search (Sharon et al.) on the sum of costs: a best-first search over constraint
+trees whose nodes hold one path per agent; a node with a conflict splits into two children, each
+constraining one agent, and only that agent replans (:mod:`primal2.planners.low_level`). The paper
+uses the CBSH-RCT variant of Li et al. (ICAPS 2020). Every technique is switchable from config:
+
+- ``prioritize_conflicts``: split cardinal conflicts first, then semi-cardinal, then
+  non-cardinal (classified with MDDs), else the earliest conflict;
+- ``bypass``: adopt a child's paths into its parent when they cost the same and conflict less;
+- ``heuristic``: an admissible high-level heuristic, ``none``, ``cg`` (minimum vertex cover of the
+  cardinal conflict graph), ``dg`` (of the pairwise dependency graph, from joint MDDs) or ``wdg``
+  (minimum weighted vertex cover, each dependent pair weighted by the extra cost of its optimal
+  two-agent solution, found by a small CBS);
+- ``rectangle``, ``corridor``, ``target``: the symmetry reasoning of
+  :mod:`primal2.planners.cbs_reasoning`.
+
+All of them keep the search optimal. Costs depend on the env mode: classic MAPF (agents stay on
+their goals; 1 per move or wait until the last arrival) or, in one-shot and lifelong mode, the
+paper's one-shot MAPF where an agent vanishes on arrival (lifelong replans at every arrival, so
+each replanning instance is a one-shot instance). Target reasoning applies to classic mode only,
+since vanished agents block nothing.
+
+A search that passes its deadline raises :class:`SolverTimeout`.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from primal2.env.state import Mode
+from primal2.planners import cbs_reasoning as rs
+from primal2.planners.base import register_planner
+from primal2.planners.cbs_reasoning import CARDINAL, NON, SEMI, Conflict
+from primal2.planners.driver import NoSolution, OneShotPlanner, Plan, SolverTimeout
+from primal2.planners.low_level import INF, MDD, AgentConstraints, SpaceTimeAStar
+
+if TYPE_CHECKING:
+    from primal2.env.environment import Environment
+    from primal2.world.grid import Grid
+
+HEURISTICS = ("none", "cg", "dg", "wdg")
+
+
+@dataclass
+class CBSOptions:
+    """Which CBSH-RCT techniques a search uses (the ``planner.*`` keys of :class:`CBSHConfig`)."""
+
+    prioritize_conflicts: bool = True
+    bypass: bool = True
+    heuristic: str = "wdg"
+    rectangle: bool = True
+    corridor: bool = True
+    target: bool = True
+    wdg_node_limit: int = 64
+    """expansions of each two-agent CBS behind a WDG edge weight"""
+
+    @classmethod
+    def plain(cls) -> CBSOptions:
+        """Plain CBS: every technique off."""
+        return cls(False, False, "none", False, False, False)
+
+    @classmethod
+    def from_cfg(cls, cfg: Any) -> CBSOptions:
+        get = (lambda k, d: getattr(cfg, k, d)) if cfg is not None else (lambda k, d: d)
+        base = cls()
+        opts = cls(
+            prioritize_conflicts=bool(get("prioritize_conflicts", base.prioritize_conflicts)),
+            bypass=bool(get("bypass", base.bypass)),
+            heuristic=str(get("heuristic", base.heuristic)),
+            rectangle=bool(get("rectangle", base.rectangle)),
+            corridor=bool(get("corridor", base.corridor)),
+            target=bool(get("target", base.target)),
+            wdg_node_limit=int(get("wdg_node_limit", base.wdg_node_limit)),
+        )
+        if opts.heuristic not in HEURISTICS:
+            from primal2.errors import ConfigError
+
+            raise ConfigError(
+                f"planner.heuristic={opts.heuristic!r}: expected one of {', '.join(HEURISTICS)}"
+            )
+        return opts
+
+    @property
+    def classify(self) -> bool:
+        """Whether conflicts need MDD classification at all."""
+        return (
+            self.prioritize_conflicts
+            or self.heuristic != "none"
+            or self.rectangle
+            or self.corridor
+            or self.target
+        )
+
+
+@dataclass
+class CBSStats:
+    """Counters of one search."""
+
+    expanded: int = 0
+    generated: int = 0
+    bypasses: int = 0
+    low_level_searches: int = 0
+    mdds: int = 0
+    runtime: float = 0.0
+    kinds: dict = field(default_factory=dict)
+    """branchings by kind (standard, target, corridor, rectangle)"""
+
+
+@dataclass
+class CBSResult:
+    """A finished search: paths (flat cells per agent, t = 0..cost) or a lower bound."""
+
+    solved: bool
+    paths: list[np.ndarray]
+    cost: int
+    lower_bound: int
+    stats: CBSStats
+
+
+class CBSNode:
+    """A constraint-tree node. ``constraints`` are the ones added here; the rest are inherited."""
+
+    __slots__ = (
+        "classified",
+        "conflicts",
+        "constraints",
+        "costs",
+        "depth",
+        "f",
+        "g",
+        "h",
+        "h_done",
+        "keys",
+        "nid",
+        "parent",
+        "paths",
+    )
+
+    def __init__(self, parent, constraints, paths, conflicts, nid):
+        self.parent = parent
+        self.constraints = constraints
+        self.paths = paths
+        self.costs = [p.size - 1 for p in paths]
+        self.g = int(sum(self.costs))
+        self.h = 0
+        self.f = self.g
+        self.h_done = False
+        self.conflicts = conflicts
+        self.classified = False
+        self.depth = 0 if parent is None else parent.depth + 1
+        self.nid = nid
+        self.keys: dict[int, frozenset] = {}
+
+
+class _LRU:
+    """A small bounded cache."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.data: OrderedDict = OrderedDict()
+
+    def get(self, key):
+        v = self.data.get(key)
+        if v is not None:
+            self.data.move_to_end(key)
+        return v
+
+    def put(self, key, value) -> None:
+        self.data[key] = value
+        self.data.move_to_end(key)
+        if len(self.data) > self.size:
+            self.data.popitem(last=False)
+
+
+class SharedCaches:
+    """Caches shared by a search and its two-agent sub-searches (all keyed by constraint sets)."""
+
+    def __init__(self, mdd_entries: int = 2048):
+        self.mdd = _LRU(mdd_entries)
+        self.dependent: dict = {}
+        self.pair_cost: dict = {}
+        self.arrival: dict = {}
+        self.cons: dict = {}
+
+
+def find_conflicts(
+    paths: list[np.ndarray], stay: bool, among: list[int] | None = None
+) -> list[Conflict]:
+    """Every vertex and edge conflict involving the agents ``among`` (default: all).
+
+    A path holds its last cell for ever (``stay``) or ends there (vanish).
+    """
+    if len(paths) < 2:
+        return []
+    rows = SpaceTimeAStar.find_conflicts(paths, stay, among)
+    return [Conflict(a1, a2, t, c, c2) for a1, a2, t, c, c2 in rows.tolist()]
+
+
+class CBSSearch:
+    """One CBS search (CBSH-RCT with the given options).
+
+    Args:
+        low: the single-agent planner of the grid.
+        starts, goals: ``(M,)`` flat cells.
+        stay: classic semantics (agents hold their goals) or vanish on arrival.
+        options: the techniques.
+        deadline: a ``time.perf_counter()`` value; past it :class:`SolverTimeout` is raised.
+        max_expansions: stop with a lower bound after this many expansions (None: no limit).
+        base: per-agent constraint keys every node starts from (for two-agent sub-searches).
+        caches: shared caches (a new set if None).
+        geometry: the corridor geometry of the grid (computed if needed and None).
+    """
+
+    def __init__(
+        self,
+        low: SpaceTimeAStar,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        stay: bool,
+        options: CBSOptions | None = None,
+        deadline: float | None = None,
+        max_expansions: int | None = None,
+        base: list[frozenset] | None = None,
+        caches: SharedCaches | None = None,
+        geometry: rs.CorridorGeometry | None = None,
+    ):
+        self.low = low
+        self.grid = low.grid
+        self.nbr = low.nbr
+        self.starts = np.asarray(starts, dtype=np.int64)
+        self.goals = np.asarray(goals, dtype=np.int64)
+        self.m = int(self.starts.size)
+        self.stay = bool(stay)
+        self.opt = options or CBSOptions()
+        self.deadline = deadline
+        self.max_expansions = max_expansions
+        self.base = base or [frozenset()] * self.m
+        self.caches = caches or SharedCaches()
+        if self.opt.corridor and geometry is None:
+            geometry = rs.CorridorGeometry.of(self.grid)
+        self.geom = geometry
+        self.stats = CBSStats()
+        self._ids = itertools.count()
+        self._open: list = []
+
+    # ------------------------------------------------------------------------- constraints
+    def _normalize(self, con: tuple, agent: int) -> tuple | None:
+        kind = con[0]
+        if kind == "v":
+            return ("v", con[2], con[3], con[4]) if con[1] == agent else None
+        if kind == "e":
+            return ("e", con[2], con[3], con[4]) if con[1] == agent else None
+        if kind == "gt":
+            return ("min", con[2] + 1) if con[1] == agent else None
+        if kind == "leq":
+            if con[1] == agent:
+                return ("max", con[2])
+            return ("v", int(self.goals[con[1]]), con[2], INF)
+        raise ValueError(f"unknown constraint {con!r}")
+
+    def key(self, node: CBSNode, agent: int) -> frozenset:
+        """The agent's constraint set at ``node`` (normalised, hashable)."""
+        chain = []
+        n = node
+        while n is not None and agent not in n.keys:
+            chain.append(n)
+            n = n.parent
+        k = self.base[agent] if n is None else n.keys[agent]
+        for n in reversed(chain):
+            new = [c for c in (self._normalize(c, agent) for c in n.constraints) if c is not None]
+            if new:
+                k = k | frozenset(new)
+            n.keys[agent] = k
+        return k
+
+    def agent_constraints(self, key: frozenset) -> AgentConstraints:
+        cached = self.caches.cons.get(key)
+        if cached is not None:
+            return cached
+        vertex, edge = [], []
+        lo, hi = 0, INF
+        for c in key:
+            if c[0] == "v":
+                vertex.append(c[1:])
+            elif c[0] == "e":
+                edge.append(c[1:])
+            elif c[0] == "min":
+                lo = max(lo, c[1])
+            else:
+                hi = min(hi, c[1])
+        out = AgentConstraints(
+            np.array(vertex, dtype=np.int64).reshape(-1, 3),
+            np.array(edge, dtype=np.int64).reshape(-1, 3),
+            lo,
+            hi,
+        )
+        self.caches.cons[key] = out
+        return out
+
+    # ------------------------------------------------------------------------- low level
+    def _check_time(self) -> None:
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            raise SolverTimeout("CBSH passed its deadline")
+
+    def _plan(self, agent: int, key: frozenset, paths: list[np.ndarray]) -> np.ndarray | None:
+        """The agent's best path under its constraints, fewest conflicts with ``paths`` (the
+        current paths, its own at index ``agent`` left out if present)."""
+        cat = self.low.conflict_table(paths, self.stay, exclude=agent) if paths else None
+        res = self.low.search(
+            int(self.starts[agent]),
+            int(self.goals[agent]),
+            self.agent_constraints(key),
+            stay=self.stay,
+            cat=cat,
+        )
+        self.stats.low_level_searches += 1
+        return res.path if res.found else None
+
+    def mdd(self, node: CBSNode, agent: int) -> MDD:
+        key = self.key(node, agent)
+        cost = node.costs[agent]
+        ck = (int(self.starts[agent]), int(self.goals[agent]), key, cost, self.stay)
+        m = self.caches.mdd.get(ck)
+        if m is None:
+            m = self.low.mdd(
+                int(self.starts[agent]),
+                int(self.goals[agent]),
+                cost,
+                self.agent_constraints(key),
+                self.stay,
+            )
+            self.stats.mdds += 1
+            self.caches.mdd.put(ck, m)
+        return m
+
+    # ------------------------------------------------------------------------- nodes
+    def _push(self, node: CBSNode) -> None:
+        heapq.heappush(self._open, (node.f, len(node.conflicts), node.nid, node))
+        self.stats.generated += 1
+
+    def _root(self) -> CBSNode:
+        paths: list[np.ndarray] = []
+        for a in range(self.m):
+            self._check_time()
+            p = self._plan(a, self.base[a], paths)
+            if p is None:
+                raise NoSolution(f"agent {a} has no path to its goal")
+            paths.append(p)
+        node = CBSNode(None, (), paths, find_conflicts(paths, self.stay), next(self._ids))
+        for a in range(self.m):
+            node.keys[a] = self.base[a]
+        return node
+
+    def _child(self, parent: CBSNode, cons: tuple) -> CBSNode | None:
+        child = CBSNode(parent, cons, list(parent.paths), [], next(self._ids))
+        replan = sorted(
+            {
+                a
+                for a in range(self.m)
+                for c in cons
+                if rs.violates(parent.paths[a], a, c, self.goals, self.stay, self.nbr)
+            }
+        )
+        for a in replan:
+            p = self._plan(a, self.key(child, a), child.paths)
+            if p is None:
+                return None
+            child.paths[a] = p
+        child.costs = [p.size - 1 for p in child.paths]
+        child.g = int(sum(child.costs))
+        child.h = max(0, parent.f - child.g)
+        child.f = child.g + child.h
+        moved = set(replan)
+        kept = [c for c in parent.conflicts if c.a1 not in moved and c.a2 not in moved]
+        child.conflicts = kept + find_conflicts(child.paths, self.stay, among=replan)
+        child.classified = all(c.priority != rs.UNKNOWN for c in child.conflicts)
+        return child
+
+    # ------------------------------------------------------------------------- classification
+    def _classify(self, node: CBSNode) -> None:
+        for c in node.conflicts:
+            if c.priority == rs.UNKNOWN:
+                self._check_time()
+                self._classify_one(node, c)
+        node.classified = True
+
+    def _blocked(self, node: CBSNode, agent: int, cons: tuple) -> bool:
+        """Whether the constraints raise the agent's cost (no MDD path survives them)."""
+        cost = node.costs[agent]
+        mask = rs.forbidden_mask(
+            cons, agent, cost, self.low.num_cells, int(self.goals[agent]), self.goals, self.stay
+        )
+        if mask is None:
+            return True
+        return not self.low.mdd_has_path(self.mdd(node, agent), mask)
+
+    def _classify_one(self, node: CBSNode, c: Conflict) -> None:
+        opt = self.opt
+        if not opt.classify:
+            c.priority = NON
+            rs.standard_branches(c, self.nbr)
+            return
+        if opt.target and self.stay:
+            roles = rs.target_roles(c, node.paths, self.goals)
+            if roles is not None:
+                rs.target_branches(c, *roles)
+                other_up = self._blocked(node, c.a2, c.child2)
+                c.priority = CARDINAL if other_up else SEMI
+                c.cardinal_pair = other_up
+                return
+        m1, m2 = self.mdd(node, c.a1), self.mdd(node, c.a2)
+        card1 = self._cardinal(m1, c, node.costs[c.a1])
+        card2 = self._cardinal(m2, c, node.costs[c.a2])
+        c.priority = CARDINAL if (card1 and card2) else SEMI if (card1 or card2) else NON
+        c.cardinal_pair = card1 and card2
+        rs.standard_branches(c, self.nbr)
+        if opt.corridor and self._corridor(node, c):
+            return
+        if opt.rectangle and c.is_vertex and c.priority != CARDINAL:
+            self._rectangle(node, c, m1, m2)
+
+    def _cardinal(self, m: MDD, c: Conflict, cost: int) -> bool:
+        widths = m.widths
+        if c.is_vertex:
+            return c.t > cost or int(widths[c.t]) == 1
+        return c.t <= cost and int(widths[c.t - 1]) == 1 and int(widths[c.t]) == 1
+
+    def _arrival(self, node: CBSNode, agent: int, target: int, banned: tuple[int, int]) -> int:
+        key = self.key(node, agent)
+        ck = (int(self.starts[agent]), key, target, banned)
+        v = self.caches.arrival.get(ck)
+        if v is None:
+            v = self.low.earliest_arrival(
+                int(self.starts[agent]), target, self.agent_constraints(key), banned
+            )
+            self.caches.arrival[ck] = v
+        return v
+
+    def _corridor(self, node: CBSNode, c: Conflict) -> bool:
+        g = self.geom
+        k = rs.corridor_of(c, g)
+        if k < 0:
+            return False
+        a1, a2 = c.a1, c.a2
+        inside = g.corridor == k
+        ends = (int(g.ends[k, 0]), int(g.ends[k, 1]))
+        inner = (int(g.inner[k, 0]), int(g.inner[k, 1]))
+        length = int(g.length[k]) - 1
+        for e1i, e2i in ((0, 1), (1, 0)):
+            e1, e2 = ends[e1i], ends[e2i]
+            s1, s2 = int(self.starts[a1]), int(self.starts[a2])
+            # Both inside and already past each other: they need not cross (see the proof).
+            if inside[s1] and inside[s2]:
+                i1, i2 = int(g.index[s1]), int(g.index[s2])
+                if (i1 >= i2) if e1i == 0 else (i1 <= i2):
+                    continue
+            ban1 = (inner[e2i], int(np.flatnonzero(self.nbr[inner[e2i]] == e2)[0]))
+            ban2 = (inner[e1i], int(np.flatnonzero(self.nbr[inner[e1i]] == e1)[0]))
+            t1 = self._arrival(node, a1, e2, (-1, -1))
+            t2 = self._arrival(node, a2, e1, (-1, -1))
+            if t1 >= INF or t2 >= INF:
+                continue
+            t1_out = self._arrival(node, a1, e2, ban1)
+            t2_out = self._arrival(node, a2, e1, ban2)
+            l1 = min(t1_out - 1, t2 + length)
+            l2 = min(t2_out - 1, t1 + length)
+            if l1 < 0 or l2 < 0:
+                continue
+            p1, p2 = node.paths[a1], node.paths[a2]
+            if not (rs.visits(p1, e2, 0, l1, self.stay) and rs.visits(p2, e1, 0, l2, self.stay)):
+                continue
+            c.kind = "corridor"
+            c.child1 = (("v", a1, e2, 0, l1),)
+            c.child2 = (("v", a2, e1, 0, l2),)
+            up1 = self._blocked(node, a1, c.child1)
+            up2 = self._blocked(node, a2, c.child2)
+            pr = CARDINAL if (up1 and up2) else SEMI if (up1 or up2) else NON
+            c.priority = min(c.priority, pr)
+            c.cardinal_pair = c.cardinal_pair or (up1 and up2)
+            return True
+        return False
+
+    def _rectangle(self, node: CBSNode, c: Conflict, m1: MDD, m2: MDD) -> bool:
+        a1, a2 = c.a1, c.a2
+        p1, p2 = node.paths[a1], node.paths[a2]
+        if c.t >= p1.size or c.t >= p2.size:
+            return False
+        w1, w2 = m1.widths, m2.widths
+        exits1 = [t for t in range(c.t, p1.size) if w1[t] == 1]
+        exits2 = [t for t in range(c.t, p2.size) if w2[t] == 1]
+        rects = rs.rectangle_branches(
+            self.grid,
+            c.t,
+            c.cell,
+            int(self.starts[a1]),
+            int(self.starts[a2]),
+            p1,
+            p2,
+            exits1,
+            exits2,
+            self.stay,
+        )
+        best = None
+        for r in rects:
+            ch1 = tuple(("v", a1, cell, t, t) for cell, t in r.barrier1)
+            ch2 = tuple(("v", a2, cell, t, t) for cell, t in r.barrier2)
+            up1 = self._blocked(node, a1, ch1)
+            up2 = self._blocked(node, a2, ch2)
+            pr = CARDINAL if (up1 and up2) else SEMI if (up1 or up2) else NON
+            cand = (pr, -r.area, ch1, ch2, up1 and up2)
+            if best is None or cand[:2] < best[:2]:
+                best = cand
+            if pr == CARDINAL:
+                break
+        if best is None or best[0] > c.priority:
+            return False
+        c.kind = "rectangle"
+        c.priority = best[0]
+        c.child1, c.child2 = best[2], best[3]
+        c.cardinal_pair = c.cardinal_pair or best[4]
+        return True
+
+    # ------------------------------------------------------------------------- heuristic
+    def _heuristic(self, node: CBSNode) -> int:
+        kind = self.opt.heuristic
+        if kind == "none" or not node.conflicts:
+            return 0
+        pairs: dict[tuple[int, int], bool] = {}
+        for c in node.conflicts:
+            pair = (c.a1, c.a2) if c.a1 < c.a2 else (c.a2, c.a1)
+            pairs[pair] = pairs.get(pair, False) or c.cardinal_pair
+        edges: dict[tuple[int, int], int] = {}
+        for (a, b), card in pairs.items():
+            if kind == "cg":
+                if card:
+                    edges[(a, b)] = 1
+                continue
+            if not card and not self._dependent(node, a, b):
+                continue
+            if kind == "dg":
+                edges[(a, b)] = 1
+            else:
+                edges[(a, b)] = max(1, self._pair_weight(node, a, b))
+        return rs.min_weighted_vertex_cover(edges)
+
+    def _dependent(self, node: CBSNode, a: int, b: int) -> bool:
+        ka, kb = self.key(node, a), self.key(node, b)
+        ck = (
+            int(self.starts[a]),
+            int(self.goals[a]),
+            ka,
+            node.costs[a],
+            int(self.starts[b]),
+            int(self.goals[b]),
+            kb,
+            node.costs[b],
+            self.stay,
+        )
+        v = self.caches.dependent.get(ck)
+        if v is None:
+            v = self.low.dependent(
+                self.mdd(node, a),
+                int(self.goals[a]),
+                self.mdd(node, b),
+                int(self.goals[b]),
+                self.stay,
+            )
+            self.caches.dependent[ck] = v
+        return v
+
+    def _pair_weight(self, node: CBSNode, a: int, b: int) -> int:
+        ka, kb = self.key(node, a), self.key(node, b)
+        ck = (
+            int(self.starts[a]),
+            int(self.goals[a]),
+            ka,
+            int(self.starts[b]),
+            int(self.goals[b]),
+            kb,
+            self.stay,
+        )
+        v = self.caches.pair_cost.get(ck)
+        if v is None:
+            sub_opts = CBSOptions(
+                prioritize_conflicts=True,
+                bypass=self.opt.bypass,
+                heuristic="cg",
+                rectangle=self.opt.rectangle,
+                corridor=self.opt.corridor,
+                target=self.opt.target,
+            )
+            sub = CBSSearch(
+                self.low,
+                self.starts[[a, b]],
+                self.goals[[a, b]],
+                self.stay,
+                sub_opts,
+                deadline=self.deadline,
+                max_expansions=self.opt.wdg_node_limit,
+                base=[ka, kb],
+                caches=self.caches,
+                geometry=self.geom,
+            )
+            try:
+                res = sub.solve()
+                v = res.lower_bound
+            except NoSolution:
+                v = INF
+            self.stats.low_level_searches += sub.stats.low_level_searches
+            self.caches.pair_cost[ck] = v
+        if v >= INF:
+            return 1
+        return int(v - node.costs[a] - node.costs[b])
+
+    # ------------------------------------------------------------------------- search
+    def _choose(self, node: CBSNode) -> Conflict:
+        key = self.opt.prioritize_conflicts
+        c = min(node.conflicts, key=lambda c: c.sort_key(key))
+        if not c.child1:
+            c.priority = NON if c.priority == rs.UNKNOWN else c.priority
+            rs.standard_branches(c, self.nbr)
+        return c
+
+    def solve(self) -> CBSResult:
+        """Run the search.
+
+        Raises:
+            SolverTimeout: past the deadline.
+            NoSolution: an agent has no path at all, or the tree was exhausted.
+        """
+        t0 = time.perf_counter()
+        root = self._root()
+        self._push(root)
+        best_lb = root.g
+        try:
+            while self._open:
+                self._check_time()
+                f, _, _, node = heapq.heappop(self._open)
+                best_lb = max(best_lb, f)
+                if not node.conflicts:
+                    return self._result(True, node, node.g, t0)
+                if not node.classified and self.opt.classify:
+                    self._classify(node)
+                if not node.h_done:
+                    node.h_done = True
+                    h = self._heuristic(node)
+                    if node.g + h > node.f:
+                        node.h = node.g + h - node.g
+                        node.f = node.g + h
+                        heapq.heappush(self._open, (node.f, len(node.conflicts), node.nid, node))
+                        continue
+                if self.max_expansions is not None and self.stats.expanded >= self.max_expansions:
+                    heapq.heappush(self._open, (node.f, len(node.conflicts), node.nid, node))
+                    return self._result(False, None, min(self._open)[0], t0)
+                self._expand(node)
+        finally:
+            self.stats.runtime = time.perf_counter() - t0
+        raise NoSolution("the constraint tree was exhausted")
+
+    def _expand(self, node: CBSNode) -> None:
+        self.stats.expanded += 1
+        while True:
+            conflict = self._choose(node)
+            self.stats.kinds[conflict.kind] = self.stats.kinds.get(conflict.kind, 0) + 1
+            children = []
+            bypassed = False
+            for cons in (conflict.child1, conflict.child2):
+                self._check_time()
+                child = self._child(node, cons)
+                if child is None:
+                    continue
+                if (
+                    self.opt.bypass
+                    and conflict.priority != CARDINAL
+                    and child.g == node.g
+                    and len(child.conflicts) < len(node.conflicts)
+                ):
+                    # Bypass: the child's paths obey the parent's constraints too.
+                    node.paths = child.paths
+                    node.costs = child.costs
+                    node.conflicts = child.conflicts
+                    self.stats.bypasses += 1
+                    bypassed = True
+                    break
+                children.append(child)
+            if not bypassed:
+                for child in children:
+                    self._push(child)
+                return
+            if not node.conflicts:
+                self._push(node)
+                return
+            if self.opt.classify:
+                self._classify(node)
+
+    def _result(self, solved: bool, node: CBSNode | None, bound: int, t0: float) -> CBSResult:
+        self.stats.runtime = time.perf_counter() - t0
+        paths = node.paths if node is not None else []
+        cost = node.g if node is not None else -1
+        return CBSResult(solved, paths, cost, int(bound), self.stats)
+
+
+def paths_to_plan(grid: Grid, paths: list[np.ndarray]) -> Plan:
+    """Joint paths ``(T + 1, M, 2)`` from flat per-agent paths (each holds its last cell)."""
+    horizon = max(p.size for p in paths)
+    flat = np.empty((horizon, len(paths)), dtype=np.int64)
+    for i, p in enumerate(paths):
+        flat[: p.size, i] = p
+        flat[p.size :, i] = p[-1]
+    return Plan(grid.unflat(flat))
+
+
+def solve_cbsh(
+    grid: Grid,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    stay: bool = True,
+    options: CBSOptions | None = None,
+    time_limit: float | None = None,
+    low: SpaceTimeAStar | None = None,
+) -> CBSResult:
+    """Solve one MAPF instance optimally.
+
+    Args:
+        starts, goals: ``(M, 2)`` ``(row, col)``.
+        stay: classic MAPF (True) or agents vanish on arrival.
+        time_limit: seconds (None: none).
+
+    Raises:
+        SolverTimeout, NoSolution.
+    """
+    low = low or SpaceTimeAStar(grid)
+    deadline = None if time_limit is None else time.perf_counter() + time_limit
+    search = CBSSearch(low, grid.flat(starts), grid.flat(goals), stay, options, deadline=deadline)
+    return search.solve()
+
+
+@register_planner("cbsh")
+class CBSHPlanner(OneShotPlanner):
+    """CBSH-RCT (optimal) run through the lifelong driver; see the module docstring.
+
+    ``last_stats`` holds the :class:`CBSStats` of the latest search.
+    """
+
+    def reset(self, env: Environment) -> None:
+        super().reset(env)
+        self.options = CBSOptions.from_cfg(self.cfg)
+        self._low = SpaceTimeAStar(env.grid)
+        self.last_stats: CBSStats | None = None
+
+    def solve(
+        self, grid: Grid, starts: np.ndarray, goals: np.ndarray, deadline: float, env: Environment
+    ) -> Plan:
+        stay = env.mode == Mode.classic
+        search = CBSSearch(
+            self._low, grid.flat(starts), grid.flat(goals), stay, self.options, deadline=deadline
+        )
+        try:
+            res = search.solve()
+        finally:
+            self.last_stats = search.stats
+        return paths_to_plan(grid, res.paths)
