@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from primal2.config import ConventionsConfig
 from primal2.env.conventions import blocking_map, corridor_headings, valid_actions
 from primal2.env.state import State
 from primal2.world.grid import Grid
+from primal2.world.maze import generate_maze
+from primal2.world.warehouse import generate_warehouse
 
 # One two-ended corridor, indices 0..9 from A (3, 1) to B (3, 6):
 #   (3,1) (4,1) (5,1) (5,2) (5,3) (5,4) (5,5) (5,6) (4,6) (3,6)
@@ -274,3 +278,176 @@ def test_corridor_headings_with_a_shared_decision_point():
     s = make_state([[5, 2], [5, 4]], last=[[5, 3], [5, 3]])
     _, ta, tb = corridor_headings(g, s)
     assert ta.tolist() == [False, True] and tb.tolist() == [True, False]
+
+
+# ------------------------------------------------------------------------------ reference
+# The same rules as whole-array numpy expressions: an independent formulation to compare the
+# compiled per-agent loops against.
+
+
+def reference_headings(grid: Grid, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each agent inside a corridor is heading.
+
+    Returns:
+        ``(corridor, toward_a, toward_b)``, each ``(N,)``: the corridor of each active agent (-1
+        outside), and whether it moves toward endpoint A / B. An agent with no known direction (it
+        has not moved since it was placed) counts as heading both ways, as in the original.
+    """
+    cor = grid.corridors
+    pos = state.positions
+    cid = np.where(state.active, cor.corridor_id[pos[:, 0], pos[:, 1]], -1)
+    idx = cor.index[pos[:, 0], pos[:, 1]]
+    last = state.last_cells
+    known = last[:, 0] >= 0
+    lr, lc = np.where(known, last[:, 0], 0), np.where(known, last[:, 1], 0)
+    last_cid = np.where(known, cor.corridor_id[lr, lc], -1)
+    last_idx = cor.index[lr, lc]
+    inside = cid >= 0
+    same = inside & known & (last_cid == cid)
+    toward_b = same & (last_idx < idx)
+    toward_a = same & (last_idx > idx)
+    # Entered from outside: at endpoint A (heading to B) or at endpoint B. The endpoint, not the
+    # decision point, tells which: both ends of a loop may open onto the same decision point.
+    entered = inside & known & ~same
+    ci = np.maximum(cid, 0)
+    from_a = entered & (idx == 0)
+    from_b = entered & (idx == cor.length[ci] - 1) & (cor.endpoint_b[ci, 0] >= 0)
+    toward_b |= from_a
+    toward_a |= from_b
+    unknown = inside & ~known
+    toward_a |= unknown
+    toward_b |= unknown
+    return cid, toward_a, toward_b
+
+
+def reference_blocking(grid: Grid, state: State) -> np.ndarray:
+    """The blocking map, ``(H, W)`` bool, nonzero only at corridor endpoints.
+
+    An endpoint is blocked when an agent inside its corridor moves toward it, stands on it, or has
+    no known direction yet. The endpoint of a dead end is blocked when any agent is inside.
+    """
+    cor = grid.corridors
+    out = np.zeros(grid.shape, dtype=bool)
+    if cor.num_corridors == 0:
+        return out
+    cid, toward_a, toward_b = reference_headings(grid, state)
+    inside = cid >= 0
+    pos = state.positions
+    idx = cor.index[pos[:, 0], pos[:, 1]]
+    length = cor.length[np.maximum(cid, 0)]
+    dead = cor.dead_end[np.maximum(cid, 0)]
+    block_a = np.zeros(cor.num_corridors, dtype=bool)
+    block_b = np.zeros(cor.num_corridors, dtype=bool)
+    hit_a = inside & (toward_a | (idx == 0) | dead)
+    hit_b = inside & (toward_b | (idx == length - 1)) & ~dead
+    block_a[cid[hit_a]] = True
+    block_b[cid[hit_b]] = True
+    a_ok = cor.endpoint_a[:, 0] >= 0
+    b_ok = cor.endpoint_b[:, 0] >= 0
+    ea, eb = cor.endpoint_a, cor.endpoint_b
+    out[ea[a_ok, 0], ea[a_ok, 1]] |= block_a[a_ok]
+    # A single-cell corridor has A == B: combine rather than overwrite.
+    np.logical_or.at(out, (eb[b_ok, 0], eb[b_ok, 1]), block_b[b_ok])
+    return out
+
+
+def reference_valid_actions(
+    grid: Grid,
+    state: State,
+    conventions: ConventionsConfig,
+    blocking: np.ndarray | None = None,
+) -> np.ndarray:
+    """The valid-action masks of all agents.
+
+    Args:
+        grid: the world.
+        state: the current state.
+        conventions: which conventions apply.
+        blocking: the ``(H, W)`` blocking map, if already computed for ``state``.
+
+    Returns:
+        ``(N, 5)`` bool, indexed by action (0 stay, 1 up, 2 down, 3 left, 4 right).
+    """
+    n = state.num_agents
+    cor = grid.corridors
+    cells = grid.flat(state.positions)
+    active = state.active
+    nbr = grid.neighbors[cells]  # (N, 5); column 0 is the cell itself
+    occupied = np.zeros(grid.num_cells, dtype=bool)
+    occupied[cells[active]] = True
+    moves = (nbr[:, 1:] >= 0) & ~occupied[np.maximum(nbr[:, 1:], 0)]  # (N, 4)
+    stay = np.ones(n, dtype=bool)
+
+    cid_flat = cor.corridor_id.ravel()
+    cid = cid_flat[cells]
+    inside = cid >= 0
+
+    outside_rules = ~inside if conventions.no_reversing else np.ones(n, dtype=bool)
+    if conventions.no_return:
+        prev = grid.flat(state.prev_positions)
+        moves &= ~(outside_rules[:, None] & (nbr[:, 1:] == prev[:, None]))
+    if conventions.corridor_blocking:
+        if blocking is None:
+            blocking = reference_blocking(grid, state)
+        tgt = np.maximum(nbr[:, 1:], 0)
+        entering = (nbr[:, 1:] >= 0) & (cid_flat[tgt] >= 0) & (cid_flat[tgt] != cid[:, None])
+        moves &= ~(entering & blocking.ravel()[tgt])
+
+    if conventions.no_reversing and inside.any():
+        last = state.last_cells
+        known = last[:, 0] >= 0
+        last_flat = np.where(known, grid.flat(np.maximum(last, 0)), -1)
+        back = nbr[:, 1:] == last_flat[:, None]
+        tip = cor.is_tip.ravel()[cells]
+        at_end = cor.is_endpoint.ravel()[cells]
+        leaving = at_end & known & (cid_flat[np.maximum(last_flat, 0)] == cid)
+        interior = inside & ~at_end
+        no_back = (interior & ~tip) | (inside & leaving)
+        moves &= ~(no_back[:, None] & back)
+        # Waiting inside a corridor only when nothing else is possible, except when leaving.
+        must_move = inside & ~leaving
+        stay = np.where(must_move, ~moves.any(axis=1), stay)
+
+    mask = np.empty((n, 5), dtype=bool)
+    mask[:, 0] = stay
+    mask[:, 1:] = moves
+    mask[~active] = False
+    mask[~active, 0] = True
+    return mask
+
+
+WORLDS = [generate_maze(14, 0.6, 10, seed=s) for s in range(3)] + [
+    generate_maze(10, 0.3, 3, seed=5),
+    generate_warehouse(3, 1, 3, 3, 1, 2, name="small-warehouse"),
+]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    world=st.integers(0, len(WORLDS) - 1),
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 40),
+    flags=st.tuples(st.booleans(), st.booleans(), st.booleans()),
+)
+def test_compiled_masks_match_the_numpy_reference(world, seed, n, flags):
+    grid = WORLDS[world]
+    rng = np.random.default_rng(seed)
+    cells = rng.choice(grid.free_flat, size=min(n, grid.num_free), replace=False)
+    pos = grid.unflat(cells)
+    # Last cells: a random free neighbour, or none; the cell one step ago: the last cell or here.
+    nb = grid.neighbors[cells, 1:]
+    pick = nb[np.arange(cells.size), rng.integers(0, 4, size=cells.size)]
+    last = [None if (t < 0 or rng.random() < 0.2) else grid.unflat(t).tolist() for t in pick]
+    prev = [
+        p if (x is None or rng.random() < 0.5) else x
+        for p, x in zip(pos.tolist(), last, strict=True)
+    ]
+    active = rng.random(cells.size) < 0.9
+    s = make_state(pos, prev=prev, last=last, active=active)
+    conv = ConventionsConfig(no_return=flags[0], corridor_blocking=flags[1], no_reversing=flags[2])
+    got_h = corridor_headings(grid, s)
+    ref_h = reference_headings(grid, s)
+    for got, ref in zip(got_h, ref_h, strict=True):
+        assert got.tolist() == ref.tolist()
+    assert (blocking_map(grid, s) == reference_blocking(grid, s)).all()
+    assert (valid_actions(grid, s, conv) == reference_valid_actions(grid, s, conv)).all()

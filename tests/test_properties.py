@@ -36,6 +36,7 @@ def run_and_check(env: Environment, rng: np.random.Generator, steps: int, valid_
     number of steps taken."""
     grid = env.grid
     comp = grid.components
+    free = grid.free.ravel()
     n = env.num_agents
     reached_per_agent = np.zeros(n, dtype=np.int64)
     gone = np.zeros(n, dtype=bool)
@@ -43,7 +44,9 @@ def run_and_check(env: Environment, rng: np.random.Generator, steps: int, valid_
     for _ in range(steps):
         if env.done:
             break
-        before = env.state.copy()
+        # A step makes a new state and leaves the old one as it was.
+        before = env.state
+        positions_before = before.positions.copy()
         if valid_only:
             mask = env.valid_actions()
             assert mask.any(axis=1).all()  # every agent always has a valid action
@@ -57,11 +60,13 @@ def run_and_check(env: Environment, rng: np.random.Generator, steps: int, valid_
         pos = s.positions
         # Nothing lost.
         assert pos.shape == (n, 2) and s.goals.shape == (n, 2)
+        assert (before.positions == positions_before).all() and s is not before
         # Nobody in a wall, nobody off the map, moves of at most one cell.
-        assert grid.is_free(pos).all()
+        assert grid.in_bounds(pos).all()
+        old, new = grid.flat(before.positions), grid.flat(pos)
+        assert free[new].all()
         assert (np.abs(pos - before.positions).sum(axis=1) <= 1).all()
         # No two active agents share a cell.
-        old, new = grid.flat(before.positions), grid.flat(pos)
         assert np.unique(new[act]).size == act.sum()
         # No swaps: nobody moved into the cell of an agent that moved into theirs.
         was_at = np.full(grid.num_cells, -1)

@@ -12,18 +12,65 @@ by other agents. The conventions, each switchable (``conventions.*`` in the conf
   the corridor may also wait there, and one that has just entered may still step back out.
 
 Inactive (vanished one-shot) agents may only stay.
+
+The rules are compiled per-agent loops (numba): they run at every step of every episode, where
+the numpy version of the same masks spent its time in dozens of small temporaries.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 if TYPE_CHECKING:
     from primal2.config import ConventionsConfig
     from primal2.env.state import State
     from primal2.world.grid import Grid
+
+
+def _last_flat(grid: Grid, state: State) -> np.ndarray:
+    """``(N,)`` int64 flat last cells, -1 before the first move."""
+    last = state.last_cells
+    return np.where(last[:, 0] >= 0, grid.flat(np.maximum(last, 0)), -1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _headings(
+    cells: np.ndarray,
+    last: np.ndarray,
+    active: np.ndarray,
+    corridor_id: np.ndarray,
+    index: np.ndarray,
+    length: np.ndarray,
+    two_ended: np.ndarray,
+    cid: np.ndarray,
+    toward_a: np.ndarray,
+    toward_b: np.ndarray,
+) -> None:
+    """Fill ``cid``, ``toward_a``, ``toward_b`` ``(N,)`` (see :func:`corridor_headings`)."""
+    for i in range(cells.shape[0]):
+        c = cells[i]
+        k = corridor_id[c] if active[i] else -1
+        cid[i] = k
+        toward_a[i] = False
+        toward_b[i] = False
+        if k < 0:
+            continue
+        lc = last[i]
+        if lc < 0:  # not moved since it was placed: both ways, as in the original
+            toward_a[i] = True
+            toward_b[i] = True
+        elif corridor_id[lc] == k:
+            toward_b[i] = index[lc] < index[c]
+            toward_a[i] = index[lc] > index[c]
+        else:
+            # Entered from outside: at endpoint A it heads to B, at endpoint B to A. The
+            # endpoint, not the decision point, tells which: both ends of a loop may open onto
+            # the same decision point.
+            toward_b[i] = index[c] == 0
+            toward_a[i] = two_ended[k] and index[c] == length[k] - 1
 
 
 def corridor_headings(grid: Grid, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -35,30 +82,50 @@ def corridor_headings(grid: Grid, state: State) -> tuple[np.ndarray, np.ndarray,
         has not moved since it was placed) counts as heading both ways, as in the original.
     """
     cor = grid.corridors
-    pos = state.positions
-    cid = np.where(state.active, cor.corridor_id[pos[:, 0], pos[:, 1]], -1)
-    idx = cor.index[pos[:, 0], pos[:, 1]]
-    last = state.last_cells
-    known = last[:, 0] >= 0
-    lr, lc = np.where(known, last[:, 0], 0), np.where(known, last[:, 1], 0)
-    last_cid = np.where(known, cor.corridor_id[lr, lc], -1)
-    last_idx = cor.index[lr, lc]
-    inside = cid >= 0
-    same = inside & known & (last_cid == cid)
-    toward_b = same & (last_idx < idx)
-    toward_a = same & (last_idx > idx)
-    # Entered from outside: at endpoint A (heading to B) or at endpoint B. The endpoint, not the
-    # decision point, tells which: both ends of a loop may open onto the same decision point.
-    entered = inside & known & ~same
-    ci = np.maximum(cid, 0)
-    from_a = entered & (idx == 0)
-    from_b = entered & (idx == cor.length[ci] - 1) & (cor.endpoint_b[ci, 0] >= 0)
-    toward_b |= from_a
-    toward_a |= from_b
-    unknown = inside & ~known
-    toward_a |= unknown
-    toward_b |= unknown
+    n = state.num_agents
+    cid = np.empty(n, dtype=np.int32)
+    toward_a = np.empty(n, dtype=bool)
+    toward_b = np.empty(n, dtype=bool)
+    _headings(
+        grid.flat(state.positions),
+        _last_flat(grid, state),
+        state.active,
+        cor.corridor_id.ravel(),
+        cor.index.ravel(),
+        cor.length,
+        cor.endpoint_b[:, 0] >= 0,
+        cid,
+        toward_a,
+        toward_b,
+    )
     return cid, toward_a, toward_b
+
+
+@numba.njit(cache=True, nogil=True)
+def _blocking(
+    cells: np.ndarray,
+    cid: np.ndarray,
+    toward_a: np.ndarray,
+    toward_b: np.ndarray,
+    index: np.ndarray,
+    length: np.ndarray,
+    dead_end: np.ndarray,
+    endpoint_a: np.ndarray,
+    endpoint_b: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Mark in ``out (H*W,)`` the endpoints that agents inside corridors block."""
+    for i in range(cells.shape[0]):
+        k = cid[i]
+        if k < 0:
+            continue
+        idx = index[cells[i]]
+        if toward_a[i] or idx == 0 or dead_end[k]:
+            if endpoint_a[k] >= 0:
+                out[endpoint_a[k]] = True
+        if not dead_end[k] and (toward_b[i] or idx == length[k] - 1):
+            if endpoint_b[k] >= 0:
+                out[endpoint_b[k]] = True
 
 
 def blocking_map(grid: Grid, state: State) -> np.ndarray:
@@ -68,28 +135,76 @@ def blocking_map(grid: Grid, state: State) -> np.ndarray:
     no known direction yet. The endpoint of a dead end is blocked when any agent is inside.
     """
     cor = grid.corridors
-    out = np.zeros(grid.shape, dtype=bool)
+    out = np.zeros(grid.num_cells, dtype=bool)
     if cor.num_corridors == 0:
-        return out
+        return out.reshape(grid.shape)
     cid, toward_a, toward_b = corridor_headings(grid, state)
-    inside = cid >= 0
-    pos = state.positions
-    idx = cor.index[pos[:, 0], pos[:, 1]]
-    length = cor.length[np.maximum(cid, 0)]
-    dead = cor.dead_end[np.maximum(cid, 0)]
-    block_a = np.zeros(cor.num_corridors, dtype=bool)
-    block_b = np.zeros(cor.num_corridors, dtype=bool)
-    hit_a = inside & (toward_a | (idx == 0) | dead)
-    hit_b = inside & (toward_b | (idx == length - 1)) & ~dead
-    block_a[cid[hit_a]] = True
-    block_b[cid[hit_b]] = True
-    a_ok = cor.endpoint_a[:, 0] >= 0
-    b_ok = cor.endpoint_b[:, 0] >= 0
     ea, eb = cor.endpoint_a, cor.endpoint_b
-    out[ea[a_ok, 0], ea[a_ok, 1]] |= block_a[a_ok]
-    # A single-cell corridor has A == B: combine rather than overwrite.
-    np.logical_or.at(out, (eb[b_ok, 0], eb[b_ok, 1]), block_b[b_ok])
-    return out
+    _blocking(
+        grid.flat(state.positions),
+        cid,
+        toward_a,
+        toward_b,
+        cor.index.ravel(),
+        cor.length,
+        cor.dead_end,
+        np.where(ea[:, 0] >= 0, grid.flat(np.maximum(ea, 0)), -1),
+        np.where(eb[:, 0] >= 0, grid.flat(np.maximum(eb, 0)), -1),
+        out,
+    )
+    return out.reshape(grid.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _valid(
+    neighbors: np.ndarray,
+    cells: np.ndarray,
+    prev: np.ndarray,
+    last: np.ndarray,
+    active: np.ndarray,
+    corridor_id: np.ndarray,
+    is_tip: np.ndarray,
+    is_endpoint: np.ndarray,
+    blocking: np.ndarray,
+    no_return: bool,
+    corridor_blocking: bool,
+    no_reversing: bool,
+    occupied: np.ndarray,
+    mask: np.ndarray,
+) -> None:
+    """Fill ``mask (N, 5)``; ``occupied (H*W,)`` is scratch space."""
+    n = cells.shape[0]
+    occupied[:] = False
+    for i in range(n):
+        if active[i]:
+            occupied[cells[i]] = True
+    for i in range(n):
+        mask[i, 0] = True
+        for a in range(1, 5):
+            mask[i, a] = False
+        if not active[i]:
+            continue
+        c = cells[i]
+        k = corridor_id[c]
+        inside = k >= 0
+        for a in range(1, 5):
+            t = neighbors[c, a]
+            if t < 0 or occupied[t]:
+                continue
+            if no_return and not (no_reversing and inside) and t == prev[i]:
+                continue
+            if corridor_blocking and blocking[t] and corridor_id[t] >= 0 and corridor_id[t] != k:
+                continue  # entering another corridor at a blocked endpoint
+            mask[i, a] = True
+        if no_reversing and inside:
+            lc = last[i]
+            leaving = is_endpoint[c] and lc >= 0 and corridor_id[lc] == k
+            if (not is_endpoint[c] and not is_tip[c]) or leaving:
+                for a in range(1, 5):
+                    if neighbors[c, a] == lc:
+                        mask[i, a] = False
+            if not leaving:  # waiting inside only when nothing else is possible
+                mask[i, 0] = not (mask[i, 1] or mask[i, 2] or mask[i, 3] or mask[i, 4])
 
 
 def valid_actions(
@@ -109,49 +224,26 @@ def valid_actions(
     Returns:
         ``(N, 5)`` bool, indexed by action (0 stay, 1 up, 2 down, 3 left, 4 right).
     """
-    n = state.num_agents
     cor = grid.corridors
-    cells = grid.flat(state.positions)
-    active = state.active
-    nbr = grid.neighbors[cells]  # (N, 5); column 0 is the cell itself
-    occupied = np.zeros(grid.num_cells, dtype=bool)
-    occupied[cells[active]] = True
-    moves = (nbr[:, 1:] >= 0) & ~occupied[np.maximum(nbr[:, 1:], 0)]  # (N, 4)
-    stay = np.ones(n, dtype=bool)
-
-    cid_flat = cor.corridor_id.ravel()
-    cid = cid_flat[cells]
-    inside = cid >= 0
-
-    outside_rules = ~inside if conventions.no_reversing else np.ones(n, dtype=bool)
-    if conventions.no_return:
-        prev = grid.flat(state.prev_positions)
-        moves &= ~(outside_rules[:, None] & (nbr[:, 1:] == prev[:, None]))
-    if conventions.corridor_blocking:
-        if blocking is None:
-            blocking = blocking_map(grid, state)
-        tgt = np.maximum(nbr[:, 1:], 0)
-        entering = (nbr[:, 1:] >= 0) & (cid_flat[tgt] >= 0) & (cid_flat[tgt] != cid[:, None])
-        moves &= ~(entering & blocking.ravel()[tgt])
-
-    if conventions.no_reversing and inside.any():
-        last = state.last_cells
-        known = last[:, 0] >= 0
-        last_flat = np.where(known, grid.flat(np.maximum(last, 0)), -1)
-        back = nbr[:, 1:] == last_flat[:, None]
-        tip = cor.is_tip.ravel()[cells]
-        at_end = cor.is_endpoint.ravel()[cells]
-        leaving = at_end & known & (cid_flat[np.maximum(last_flat, 0)] == cid)
-        interior = inside & ~at_end
-        no_back = (interior & ~tip) | (inside & leaving)
-        moves &= ~(no_back[:, None] & back)
-        # Waiting inside a corridor only when nothing else is possible, except when leaving.
-        must_move = inside & ~leaving
-        stay = np.where(must_move, ~moves.any(axis=1), stay)
-
-    mask = np.empty((n, 5), dtype=bool)
-    mask[:, 0] = stay
-    mask[:, 1:] = moves
-    mask[~active] = False
-    mask[~active, 0] = True
+    if conventions.corridor_blocking and blocking is None:
+        blocking = blocking_map(grid, state)
+    if blocking is None:
+        blocking = np.zeros(grid.shape, dtype=bool)
+    mask = np.empty((state.num_agents, 5), dtype=bool)
+    _valid(
+        grid.neighbors,
+        grid.flat(state.positions),
+        grid.flat(state.prev_positions),
+        _last_flat(grid, state),
+        state.active,
+        cor.corridor_id.ravel(),
+        cor.is_tip.ravel(),
+        cor.is_endpoint.ravel(),
+        blocking.ravel(),
+        bool(conventions.no_return),
+        bool(conventions.corridor_blocking),
+        bool(conventions.no_reversing),
+        np.empty(grid.num_cells, dtype=bool),
+        mask,
+    )
     return mask
