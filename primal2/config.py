@@ -325,6 +325,23 @@ class PBSConfig(PlannerConfig):
 
 
 @dataclass
+class ODrMStarConfig(PlannerConfig):
+    """ODrM*, recursive M* with operator decomposition (primal2.planners.odrmstar)."""
+
+    name: str = "odrmstar"
+    inflation: float = 2.0
+    """ε >= 1: the open list is ordered by g + ε·h, and plans cost at most ε x the optimum (1: optimal)"""
+    recursive: bool = True
+    """rM*: collision sets merge only when they overlap, each set solved by its own sub-planner (false: plain M*)"""
+    operator_decomposition: bool = True
+    """one agent moves at a time inside a joint step (false: all moves of the colliding agents at once)"""
+    col_set_memory: bool = True
+    """agents coupled at a node stay coupled along their sub-planner's cached path"""
+    max_nodes: int = 16777216
+    """search nodes per call (about 150 bytes each) before the call gives up as timed out"""
+
+
+@dataclass
 class PolicyPlannerConfig(PlannerConfig):
     """A learned policy as a decentralized planner (planner=primal2|primal;
     primal2.planners.learned)."""
@@ -597,6 +614,7 @@ def register_configs() -> None:
     _store_planner(cs, "pibt", PIBTConfig)
     _store_planner(cs, "cbsh", CBSHConfig)
     _store_planner(cs, "pbs", PBSConfig)
+    _store_planner(cs, "odrmstar", ODrMStarConfig)
     _store_planner(cs, "primal2", PolicyPlannerConfig)
     cs.store(group="policy", name="base_policy", node=PolicyConfig)
     cs.store(group="task", name="base_rollout", node=RolloutTaskConfig)

@@ -92,4 +92,4 @@ def make_planner(cfg: Any) -> Planner:
 
 def _load_builtin() -> None:
     # Importing the modules runs their @register_planner decorators.
-    from primal2.planners import cbsh, learned, pbs, pibt, simple  # noqa: F401
+    from primal2.planners import cbsh, learned, odrmstar, pbs, pibt, simple  # noqa: F401
