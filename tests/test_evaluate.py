@@ -124,6 +124,21 @@ def test_evaluate_task_runs_a_scenario_file(tmp_path, monkeypatch):
         run(cfg_of(f"suite.scenarios={path}", "task.report=false", "task.progress=false"))
 
 
+def test_scenarios_only_writes_the_materialized_file_and_stops(tmp_path, monkeypatch, capsys):
+    from primal2.tasks.evaluate import run
+
+    monkeypatch.chdir(tmp_path)
+    out = run(cfg_of("task.scenarios_only=true", "suite.materialize=true"))
+    assert out["scenarios"] == 4 and out["report"] is None
+    assert not (tmp_path / RESULTS_NAME).exists()
+    lines = (tmp_path / "scenarios.jsonl").read_text().splitlines()
+    first = json.loads(lines[0])
+    assert len(lines) == 4 and {"world", "starts", "goals", "goal_sequences", "digest"} <= set(
+        first
+    )
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["scenarios"] == 4
+
+
 @pytest.mark.slow
 def test_multirun_two_jobs_then_report(tmp_path):
     sweep = tmp_path / "sweep"
