@@ -6,7 +6,8 @@ maze (size 160, density 0.3, corridor length 10) and warehouse-10-20-10-2-1; tea
 Prints the median over repetitions, the split between the three calls, and the speed-up over the
 original PRIMAL2 environment (740 agent-steps/s at 128 agents on an 83x83 maze, measured with the
 same loop; see REFERENCE.md). The peak RSS is that of this process, whose largest runs are the
-2048-agent ones.
+2048-agent ones. Wall-clock and CPU-time rates are both printed: on a shared machine the first
+depends on the load, and multi-threaded kernels suffer most.
 
     python benchmarks/bench_env.py [--quick] [--threads N]
 """
@@ -33,9 +34,10 @@ def bench(grid, n: int, steps: int, reps: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     env.warm_up()
     env.observe()  # compiled kernels and the first distance fields
-    rates, parts = [], np.zeros(3)
+    rates, cpu_rates, parts = [], [], np.zeros(3)
     for _ in range(reps):
         t_obs = t_valid = t_step = 0.0
+        cpu0 = time.process_time()
         for _ in range(steps):
             t0 = time.perf_counter()
             env.observe()
@@ -49,9 +51,11 @@ def bench(grid, n: int, steps: int, reps: int, seed: int = 0) -> dict:
             t_step += t3 - t2
         total = t_obs + t_valid + t_step
         rates.append(n * steps / total)
+        cpu_rates.append(n * steps / (time.process_time() - cpu0))
         parts += np.array([t_obs, t_valid, t_step]) / steps
     return {
         "rate": float(np.median(rates)),
+        "cpu_rate": float(np.median(cpu_rates)),
         "ms": parts / reps * 1e3,
         "goals": env.stats.goals_reached,
     }
@@ -74,7 +78,7 @@ def main() -> None:
         f"{steps} steps; numba threads: {numba.get_num_threads()}"
     )
     head = (
-        f"{'world':<24} {'agents':>6} {'agent-steps/s':>14} {'vs 740':>8} "
+        f"{'world':<24} {'agents':>6} {'agent-steps/s':>14} {'vs 740':>8} {'per CPU-s':>10} "
         f"{'observe ms':>11} {'valid ms':>9} {'step ms':>8}"
     )
     print(head)
@@ -85,12 +89,16 @@ def main() -> None:
             obs, valid, step = r["ms"]
             print(
                 f"{name:<24} {n:>6} {r['rate']:>14,.0f} "
-                f"{r['rate'] / ORIGINAL_AGENT_STEPS_PER_S:>7.0f}x "
+                f"{r['rate'] / ORIGINAL_AGENT_STEPS_PER_S:>7.0f}x {r['cpu_rate']:>10,.0f} "
                 f"{obs:>11.2f} {valid:>9.2f} {step:>8.2f}"
             )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
     print(f"peak RSS: {peak:,.0f} MiB (goal <= 2048 MiB)")
     print("goal: >= 100,000 agent-steps/s at 1024 agents")
+    print(
+        "agent-steps/s: per wall-clock second; per CPU-s: per second of CPU time summed over "
+        "threads (the figure a busy, shared machine distorts least)"
+    )
 
 
 if __name__ == "__main__":

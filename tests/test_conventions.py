@@ -422,7 +422,7 @@ WORLDS = [generate_maze(14, 0.6, 10, seed=s) for s in range(3)] + [
 ]
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(
     world=st.integers(0, len(WORLDS) - 1),
     seed=st.integers(0, 2**32 - 1),

@@ -396,16 +396,19 @@ def test_reference_agrees_on_the_hand_scenes():
         np.testing.assert_allclose(env.observe().maps, reference(env), atol=1e-6)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     mode=st.sampled_from(list(Mode)),
     n=st.integers(1, 24),
     steps=st.integers(0, 12),
+    view=st.sampled_from([(11, 3, 2), (7, 2, 1), (13, 1, 3), (5, 0, 2)]),
 )
-def test_matches_reference_on_random_scenes(seed, mode, n, steps):
+def test_matches_reference_on_random_scenes(seed, mode, n, steps, view):
     grid = generate_maze(14, 0.5, 6, seed=seed % 7)
-    env = Environment(grid, n, mode=mode, seed=seed, max_steps=100)
+    fov, n_pred, radius = view
+    cfg = ObservationConfig(fov=fov, n_pred=n_pred, corridor_radius=radius)
+    env = Environment(grid, n, mode=mode, seed=seed, max_steps=100, observation=cfg)
     rng = np.random.default_rng(seed)
     for _ in range(steps):
         if env.done:

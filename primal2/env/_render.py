@@ -1,8 +1,10 @@
 """Compiled observation kernels (numba), one pass over all agents.
 
 :mod:`primal2.env.observation` documents the channels; these kernels fill them. They run in
-parallel over agents (``prange``), so a team of 1024 renders in a few milliseconds; the numpy
+parallel over chunks of agents (``prange``; small teams on one thread, see
+``observation.PARALLEL_MIN_AGENTS``), so a team of 1024 renders in a few milliseconds; the numpy
 version of the same gathers spent most of its time in temporaries of shape ``(N, F*F)``.
+Predictions are short lists of flat cells per agent and step, not windows.
 """
 
 from __future__ import annotations
