@@ -6,7 +6,7 @@ defaults:
   - policy: default
   - learner: a3c
   - planner: greedy
-  - expert: greedy
+  - expert: odrmstar
   - task: rollout
   - suite: smoke
   - _self_
