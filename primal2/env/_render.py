@@ -169,7 +169,7 @@ def predict(
 
 @numba.njit(cache=True)
 def count_predictions(pred: np.ndarray, counts: np.ndarray) -> None:
-    """Sum every agent's predicted cells ``pred (N, k, M)`` into global ``counts (k, H*W)``."""
+    """Sum every agent's predicted cells ``pred (N, k, M)`` into global ``counts (H*W, k)``."""
     n, k, m = pred.shape
     counts[:, :] = 0.0
     for i in range(n):
@@ -178,7 +178,7 @@ def count_predictions(pred: np.ndarray, counts: np.ndarray) -> None:
                 c = pred[i, t, q]
                 if c < 0:
                     break
-                counts[t, c] += 1.0
+                counts[c, t] += 1.0
 
 
 @numba.njit(cache=True, parallel=True)
@@ -209,7 +209,7 @@ def render(
     ``slots`` holds the channel index of each family, -1 when absent, in the order agents,
     own_goal, others_goals, obstacles, path_length, blocking, delta_x, delta_y, predictions (the
     first of ``k`` consecutive channels). Maps are flat ``(H*W,)``; ``occupant`` holds agent ids
-    (-1 free); ``counts (k, H*W)`` the global predictions and ``pred (N, k, M)`` each agent's own
+    (-1 free); ``counts (H*W, k)`` the global predictions and ``pred (N, k, M)`` each agent's own
     predicted cells (-1 padded), which are subtracted.
     """
     n = positions.shape[0]
@@ -217,7 +217,7 @@ def render(
     p = f // 2
     s_agents, s_own, s_others, s_obst = slots[0], slots[1], slots[2], slots[3]
     s_path, s_block, s_dx, s_dy, s_pred = slots[4], slots[5], slots[6], slots[7], slots[8]
-    k = counts.shape[0] if s_pred >= 0 else 0
+    k = counts.shape[1] if s_pred >= 0 else 0
     mp = pred.shape[2]
     sz = 2 * radius + 1
     for chunk in numba.prange((n + CHUNK - 1) // CHUNK):
@@ -257,7 +257,9 @@ def render(
                         if v != unreachable:
                             raw[a, b] = v
                     for t in range(k):
-                        out[i, s_pred + t, a, b] = counts[t, cell]
+                        cnt = counts[cell, t]
+                        if cnt != 0.0:
+                            out[i, s_pred + t, a, b] = cnt
             if s_own >= 0:
                 gr = goals[i, 0] - r0 + p
                 gc = goals[i, 1] - c0 + p

@@ -185,7 +185,7 @@ class Observer:
                 d_next[need_next] = dist.table[all_slots[n:], goal_cells[need_next]]
         table = dist.table if (want_path or k) else np.zeros((1, 1), dtype=dist.dtype)
         pred = np.full((n, k, _render.max_predicted_cells(k)), -1, dtype=np.int64)
-        counts = np.zeros((k, grid.num_cells), dtype=np.float32)
+        counts = np.zeros((grid.num_cells, k), dtype=np.float32)
         if k:
             mode = {
                 Mode.lifelong: _render.LIFELONG,
