@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 from primal2.config import (
     DatasetConfig,
     GreedyPlannerConfig,
+    ODrMStarConfig,
     PIBTConfig,
     RandomPlannerConfig,
     RayConfig,
@@ -172,10 +173,14 @@ def test_a_team_too_large_for_its_world_names_the_episode(tmp_path):
         record(tmp_path, num_agents=400)
 
 
-def test_any_planner_can_be_the_expert(tmp_path):
-    s = record(tmp_path, expert=OmegaConf.structured(PIBTConfig()), num_agents=12)
-    assert s.recorded == 3
-    assert read_metadata(tmp_path / "demo" / "episode_000000.mcap")["planner"] == "pibt"
+@pytest.mark.parametrize("name", ["pibt", "odrmstar"])
+def test_any_planner_can_be_the_expert(tmp_path, name):
+    expert = OmegaConf.structured({"pibt": PIBTConfig, "odrmstar": ODrMStarConfig}[name]())
+    s = record(tmp_path, expert=expert, num_agents=6, max_steps=16)
+    assert s.recorded == 3 and s.timed_out == 0
+    meta = read_metadata(tmp_path / "demo" / "episode_000000.mcap")
+    assert meta["planner"] == name and meta["planner_config"]["name"] == name
+    assert sum(e["goals_reached"] for e in Manifest.load(tmp_path / "demo").episodes.values())
 
 
 @pytest.mark.parametrize(
@@ -225,8 +230,10 @@ def _cli(tmp_path: Path, *args: str) -> list[str]:
 
 
 @pytest.mark.slow
-def test_record_resumes_after_being_killed(tmp_path):
-    """Kill ``task=record`` mid-way; the rerun records only what the manifest lacks."""
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["kill", "ctrl-c"])
+def test_record_resumes_after_being_killed(tmp_path, sig):
+    """Kill or interrupt ``task=record`` mid-way; the rerun records only what the manifest
+    lacks."""
     episodes = 120
     cmd = _cli(tmp_path, f"dataset.episodes={episodes}", "ray.enabled=false")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -243,8 +250,9 @@ def test_record_resumes_after_being_killed(tmp_path):
                 break
         time.sleep(0.02)
     assert proc.poll() is None, "the recording finished before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    os.kill(proc.pid, sig)
+    code = proc.wait(timeout=60)
+    assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL)
     kept = Manifest.load(tmp_path / "demo")
     assert 3 <= len(kept.episodes) < episodes
     # A file cut off mid-write, as a kill during the copy would leave it.
