@@ -511,9 +511,7 @@ def record_dataset(dataset: Any, expert: Any, ray_cfg: Any, progress: bool = Tru
 
     specs = [episode_spec(identity, i) for i in todo]
     try:
-        if not specs:
-            pass
-        elif ray_cfg.enabled:
+        if specs and ray_cfg.enabled:
             _record_on_ray(identity, specs, ray_cfg, commit, summary)
         else:
             for spec in specs:
