@@ -16,15 +16,21 @@ matrices, measured in this process. Every figure is the median of ``--reps`` tim
 a warm-up, the variants interleaved so that they share the machine's noise; the ratios are
 against ``eager`` of the same net.
 
+With ``--planner``, also one ``planner=primal2`` step (default net) of that many agents on the
+warehouse, split into the env's observation, its valid-action masks and the network's part.
+
     python benchmarks/bench_inference.py [--agents 2048] [--threads 2] [--reps 7] [--quick]
+                                         [--planner] [--clock wall|cpu]
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import torch
 
@@ -37,15 +43,20 @@ NETS = {
 }
 
 
+#: The clock of every figure: wall time, or this process's CPU time (``--clock cpu``; with
+#: ``--threads 1`` it is robust to other load on a shared machine).
+CLOCK = time.perf_counter
+
+
 def matmul_peak(reps: int, n: int = 4096) -> float:
     """Median fp32 GFLOP/s of an ``n x n`` by ``n x n`` ``torch.mm``."""
     a, b = torch.randn(n, n), torch.randn(n, n)
     torch.mm(a, b)
     rates = []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         torch.mm(a, b)
-        rates.append(2 * n**3 / (time.perf_counter() - t0) / 1e9)
+        rates.append(2 * n**3 / (CLOCK() - t0) / 1e9)
     return statistics.median(rates)
 
 
@@ -110,10 +121,46 @@ def time_interleaved(fns: dict, reps: int) -> dict[str, float]:
     times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(reps):
         for k, f in fns.items():
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             f()
-            times[k].append(time.perf_counter() - t0)
+            times[k].append(CLOCK() - t0)
     return {k: statistics.median(v) for k, v in times.items()}
+
+
+def planner_step(agents: int, reps: int, tmp: Path) -> dict[str, float]:
+    """Median seconds of ``planner=primal2`` (default net) per step on the warehouse, split into
+    the observation, the valid-action masks and the rest (forward pass and action choice)."""
+    from primal2.config import ObservationConfig, PolicyConfig, PolicyPlannerConfig
+    from primal2.env.environment import Environment
+    from primal2.planners.base import make_planner
+    from primal2.policy.checkpoint import save_checkpoint
+    from primal2.policy.net import make_net
+    from primal2.world.warehouse import generate_warehouse
+
+    obs, pol = ObservationConfig(), PolicyConfig()
+    path = save_checkpoint(
+        tmp / "default.pt", make_net(pol, obs), None, 0, {"observation": obs, "policy": pol}
+    )
+    env = Environment(generate_warehouse(), agents, max_steps=reps + 2, seed=0)
+    planner = make_planner(PolicyPlannerConfig(checkpoint=str(path)))
+    env.reset()
+    env.warm_up()
+    planner.reset(env)
+    env.step(planner.act(env, 60.0))
+    parts: dict[str, list[float]] = {"observe": [], "valid_actions": [], "act": []}
+    for _ in range(reps):
+        t0 = CLOCK()
+        env.observe()
+        t1 = CLOCK()
+        env.valid_actions()
+        t2 = CLOCK()
+        actions = planner.act(env, 60.0)  # observes and masks again, then infers
+        t3 = CLOCK()
+        env.step(actions)
+        parts["observe"].append(t1 - t0)
+        parts["valid_actions"].append(t2 - t1)
+        parts["act"].append(t3 - t2)
+    return {k: statistics.median(v) for k, v in parts.items()}
 
 
 def main() -> None:
@@ -122,12 +169,21 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--quick", action="store_true", help="the default net only, 3 reps")
+    ap.add_argument(
+        "--planner", action="store_true", help="also time planner=primal2 steps on the warehouse"
+    )
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall")
     args = ap.parse_args()
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     torch.set_num_threads(args.threads)
     reps = 3 if args.quick else args.reps
     nets = {k: v for k, v in NETS.items() if not args.quick or k.startswith("default")}
     peak = matmul_peak(reps)
-    print(f"torch {torch.__version__}, {args.threads} threads, {args.agents} agents, {reps} reps")
+    print(
+        f"torch {torch.__version__}, {args.threads} threads, {args.agents} agents, {reps} reps, "
+        f"{args.clock} clock"
+    )
     print(f"fp32 matmul peak (4096^3 torch.mm, median): {peak:.0f} GFLOP/s\n")
     head = f"{'net':<18} {'variant':<14} {'ms/step':>9} {'GFLOP':>7} {'GFLOP/s':>8} {'peak':>6} {'x eager':>8}"
     print(head)
@@ -142,6 +198,15 @@ def main() -> None:
                 f"{rate / peak:6.1%} {med['eager'] / sec:8.2f}"
             )
         print()
+    if args.planner:
+        with tempfile.TemporaryDirectory() as tmp:
+            part = planner_step(args.agents, reps, Path(tmp))
+        infer = part["act"] - part["observe"] - part["valid_actions"]
+        print(
+            f"planner=primal2 (default net) on warehouse-10-20-10-2-1, {args.agents} agents: "
+            f"{part['act'] * 1e3:.0f} ms/step = observe {part['observe'] * 1e3:.0f} + valid "
+            f"{part['valid_actions'] * 1e3:.0f} + forward and choice {infer * 1e3:.0f}"
+        )
     print(f"fp32 matmul peak after the runs: {matmul_peak(reps):.0f} GFLOP/s")
 
 
