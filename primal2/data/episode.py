@@ -45,8 +45,18 @@ if TYPE_CHECKING:
     from primal2.planners.base import Planner
 
 FORMAT_VERSION = 1
-#: What a damaged file raises inside the MCAP reader (bad records, CRCs, compressed chunks).
-_READ_ERRORS = (McapError, ValueError, OSError, EOFError, KeyError, ZstdError, struct.error)
+#: What a damaged file raises inside the MCAP reader: bad records, CRCs and compressed chunks, and
+#: MemoryError when a damaged length field asks the file reader for an impossible buffer.
+_READ_ERRORS = (
+    McapError,
+    ValueError,
+    OSError,
+    EOFError,
+    KeyError,
+    ZstdError,
+    struct.error,
+    MemoryError,
+)
 METADATA_NAME = "primal2.episode"
 
 WORLD_SCHEMA = {
