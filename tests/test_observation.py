@@ -8,12 +8,14 @@ from __future__ import annotations
 
 from collections import deque
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from primal2.config import ObservationConfig
+from primal2.env import observation
 from primal2.env.conventions import blocking_map
 from primal2.env.environment import Environment
 from primal2.env.observation import Observer, channel_names
@@ -416,3 +418,27 @@ def test_matches_reference_on_random_scenes(seed, mode, n, steps, view):
         m = env.valid_actions()
         env.step((rng.random(m.shape) * m + m).argmax(axis=1))
     np.testing.assert_allclose(env.observe().maps, reference(env), atol=1e-6)
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_parallel_and_single_thread_rendering_agree(monkeypatch, mode):
+    # The reference tests use small teams, which render on one thread: large teams take the
+    # parallel path, which must give the same maps.
+    grid = generate_maze(40, 0.4, 8, seed=3)
+    env = Environment(grid, 400, mode=mode, seed=1, max_steps=100)
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        m = env.valid_actions()
+        env.step((rng.random(m.shape) * m + m).argmax(axis=1))
+    monkeypatch.setattr(observation, "PARALLEL_MIN_AGENTS", 10**9)
+    serial = env.observe()
+    monkeypatch.setattr(observation, "PARALLEL_MIN_AGENTS", 1)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    try:
+        parallel = env.observe()
+    finally:
+        numba.set_num_threads(threads)
+    assert (serial.maps == parallel.maps).all()
+    assert (serial.goal_vector == parallel.goal_vector).all()
+    assert serial.maps[env.state.active].any(axis=(1, 2, 3)).all()
