@@ -1,8 +1,9 @@
 """BFS distance fields: the compiled BFS (numba) against SciPy's compiled ``shortest_path``.
 
 Both compute full single-source fields on the same 163x163 maze (size 160, density 0.3, corridor
-length 10), in the same process. Prints the median milliseconds per field and the ratio, the
-figure that justifies the numba dependency.
+length 10), and on warehouse-10-20-10-2-1, in the same process and on one thread. Prints the
+median milliseconds per field, of CPU time (which a busy, shared machine distorts less than the
+wall clock), and the ratio: the figure that justifies the numba dependency.
 
     python benchmarks/bench_distance.py [--quick]
 """
@@ -34,11 +35,12 @@ def adjacency(grid) -> tuple[csr_matrix, np.ndarray]:
 
 
 def median_ms_per_field(fn, sources: np.ndarray, reps: int) -> float:
+    """Median CPU milliseconds per source of ``fn(sources)`` over ``reps`` runs."""
     times = []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn(sources)
-        times.append((time.perf_counter() - t0) / sources.size * 1e3)
+        times.append((time.process_time() - t0) / sources.size * 1e3)
     return float(np.median(times))
 
 
@@ -73,7 +75,7 @@ def main() -> None:
     n_sources, reps = (16, 3) if args.quick else (64, 7)
     maze = generate_maze(160, 0.3, 10, seed=0)
     maze.distances.compute(maze.free_flat[:1])  # load the compiled kernel
-    print(f"median ms per BFS field over {reps} repetitions of {n_sources} sources")
+    print(f"median CPU ms per BFS field over {reps} repetitions of {n_sources} sources")
     print(
         f"{'world':<28} {'cells':<9} {'free':>7} {'compiled':>10} {'scipy':>10} "
         f"{'scipy 1x1':>10} {'ratio':>9}"
