@@ -50,7 +50,7 @@ class TrainingSession:
                     "hydra.run.dir as the run to continue)"
                 )
             ck = load_checkpoint(latest, cfg.observation, cfg.policy)
-            self.net.load_state_dict(ck.net)
+            self.net.load_state_dict(ck.net_state)
             self.optimizer = make_opt(self.net)
             ck.restore_optimizer(self.optimizer)
             self.episode = int(ck.episode)
@@ -59,7 +59,7 @@ class TrainingSession:
         else:
             if self.learner.init:
                 ck = load_checkpoint(self.learner.init, cfg.observation, cfg.policy)
-                self.net.load_state_dict(ck.net)
+                self.net.load_state_dict(ck.net_state)
             self.optimizer = make_opt(self.net)
         self.metrics = MetricsLog(
             self.dir, tensorboard=self.learner.tensorboard, start_time=elapsed

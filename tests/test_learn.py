@@ -1,0 +1,287 @@
+"""Training: A3C + imitation (in-process and on Ray), behaviour cloning, checkpoints, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.learn.a3c import train_a3c
+from primal2.learn.bc import train_bc
+from primal2.learn.metrics import read_metrics
+from primal2.learn.randomization import training_env
+from primal2.learn.rollouts import collect_rl_episode, sample_valid
+from primal2.learn.session import TrainingSession
+from primal2.policy.checkpoint import load_checkpoint
+from primal2.policy.net import make_net
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "learner.threads=1",
+    "policy.conv_channels=8",
+    "policy.hidden=32",
+    "learner.size_range=[10,14]",
+    "learner.num_agents=4",
+    "learner.rl_steps=16",
+    "learner.il_steps=12",
+    "learner.tensorboard=false",
+    "expert=greedy",
+]
+
+
+def compose_cfg(*overrides: str):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=["task=train", *TINY, *overrides])
+
+
+def test_sample_valid_never_picks_an_invalid_action():
+    rng = np.random.default_rng(0)
+    probs = np.full((1000, 5), 0.2)
+    valid = rng.random((1000, 5)) < 0.5
+    valid[:, 0] = True
+    a = sample_valid(probs, valid, rng)
+    assert valid[np.arange(1000), a].all()
+    # Uniform over the valid ones: each allowed action gets its share.
+    only = np.zeros((20000, 5), dtype=bool)
+    only[:, [0, 3]] = True
+    a = sample_valid(np.full((20000, 5), 0.2), only, rng)
+    assert set(np.unique(a)) == {0, 3}
+    assert abs((a == 3).mean() - 0.5) < 0.02
+
+
+def test_rl_episode_is_cut_into_segments_at_goals_and_at_the_end():
+    cfg = compose_cfg("learner.rl_steps=40", "learner.max_segment=16")
+    env = training_env(cfg, 3, 40)
+    net = make_net(cfg.policy, cfg.observation)
+    ep = collect_rl_episode(env, net, np.random.default_rng(0), max_segment=16)
+    steps = sum(len(s) for s in ep.segments)
+    assert steps == 40 * cfg.learner.num_agents  # lifelong: every agent acts every step
+    assert all(len(s) <= 16 for s in ep.segments)
+    terminal = [s for s in ep.segments if s.bootstrap == 0.0 and s.rewards[-1] > 0]
+    assert len(terminal) == int(ep.stats["goals_reached"])  # one terminal segment per arrival
+    assert ep.stats["sampled_valid_rate"] == 1.0
+    for s in ep.segments:
+        assert s.maps.shape[1:] == (11, 11, 11) and s.valid[np.arange(len(s)), s.actions].all()
+
+
+def test_a3c_in_process_trains_logs_and_checkpoints(tmp_path):
+    cfg = compose_cfg(
+        "ray.enabled=false",
+        "learner.max_episodes=4",
+        "learner.checkpoint_every=2",
+        "learner.log_every=1",
+    )
+    session = TrainingSession(cfg, tmp_path)
+    before = [p.detach().clone() for p in session.net.parameters()]
+    train_a3c(cfg, session)
+    session.finish()
+    assert session.episode == 4
+    assert any(not torch.equal(a, b) for a, b in zip(before, session.net.parameters(), strict=True))
+    kinds = {r["kind"] for r in read_metrics(tmp_path / "metrics.jsonl")}
+    assert {"rl", "il"} <= kinds
+    rl = next(r for r in read_metrics(tmp_path / "metrics.jsonl") if r["kind"] == "rl")
+    for key in (
+        "reward",
+        "episode_length",
+        "valid_rate",
+        "throughput",
+        "value_loss",
+        "policy_loss",
+        "valid_loss",
+        "entropy_loss",
+        "learning_rate",
+    ):
+        assert key in rl
+    ck = load_checkpoint(tmp_path / "checkpoints" / "final.pt", cfg.observation, cfg.policy)
+    assert ck.episode == 4
+    assert (tmp_path / "training_curves.png").stat().st_size > 1000
+
+
+def test_resume_continues_with_identical_step_count_and_optimizer_state(tmp_path):
+    cfg = compose_cfg("ray.enabled=false", "learner.max_episodes=3", "learner.checkpoint_every=1")
+    first = TrainingSession(cfg, tmp_path)
+    train_a3c(cfg, first)
+    first.checkpoint("latest")
+    saved_opt = first.optimizer.state_dict()
+    saved_net = {k: v.clone() for k, v in first.net.state_dict().items()}
+    first.metrics.close()
+
+    cfg2 = compose_cfg("ray.enabled=false", "learner.max_episodes=5", "learner.resume=true")
+    again = TrainingSession(cfg2, tmp_path)
+    assert again.episode == 3
+    for k, v in again.net.state_dict().items():
+        assert torch.equal(v, saved_net[k])
+    opt = again.optimizer.state_dict()
+    assert len(opt["state"]) == len(saved_opt["state"])
+    for k, st in saved_opt["state"].items():
+        for name, value in st.items():
+            assert torch.equal(torch.as_tensor(opt["state"][k][name]), torch.as_tensor(value)), name
+    train_a3c(cfg2, again)
+    assert again.episode == 5
+
+
+def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path):
+    from primal2.errors import ConfigError
+
+    cfg = compose_cfg("ray.enabled=false", "learner.resume=true")
+    with pytest.raises(ConfigError, match=r"latest\.pt"):
+        TrainingSession(cfg, tmp_path)
+
+
+def _record_tiny_dataset(root: Path, name: str = "tiny") -> Path:
+    from primal2.data.dataset import record_dataset
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=[
+                "task=record",
+                "expert=greedy",
+                f"dataset.name={name}",
+                f"dataset.root={root}",
+                "dataset.episodes=2",
+                "dataset.size_range=[10,10]",
+                "dataset.num_agents=4",
+                "dataset.max_steps=24",
+                "ray.enabled=false",
+            ],
+        )
+    record_dataset(cfg.dataset, cfg.expert, cfg.ray, progress=False)
+    return root / name
+
+
+@pytest.mark.slow
+def test_bc_overfits_a_tiny_recorded_dataset(tmp_path):
+    data = _record_tiny_dataset(tmp_path / "datasets")
+    cfg = compose_cfg(
+        "learner=bc",
+        f"learner.dataset={data}",
+        "learner.max_episodes=200",
+        "learner.seq_len=16",
+        "learner.bc_valid=false",
+        "learner.batch_size=4",
+        "learner.val_fraction=0",
+        "learner.bc_lr=1e-2",
+        "learner.checkpoint_every=1000",
+        "learner.threads=1",
+    )
+    session = TrainingSession(
+        cfg,
+        tmp_path / "run",
+        optimizer_factory=lambda n: torch.optim.NAdam(n.parameters(), lr=1e-2),
+    )
+    train_bc(cfg, session)
+    assert session.extra["train"]["accuracy"] > 0.95
+
+
+@pytest.mark.slow
+def test_a3c_on_ray_survives_a_killed_worker(tmp_path):
+    import ray
+
+    cfg = compose_cfg(
+        "learner.max_episodes=8",
+        "learner.rl_workers=1",
+        "learner.il_workers=1",
+        "ray.num_cpus=2",
+        "learner.checkpoint_every=100",
+    )
+    session = TrainingSession(cfg, tmp_path)
+    killed = {}
+
+    class Killer:
+        """A progress object that kills one worker's process after the first episode."""
+
+        def update(self, n):
+            if killed or session.episode < 1:
+                return
+            import psutil
+
+            for proc in psutil.process_iter(["pid", "cmdline"]):
+                if "ray::TrainingWorker" in " ".join(proc.info["cmdline"] or []):
+                    os.kill(proc.info["pid"], signal.SIGKILL)
+                    killed["pid"] = proc.info["pid"]
+                    break
+
+    train_a3c(cfg, session, progress=Killer())
+    assert killed, "no worker was killed"
+    assert session.episode == 8
+    events = [r for r in read_metrics(tmp_path / "metrics.jsonl") if r["kind"] == "events"]
+    assert events and events[0]["worker_restarts"] == 1.0
+    assert not ray.is_initialized()
+
+
+def _train_cmd(run_dir: Path, *overrides: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "primal2",
+        "task=train",
+        *TINY,
+        "ray.enabled=false",
+        f"hydra.run.dir={run_dir}",
+        "task.progress=false",
+        *overrides,
+    ]
+
+
+@pytest.mark.slow
+def test_sigterm_checkpoints_and_sigkill_resumes(tmp_path):
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen(
+        _train_cmd(run, "learner.max_episodes=100000", "learner.checkpoint_every=2"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
+    latest = run / "checkpoints" / "latest.pt"
+    deadline = time.time() + 240
+    while not latest.exists() and time.time() < deadline:
+        time.sleep(1)
+    assert latest.exists()
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=120)
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["stopped_by_signal"] is True
+    done = summary["episodes"]
+    assert load_checkpoint(latest).episode == done
+
+    # A SIGKILL loses at most the episodes since the last periodic checkpoint.
+    p = subprocess.Popen(
+        _train_cmd(
+            run, "learner.max_episodes=100000", "learner.checkpoint_every=2", "learner.resume=true"
+        ),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+        cwd=tmp_path,
+    )
+    deadline = time.time() + 240
+    while load_checkpoint(latest).episode < done + 2 and time.time() < deadline:
+        time.sleep(1)
+    p.kill()
+    p.wait()
+    resumed_from = load_checkpoint(latest).episode
+    assert resumed_from >= done + 2
+    out = subprocess.run(
+        _train_cmd(run, f"learner.max_episodes={resumed_from + 1}", "learner.resume=true"),
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1])["episodes"] == resumed_from + 1
