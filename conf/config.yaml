@@ -10,3 +10,9 @@ defaults:
   - task: rollout
   - suite: smoke
   - _self_
+
+hydra:
+  job:
+    name: primal2
+  help:
+    app_name: primal2
