@@ -6,13 +6,14 @@ Three figures, each the median of ``--reps`` runs in this process:
    paper's training randomization (8 agents, 64-step episodes), in this process and on Ray with
    1 and 2 workers (Ray started once per worker count, and warmed up, before timing); ratios
    against the 1-worker run;
-2. bytes per step (and per agent-step) of the episode files at 8 and 256 agents;
+2. bytes per step (and per agent-step) of the episode files: the timed expert's at 8 agents, and
+   PIBT's (the expert for large teams) at 8 and 256 agents;
 3. read speed, in agent-step samples per second with observations and valid-action masks
    rendered, of the map-style and iterable torch datasets for the ``primal2`` and ``primal1``
    observations, with the compiled kernels on 1 thread and on all; ratio against rebuilding the
    states alone (reading, decoding and :class:`EpisodeStates`).
 
-    python benchmarks/bench_dataset.py [--quick] [--expert pibt] [--reps 3]
+    python benchmarks/bench_dataset.py [--quick] [--expert odrmstar] [--reps 3]
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 import numba
 from omegaconf import OmegaConf
 
-from primal2.config import DatasetConfig, GreedyPlannerConfig, ObservationConfig, RayConfig
+from primal2.config import DatasetConfig, ObservationConfig, RayConfig
 from primal2.data.dataset import record_dataset
 from primal2.data.reader import AgentStepDataset, DatasetReader, DemonstrationDataset
 
@@ -73,25 +74,23 @@ def recording(root: Path, expert, episodes: int, reps: int) -> dict[str, float]:
     return out
 
 
-def file_sizes(root: Path, expert, episodes: int) -> dict[int, tuple[float, float]]:
-    """Bytes per step and per agent-step of recorded episodes, at 8 and 256 agents."""
+def bytes_per_step(folder: Path) -> float:
+    """Mean file bytes per recorded step of a dataset folder."""
+    total = sum(f.stat().st_size for f in folder.glob("*.mcap"))
+    return total / sum(DatasetReader(folder).steps)
+
+
+def file_sizes(root: Path, expert, episodes: int) -> dict[int, float]:
+    """Bytes per step of recorded episodes at 8 and 256 agents (256 on 73x73 mazes)."""
     no_ray = OmegaConf.structured(RayConfig(enabled=False))
     out = {}
-    for agents, sizes in ((8, [10, 70]), (256, [70, 70])):
+    for agents, sizes, densities in ((8, [10, 70], [0.2, 0.7]), (256, [70, 70], [0.2, 0.4])):
+        name = f"size{agents}"
         ds = dataset_cfg(
-            root,
-            f"size{agents}",
-            episodes,
-            num_agents=agents,
-            size_range=sizes,
-            density_range=[0.2, 0.4] if agents > 8 else [0.2, 0.7],
+            root, name, episodes, num_agents=agents, size_range=sizes, density_range=densities
         )
         record_dataset(ds, expert, no_ray, progress=False)
-        folder = root / f"size{agents}"
-        files = sorted(folder.glob("*.mcap"))
-        total = sum(f.stat().st_size for f in files)
-        steps = sum(DatasetReader(folder).steps)
-        out[agents] = (total / steps, total / steps / agents)
+        out[agents] = bytes_per_step(root / name)
     return out
 
 
@@ -135,11 +134,10 @@ def reading(folder: Path, reps: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer episodes (a smoke run)")
-    ap.add_argument("--expert", default="pibt", help="expert=NAME (default pibt)")
+    ap.add_argument("--expert", default="odrmstar", help="expert=NAME (default odrmstar)")
     ap.add_argument("--reps", type=int, default=3)
     args = ap.parse_args()
-    expert = expert_cfg(args.expert) if args.expert != "greedy" else GreedyPlannerConfig()
-    expert = OmegaConf.structured(expert) if not OmegaConf.is_config(expert) else expert
+    expert = expert_cfg(args.expert)
     episodes = 4 if args.quick else 16
     with tempfile.TemporaryDirectory(prefix="bench-dataset-") as tmp:
         root = Path(tmp)
@@ -151,11 +149,15 @@ def main() -> None:
         for k, v in rec.items():
             print(f"   {k:<24} {v:9.1f} steps/s   x{v / base:.2f} vs ray 1 worker")
         print("\n2. file size (zstd JSON, 64-step episodes)")
-        for agents, (per_step, per_agent) in file_sizes(
-            root, expert, 2 if args.quick else 4
+        sizes = {(args.expert, 8): bytes_per_step(root / "local0")}
+        for agents, per_step in file_sizes(
+            root, expert_cfg("pibt"), 2 if args.quick else 4
         ).items():
+            sizes[("pibt", agents)] = per_step
+        for (name, agents), per_step in sizes.items():
             print(
-                f"   {agents:>4} agents: {per_step:9.0f} bytes/step   {per_agent:6.1f} bytes/agent-step"
+                f"   {name:>8}, {agents:>3} agents: {per_step:7.0f} bytes/step"
+                f"   {per_step / agents:6.1f} bytes/agent-step"
             )
         print("\n3. read speed (median agent-step samples/s, observations + valid masks rendered)")
         for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):

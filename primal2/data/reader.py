@@ -232,7 +232,11 @@ class DemonstrationDataset(Dataset):
         source: what :class:`DatasetReader` accepts, or a reader.
         observation, conventions: the configs to render with.
         strict: see :class:`DatasetReader`.
-        cache_episodes: rebuilt episodes kept in memory (per DataLoader worker).
+        cache_episodes: rebuilt episodes kept in memory (per DataLoader worker). A miss reads
+            and rebuilds a whole episode, so fully random sampling wants this as large as the
+            dataset (a 64-step, 8-agent episode of the training worlds holds about 3 MB, mostly
+            its grid's move tables and distance fields); otherwise prefer
+            :class:`AgentStepDataset` with its shuffle buffer.
 
     Attributes:
         reader: the episode files.
