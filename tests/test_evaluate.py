@@ -169,6 +169,50 @@ def test_multirun_two_jobs_then_report(tmp_path):
     assert by_planner["greedy"] == by_planner["random"]
 
 
+LEAK_OVERRIDES = [
+    "suite=movingai",
+    "suite.maps=[maze-32-32-4,warehouse-10-20-10-2-1]",
+    "suite.num_agents=[4,256]",
+    "suite.scenarios_per_cell=1",
+    "planner=pbs",
+    "planner.time_limit=3",
+    "record.rerun=false",
+]
+
+
+def _leak_case(maps_dir: str, warm_first: bool) -> dict:
+    """The warehouse scenario's metrics, in a process that first played a crowded maze
+    (cut by the time limit) when ``warm_first``."""
+    from primal2.eval.runner import evaluate_scenario, job_config
+
+    cfg = cfg_of(*LEAK_OVERRIDES, f"suite.maps_dir={maps_dir}")
+    sc = {(s.params()["map_type"], s.num_agents): s for s in smoke(cfg)}
+    job = job_config(cfg)
+    if warm_first:
+        evaluate_scenario(sc[("maze", 256)], job)
+    record, _ = evaluate_scenario(sc[("warehouse", 4)], job)
+    return record["metrics"]
+
+
+@pytest.mark.slow
+def test_worker_state_does_not_leak_between_maps(movingai_dir):
+    """A worker plays scenarios of many maps with one planner instance and cached worlds; a
+    scenario's result must not depend on what ran before it in that process."""
+    code = (
+        "import json, sys; sys.path.insert(0, 'tests'); import test_evaluate as t; "
+        f"print(json.dumps(t._leak_case({str(movingai_dir)!r}, False)))"
+    )
+    fresh = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert fresh.returncode == 0, fresh.stderr[-2000:]
+    alone = json.loads(fresh.stdout.strip().splitlines()[-1])
+    after = _leak_case(str(movingai_dir), True)
+    assert alone["goals_reached"] > 0
+    for k in ("steps", "goals_reached", "timed_out"):
+        assert after[k] == alone[k]
+
+
 def test_unknown_suite_key_fails_with_its_name():
     with pytest.raises(Exception, match="densityy"):
         cfg_of("suite.densityy=[0.3]")

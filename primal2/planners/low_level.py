@@ -667,10 +667,11 @@ class AgentConstraints:
         if horizon is None:
             horizon = self.last_time + 1
         horizon = max(horizon, 0)
-        out = self._tables.get(horizon)
+        # Keyed by the world's size too: the shared empty constraint set serves every grid.
+        out = self._tables.get((num_cells, horizon))
         if out is None:
             out = _constraint_table(num_cells, self.vertex, self.edge, horizon)
-            self._tables[horizon] = out
+            self._tables[(num_cells, horizon)] = out
         return out
 
 
