@@ -40,7 +40,7 @@ from primal2.planners import cbs_reasoning as rs
 from primal2.planners.base import register_planner
 from primal2.planners.cbs_reasoning import CARDINAL, NON, SEMI, Conflict
 from primal2.planners.driver import NoSolution, OneShotPlanner, Plan, SolverTimeout
-from primal2.planners.low_level import INF, MDD, AgentConstraints, SpaceTimeAStar
+from primal2.planners.low_level import INF, MDD, AgentConstraints, SpaceTimeAStar, warm_up
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
@@ -737,6 +737,7 @@ def solve_cbsh(
     Raises:
         SolverTimeout, NoSolution.
     """
+    warm_up()
     low = low or SpaceTimeAStar(grid)
     deadline = None if time_limit is None else time.perf_counter() + time_limit
     search = CBSSearch(low, grid.flat(starts), grid.flat(goals), stay, options, deadline=deadline)
@@ -753,6 +754,7 @@ class CBSHPlanner(OneShotPlanner):
     def reset(self, env: Environment) -> None:
         super().reset(env)
         self.options = CBSOptions.from_cfg(self.cfg)
+        warm_up()
         self._low = SpaceTimeAStar(env.grid)
         self.last_stats: CBSStats | None = None
 

@@ -676,7 +676,6 @@ class AgentConstraints:
 
 
 _NO_ROWS = np.zeros((0, 3), dtype=np.int64)
-_NO_ROWS.setflags(write=False)
 _NO_CONSTRAINTS = AgentConstraints()
 
 
@@ -936,8 +935,15 @@ def pack_paths(paths: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(paths).astype(np.int64, copy=False), offsets
 
 
+_WARM = [False]
+
+
 def warm_up() -> None:
-    """Load (or compile) every kernel once, on a 2 x 3 world, so no planning call pays for it."""
+    """Load (or compile) every kernel once per process, on a 2 x 3 world, so that no planning
+    call pays for it (planners call this in ``reset``)."""
+    if _WARM[0]:
+        return
+    _WARM[0] = True
     grid = Grid(np.zeros((2, 3), dtype=bool), name="warm-up")
     low = SpaceTimeAStar(grid)
     cons = AgentConstraints(np.array([[1, 1, 1], [4, 3, INF]]), np.array([[0, 4, 0]]), 0, INF)

@@ -36,7 +36,7 @@ from primal2.env.collisions import resolve_moves
 from primal2.env.state import Mode
 from primal2.planners.base import register_planner
 from primal2.planners.driver import OneShotPlanner, Plan, SolverTimeout, path_actions
-from primal2.planners.low_level import SpaceTimeAStar
+from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.world.grid import ACTION_DELTAS
 
 if TYPE_CHECKING:
@@ -297,6 +297,7 @@ class PBSPlanner(OneShotPlanner):
                 f"planner.window={self.window} and planner.horizon={self.horizon} must be >= 1"
             )
         self.replan_every = self.horizon
+        warm_up()
         self._low = SpaceTimeAStar(env.grid)
         self.last_stats: PBSStats | None = None
         self.fallbacks = 0

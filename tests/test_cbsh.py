@@ -1,0 +1,320 @@
+"""CBSH-RCT (primal2.planners.cbsh): optimal sums of costs against a brute-force joint A* (and
+ODrM* with eps = 1 where present), each reasoning technique on an instance that needs it (same
+optimum, smaller tree), admissible heuristics, time limits, and plans executed in the env."""
+
+from __future__ import annotations
+
+import functools
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers.joint_astar import joint_astar, plan_violations, true_soc
+
+from primal2.config import CBSHConfig
+from primal2.env.environment import Environment
+from primal2.env.goals import place_agents
+from primal2.errors import ConfigError
+from primal2.eval.episode import run_episode
+from primal2.planners.base import make_planner
+from primal2.planners.cbsh import (
+    CBSOptions,
+    CBSSearch,
+    find_conflicts,
+    paths_to_plan,
+    solve_cbsh,
+)
+from primal2.planners.driver import SolverTimeout
+from primal2.planners.low_level import SpaceTimeAStar, warm_up
+from primal2.world.grid import Grid
+from primal2.world.maze import generate_maze
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Worlds that need coordination: an open room, a ring, two rooms joined by a corridor with a
+#: bypass, a bottleneck cell, and a corridor with a side pocket.
+WORLDS = {
+    "room": ["....."] * 4,
+    "ring": ["@@@@@@@", "@.....@", "@.@@@.@", "@.....@", "@@@@@@@"],
+    "corridor": ["@@@@@@@@@@", "@...@@...@", "@........@", "@...@@...@", "@@@@@@@@@@"],
+    "bottleneck": ["@@@@@@@", "@..@..@", "@.....@", "@..@..@", "@@@@@@@"],
+    "pocket": ["@@@@@@@@@", "@.......@", "@@@.@@.@@", "@@@@@@@@@"],
+}
+
+VARIANTS = {
+    "plain": CBSOptions.plain(),
+    "full": CBSOptions(),
+    "prioritize": CBSOptions(True, False, "none", False, False, False),
+    "bypass": CBSOptions(True, True, "none", False, False, False),
+    "cg": CBSOptions(True, False, "cg", False, False, False),
+    "dg": CBSOptions(True, False, "dg", False, False, False),
+    "wdg": CBSOptions(True, False, "wdg", False, False, False),
+    "rectangle": CBSOptions(True, False, "none", True, False, False),
+    "corridor": CBSOptions(True, False, "none", False, True, False),
+    "target": CBSOptions(True, False, "none", False, False, True),
+}
+
+
+@functools.lru_cache(maxsize=8)
+def random_instances(count: int, seed: int, max_agents: int = 3):
+    """Small instances on the hand-drawn worlds and on small generated mazes, each with a
+    conflict between the agents' individual shortest paths (so the search has work to do)."""
+    rng = np.random.default_rng(seed)
+    worlds = [Grid.from_strings(w, name=k) for k, w in WORLDS.items()]
+    worlds += [generate_maze(6, 0.3, 3, seed=s) for s in range(4)]
+    out = []
+    while len(out) < count:
+        grid = worlds[len(out) % len(worlds)]
+        comp = grid.components.ravel()
+        free = grid.free_flat[comp[grid.free_flat] == np.bincount(comp[grid.free_flat]).argmax()]
+        m = int(rng.integers(2, max_agents + 1))
+        if 2 * m > free.size:
+            continue
+        pick = rng.choice(free, size=2 * m, replace=False)
+        low = SpaceTimeAStar(grid)
+        alone = [low.search(int(s), int(g)).path for s, g in zip(pick[:m], pick[m:], strict=True)]
+        pair = (grid.unflat(pick[:m]), grid.unflat(pick[m:]))
+        want = joint_astar(grid, *pair)[0] if find_conflicts(alone, stay=True) else None
+        if want is not None:
+            out.append((grid, *pair, want))
+    return tuple(out)
+
+
+def solve(grid, starts, goals, options, stay=True, limit=30.0):
+    warm_up()
+    search = CBSSearch(
+        SpaceTimeAStar(grid),
+        grid.flat(starts),
+        grid.flat(goals),
+        stay,
+        options,
+        deadline=time.perf_counter() + limit,
+    )
+    return search.solve()
+
+
+# ------------------------------------------------------------------------------ optimality
+def check_against_brute_force(instances, options, max_expansions):
+    """Every instance solved within the expansion budget has the brute-force optimum; the others
+    report an admissible lower bound. Returns the number solved."""
+    solved = 0
+    for grid, starts, goals, want in instances:
+        search = CBSSearch(
+            SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), True, options,
+            max_expansions=max_expansions,
+        )  # fmt: skip
+        res = search.solve()
+        where = (grid.name, starts.tolist(), goals.tolist())
+        if not res.solved:
+            assert res.lower_bound <= want, where
+            continue
+        solved += 1
+        assert res.cost == want, where
+        plan = paths_to_plan(grid, res.paths).paths
+        assert plan_violations(grid, plan, starts, goals) == []
+        assert true_soc(plan, goals) == want
+    return solved
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_agrees_with_brute_force_on_small_instances(variant):
+    instances = random_instances(16, seed=7)
+    solved = check_against_brute_force(instances, VARIANTS[variant], 300)
+    assert solved >= len(instances) - (3 if variant == "plain" else 1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["plain", "full", "wdg", "corridor", "target", "rectangle"])
+def test_agrees_with_brute_force_on_many_instances(variant):
+    instances = random_instances(100, seed=11)
+    solved = check_against_brute_force(instances, VARIANTS[variant], 5000)
+    assert solved >= 0.8 * len(instances)
+
+
+@pytest.mark.parametrize("stay", [True, False])
+def test_agrees_with_odrmstar_eps1(stay):
+    odrmstar = pytest.importorskip("primal2.planners.odrmstar")
+    for seed in range(4):
+        grid = generate_maze(8, 0.3, 4, seed=seed)
+        starts, goals = place_agents(grid, 3 + seed % 2, seed)
+        costs = "classic" if stay else "vanish"
+        paths = odrmstar.solve(grid, starts, goals, 1.0, costs=costs, stats=(stats := {}))
+        res = solve(grid, starts, goals, CBSOptions(), stay=stay)
+        assert res.cost == stats["cost"], (seed, paths.shape)
+        assert not find_conflicts(res.paths, stay)
+
+
+@pytest.mark.parametrize("stay", [True, False])
+def test_every_variant_finds_the_same_optimum_on_mazes(stay):
+    for seed in range(4):
+        grid = generate_maze(10, 0.3, 5, seed=40 + seed)
+        starts, goals = place_agents(grid, 5, seed)
+        costs = set()
+        for name in ("full", "wdg", "corridor", "target", "rectangle", "bypass"):
+            res = solve(grid, starts, goals, VARIANTS[name], stay=stay)
+            assert not find_conflicts(res.paths, stay), name
+            costs.add(res.cost)
+        assert len(costs) == 1
+
+
+# ------------------------------------------------------------------------------ reasoning
+def expansions(rows, starts, goals, options, stay=True):
+    grid = Grid.from_strings(rows)
+    starts, goals = np.array(starts), np.array(goals)
+    res = solve(grid, starts, goals, options, stay=stay)
+    return res.cost, res.stats
+
+
+ONLY_PRIORITIES = CBSOptions(True, False, "none", False, False, False)
+
+
+def test_rectangle_reasoning_breaks_the_open_room_symmetry():
+    rows = ["....."] * 5
+    starts, goals = [[0, 1], [1, 0]], [[4, 3], [3, 4]]
+    want, _ = joint_astar(Grid.from_strings(rows), np.array(starts), np.array(goals))
+    base_cost, base = expansions(rows, starts, goals, ONLY_PRIORITIES)
+    cost, stats = expansions(rows, starts, goals, VARIANTS["rectangle"])
+    assert base_cost == cost == want == 13
+    assert stats.kinds == {"rectangle": 1} and stats.expanded == 1
+    assert base.expanded >= 10 * stats.expanded
+
+
+def test_corridor_reasoning_resolves_a_head_on_swap():
+    rows = [
+        "@@@@@@@@@@@@@",
+        "@...@@@@@...@",
+        "@...........@",
+        "@...@@@@@...@",
+        "@@@@@@@@@@@@@",
+    ]
+    starts, goals = [[2, 1], [2, 11]], [[2, 11], [2, 1]]
+    want, _ = joint_astar(Grid.from_strings(rows), np.array(starts), np.array(goals))
+    for stay in (True, False):
+        base_cost, base = expansions(rows, starts, goals, ONLY_PRIORITIES, stay)
+        cost, stats = expansions(rows, starts, goals, VARIANTS["corridor"], stay)
+        assert cost == base_cost
+        if stay:
+            assert cost == want
+        assert stats.kinds.get("corridor", 0) > 0
+        assert 2 * stats.expanded < base.expanded
+
+
+def test_target_reasoning_lets_a_finished_agent_give_way():
+    rows = ["@" * 15, "@" + "." * 13 + "@", "@" * 5 + "." + "@" * 9, "@" * 15]
+    starts, goals = [[1, 7], [1, 1]], [[1, 6], [1, 13]]
+    want, _ = joint_astar(Grid.from_strings(rows), np.array(starts), np.array(goals))
+    base_cost, base = expansions(rows, starts, goals, ONLY_PRIORITIES)
+    cost, stats = expansions(rows, starts, goals, VARIANTS["target"])
+    assert base_cost == cost == want
+    assert stats.kinds == {"target": 1} and stats.expanded == 1 < base.expanded
+
+
+def test_bypass_adopts_equal_cost_paths():
+    bypasses = 0
+    for seed in range(8):
+        grid = Grid.from_strings(["........"] * 8)
+        starts, goals = place_agents(grid, 10, seed, corridor_rule=False)
+        for stay in (True, False):
+            res = solve(grid, starts, goals, VARIANTS["bypass"], stay=stay)
+            assert res.cost == solve(grid, starts, goals, ONLY_PRIORITIES, stay=stay).cost
+            assert not find_conflicts(res.paths, stay)
+            bypasses += res.stats.bypasses
+    assert bypasses > 0
+
+
+def test_heuristics_are_ordered_and_admissible():
+    """At the root, h_CG <= h_DG <= h_WDG <= C* - g."""
+    checked = 0
+    for seed in range(6):
+        grid = generate_maze(10, 0.3, 5, seed=seed)
+        starts, goals = place_agents(grid, 6, seed)
+        optimum = solve(grid, starts, goals, CBSOptions()).cost
+        hs = []
+        for kind in ("cg", "dg", "wdg"):
+            s = CBSSearch(
+                SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), True,
+                CBSOptions(heuristic=kind),
+            )  # fmt: skip
+            root = s._root()
+            s._classify(root)
+            hs.append(s._heuristic(root))
+            g = root.g
+        assert hs[0] <= hs[1] <= hs[2] <= optimum - g, (seed, hs, optimum - g)
+        checked += hs[2] > 0
+    assert checked > 0
+
+
+# ------------------------------------------------------------------------------ limits, env
+def impossible_instance():
+    """Two agents swapping ends of a corridor: no solution, and CBS cannot prove it, so every
+    search runs into its time limit however fast the machine."""
+    grid = Grid.from_strings(["@@@@@@@@", "@......@", "@@@@@@@@"])
+    return grid, np.array([[1, 1], [1, 6]]), np.array([[1, 6], [1, 1]])
+
+
+def test_time_limit_raises_within_ten_percent():
+    grid, starts, goals = impossible_instance()
+    warm_up()
+    for limit in (0.5, 2.0):
+        t0 = time.perf_counter()
+        with pytest.raises(SolverTimeout):
+            solve_cbsh(grid, starts, goals, True, CBSOptions(), time_limit=limit)
+        assert limit <= time.perf_counter() - t0 < 1.1 * limit
+
+
+def test_time_limit_ends_the_episode():
+    grid, starts, goals = impossible_instance()
+    env = Environment(grid, 2, "classic", 64, seed=0, starts=starts, goals=goals)
+    res = run_episode(env, make_planner(CBSHConfig(time_limit=1.0)))
+    assert res.timed_out and res.metrics["steps"] == 0
+    assert 1.0 <= res.step_seconds[-1] < 1.1
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_classic_plan_executes_collision_free_at_the_optimal_cost(seed):
+    grid = generate_maze(20, 0.3, 5, seed=seed)
+    env = Environment(grid, 10, "classic", 256, seed=seed)
+    want = solve_cbsh(grid, env.state.positions, env.state.goals, True).cost
+    res = run_episode(env, make_planner(CBSHConfig(time_limit=30)))
+    m = res.metrics
+    assert not res.timed_out and m["collisions"] == 0 and m["success"]
+    assert m["sum_of_costs"] == want
+
+
+@pytest.mark.parametrize("mode", ["oneshot", "lifelong"])
+def test_oneshot_and_lifelong_plans_execute_collision_free(mode):
+    grid = generate_maze(20, 0.3, 5, seed=2)
+    env = Environment(grid, 8, mode, 48, seed=2)
+    want = solve_cbsh(grid, env.state.positions, env.state.goals, False).cost
+    planner = make_planner(CBSHConfig(time_limit=30))
+    res = run_episode(env, planner)
+    m = res.metrics
+    assert not res.timed_out and m["collisions"] == 0 and m["goals_reached"] > 0
+    if mode == "oneshot":
+        assert m["success"] and m["sum_of_costs"] == want
+
+
+def test_config_errors_and_registration():
+    planner = make_planner(CBSHConfig())
+    assert planner.name == "cbsh"
+    env = Environment(generate_maze(10, 0.3, 5, seed=0), 2, "classic", 16)
+    with pytest.raises(ConfigError, match=r"planner\.heuristic"):
+        make_planner(CBSHConfig(heuristic="wgd")).reset(env)
+
+
+@pytest.mark.slow
+def test_cli_rollout(tmp_path):
+    cmd = [
+        sys.executable, "-m", "primal2", "task=rollout", "planner=cbsh", "planner.heuristic=dg",
+        "env=maze", "env.size=20", "env.num_agents=8", "env.mode=classic", "record.rerun=false",
+        f"record.out_dir={tmp_path}", f"hydra.run.dir={tmp_path}",
+    ]  # fmt: skip
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["planner"] == "cbsh" and summary["success"] is True
+    assert summary["collisions"] == 0 and summary["sum_of_costs"] > 0
