@@ -1,0 +1,205 @@
+"""Windowed PBS (primal2.planners.pbs): conflict detection, priorities and replanning on small
+worlds, the waiting fallback of an exhausted tree, the replanning cadence, time limits, and
+collision-free lifelong runs in the env."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from primal2.config import PBSConfig
+from primal2.env.environment import Environment
+from primal2.errors import ConfigError
+from primal2.eval.episode import run_episode
+from primal2.planners.base import make_planner
+from primal2.planners.driver import SolverTimeout
+from primal2.planners.low_level import SpaceTimeAStar, warm_up
+from primal2.planners.pbs import WindowedPBS, _first_conflict, resolve_first_step
+from primal2.world.grid import Grid
+from primal2.world.maze import generate_maze
+from primal2.world.warehouse import generate_warehouse
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def flat(grid: Grid, *rc) -> np.ndarray:
+    return grid.flat(np.array(rc))
+
+
+def test_first_conflict_finds_the_earliest_vertex_or_swap():
+    n = 20
+    # Agent 1 follows agent 0 (legal); agent 2 meets agent 0 head on at t = 2 (a swap at t = 3
+    # would come later); agents 3 and 4 swap at t = 1.
+    paths = np.array(
+        [
+            [0, 1, 2, 3],
+            [5, 0, 1, 2],
+            [4, 3, 2, 1],
+            [10, 11, 11, 11],
+            [11, 10, 10, 10],
+        ]
+    )
+    assert _first_conflict(paths, n) == (1, 3, 4)
+    assert _first_conflict(paths[:3], n) == (2, 0, 2)
+    assert _first_conflict(paths[:2], n) == (-1, -1, -1)
+    # Absent (vanished) agents conflict with nobody.
+    gone = np.array([[0, 1, -1, -1], [2, 2, 1, 0]])
+    assert _first_conflict(gone, n) == (-1, -1, -1)
+    assert _first_conflict(np.array([[0, 1, 1], [2, 2, 1]]), n) == (2, 0, 1)
+
+
+def test_priorities_resolve_a_crossing_within_the_window():
+    grid = Grid.from_strings(["....."] * 5)
+    low = SpaceTimeAStar(grid)
+    starts = flat(grid, (2, 0), (0, 2))
+    goals = flat(grid, (2, 4), (4, 2))
+    pbs = WindowedPBS(low, starts, goals, stay=False, window=5)
+    paths, solved = pbs.solve()
+    assert solved and _first_conflict(paths, grid.num_cells)[0] == -1
+    assert pbs.stats.expanded >= 1
+    # One agent keeps its shortest path, the other pays exactly one wait or detour.
+    root = pbs.root.paths
+    assert _first_conflict(root, grid.num_cells)[0] == 2
+    arrivals = sorted(int(np.flatnonzero(p == g)[0]) for p, g in zip(paths, goals, strict=True))
+    assert arrivals in ([4, 5], [4, 6])
+
+
+def test_window_limits_what_is_resolved():
+    grid = Grid.from_strings(["..........", "..........", ".........."])
+    low = SpaceTimeAStar(grid)
+    starts = flat(grid, (1, 0), (1, 9))
+    goals = flat(grid, (1, 9), (1, 0))
+    # They meet at t = 4 or 5: beyond a window of 2 nothing is resolved.
+    short = WindowedPBS(low, starts, goals, stay=True, window=2)
+    paths, solved = short.solve()
+    assert solved and short.stats.expanded == 0
+    long = WindowedPBS(low, starts, goals, stay=True, window=6)
+    paths, solved = long.solve()
+    assert solved and long.stats.expanded >= 1
+    assert _first_conflict(paths, grid.num_cells)[0] == -1
+
+
+def test_exhausted_tree_falls_back_to_waiting():
+    grid = Grid.from_strings(["@@@@@@", "@....@", "@@@@@@"])
+    low = SpaceTimeAStar(grid)
+    starts = flat(grid, (1, 2), (1, 3))
+    goals = flat(grid, (1, 4), (1, 1))
+    pbs = WindowedPBS(low, starts, goals, stay=True, window=5)
+    paths, solved = pbs.solve()
+    assert not solved and pbs.stats.fallback
+    step = resolve_first_step(grid, paths, stay=True)
+    # The two moves would swap: both wait.
+    np.testing.assert_array_equal(step[1], step[0])
+    env = Environment(grid, 2, "lifelong", 4, starts=grid.unflat(starts), goals=grid.unflat(goals))
+    planner = make_planner(PBSConfig())
+    res = run_episode(env, planner)
+    assert res.metrics["collisions"] == 0 and planner.fallbacks == 4 and not res.timed_out
+
+
+def test_fallback_lets_the_free_agents_move():
+    grid = Grid.from_strings(["@@@@@@@@", "@....@.@", "@@@@@@.@", "@......@", "@@@@@@@@"])
+    low = SpaceTimeAStar(grid)
+    starts = flat(grid, (1, 2), (1, 3), (3, 1))
+    goals = flat(grid, (1, 4), (1, 1), (3, 6))
+    paths, solved = WindowedPBS(low, starts, goals, stay=True, window=5).solve()
+    assert not solved
+    step = resolve_first_step(grid, paths, stay=True)
+    assert step[1, 2] == flat(grid, (3, 2))[0] and (step[1, :2] == step[0, :2]).all()
+
+
+def test_replanning_cadence():
+    grid = generate_maze(20, 0.3, 5, seed=4)
+    env = Environment(grid, 12, "lifelong", 60, seed=4)
+    planner = make_planner(PBSConfig(window=5, horizon=3))
+    calls: list[int] = []
+    solve = planner.solve
+
+    def spy(grid, starts, goals, deadline, e):
+        calls.append(e.state.t)
+        return solve(grid, starts, goals, deadline, e)
+
+    planner.solve = spy
+    res = run_episode(env, planner)
+    assert planner.replan_every == 3 and res.metrics["collisions"] == 0
+    gaps = np.diff(calls)
+    assert gaps.max() <= 3 and (gaps < 3).any()
+    # A replan sooner than h steps after the last one follows an arrival at the step before.
+    arrivals = env.stats.reached_per_step
+    for prev, t in itertools.pairwise(calls):
+        assert t - prev == 3 or arrivals[t - 1] > 0
+
+
+@pytest.mark.parametrize("mode", ["oneshot", "classic"])
+def test_oneshot_and_classic_runs(mode):
+    grid = generate_maze(20, 0.3, 5, seed=2)
+    env = Environment(grid, 12, mode, 200, seed=2)
+    res = run_episode(env, make_planner(PBSConfig()))
+    assert res.metrics["collisions"] == 0 and not res.timed_out
+    assert res.metrics["goals_reached"] >= 10
+
+
+def test_lifelong_maze_64_agents_short():
+    grid = generate_maze(40, 0.3, 10, seed=0)
+    env = Environment(grid, 64, "lifelong", 100, seed=0)
+    res = run_episode(env, make_planner(PBSConfig()))
+    m = res.metrics
+    assert m["collisions"] == 0 and not res.timed_out and m["throughput"] > 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world", ["warehouse", "maze"])
+def test_lifelong_64_agents_1000_steps_collision_free(world):
+    if world == "warehouse":
+        grid = generate_warehouse()
+    else:
+        grid = generate_maze(40, 0.3, 10, seed=3)
+    env = Environment(grid, 64, "lifelong", 1000, seed=3)
+    planner = make_planner(PBSConfig())
+    res = run_episode(env, planner)
+    m = res.metrics
+    assert m["steps"] == 1000 and m["collisions"] == 0 and not res.timed_out
+    assert m["throughput"] > 0.3
+
+
+def test_time_limit_raises_within_ten_percent():
+    grid = generate_warehouse()
+    env = Environment(grid, 2048, "lifelong", 8, seed=0)  # a first plan takes ~15 s here
+    warm_up()
+    low = SpaceTimeAStar(grid)
+    s = env.state
+    limit = 1.0
+    t0 = time.perf_counter()
+    with pytest.raises(SolverTimeout):
+        WindowedPBS(
+            low, grid.flat(s.positions), grid.flat(s.goals), False, 5, time.perf_counter() + limit
+        ).solve()
+    assert time.perf_counter() - t0 < 1.1 * limit
+    res = run_episode(env, make_planner(PBSConfig(time_limit=limit)))
+    assert res.timed_out and res.metrics["steps"] == 0 and res.step_seconds[-1] < 1.1 * limit
+
+
+def test_config_errors():
+    env = Environment(generate_maze(10, 0.3, 5, seed=0), 2, "lifelong", 16)
+    with pytest.raises(ConfigError, match=r"planner\.window"):
+        make_planner(PBSConfig(window=0)).reset(env)
+
+
+@pytest.mark.slow
+def test_cli_rollout(tmp_path):
+    cmd = [
+        sys.executable, "-m", "primal2", "task=rollout", "planner=pbs", "planner.horizon=3",
+        "env=maze", "env.size=20", "env.num_agents=16", "env.max_steps=48", "record.rerun=false",
+        f"record.out_dir={tmp_path}", f"hydra.run.dir={tmp_path}",
+    ]  # fmt: skip
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["planner"] == "pbs" and summary["steps"] == 48
+    assert summary["collisions"] == 0 and summary["goals_reached"] > 0
