@@ -96,10 +96,10 @@ def main() -> None:
     run = cfg_of(
         "suite=smoke",
         f"planner={args.planner}",
-        "suite.sizes=[40]",
-        "suite.num_agents=[32]",
+        "suite.sizes=[80]",
+        "suite.num_agents=[128]",
         f"suite.scenarios_per_cell={batch}",
-        "suite.max_steps=128",
+        "suite.max_steps=192",
         "record.rerun=false",
         "ray.enabled=false",
     )
@@ -115,23 +115,25 @@ def main() -> None:
     harness_t = median_time(lambda: evaluate_scenario(sc[0], job), repeats)
     saved_t = median_time(lambda: evaluate_scenario(sc[0], job, save_episode=True), repeats)
     print(
-        f"one scenario ({args.planner}, 32 agents, 128 steps): bare episode {bare_t * 1e3:.1f} ms, "
+        f"one scenario ({args.planner}, 128 agents on 83x83, 192 steps): bare episode {bare_t * 1e3:.1f} ms, "
         f"harness {harness_t * 1e3:.1f} ms ({harness_t / bare_t:.2f}x), "
         f"with the MCAP episode {saved_t * 1e3:.1f} ms ({saved_t / bare_t:.2f}x)"
     )
 
     # -------------------------------------------------------------------------- parallel
     with tempfile.TemporaryDirectory() as tmp:
+        # both sides time a second pass over the batch (imports and kernels already loaded)
+        run_scenarios(sc, run, Path(tmp) / "serial-warm", progress=False, save_episodes=0)
         t0 = time.perf_counter()
         serial = run_scenarios(sc, run, Path(tmp) / "serial", progress=False, save_episodes=0)
         serial_t = time.perf_counter() - t0
         rcfg = cfg_of(
             "suite=smoke",
             f"planner={args.planner}",
-            "suite.sizes=[40]",
-            "suite.num_agents=[32]",
+            "suite.sizes=[80]",
+            "suite.num_agents=[128]",
             f"suite.scenarios_per_cell={batch}",
-            "suite.max_steps=128",
+            "suite.max_steps=192",
             "ray.enabled=true",
             f"ray.num_cpus={args.workers}",
         )

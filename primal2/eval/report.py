@@ -288,6 +288,7 @@ def plot_figures(records: list[dict], out_dir: str | Path) -> list[Path]:
                 sizes = sorted({n for by_n in worlds[world].values() for n in by_n})
                 ax.set_xticks(sizes, [str(n) for n in sizes], minor=False)
                 ax.minorticks_off()
+                ax.tick_params(axis="x", labelsize=8, labelrotation=45 if len(sizes) > 7 else 0)
                 ax.set_xlabel("team size")
                 ax.set_title(world, fontsize=9)
                 ax.grid(True, alpha=0.3)

@@ -29,12 +29,20 @@ import json
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 from omegaconf import OmegaConf
 
-from primal2.config import EnvConfig, MazeEnvConfig, MovingAIEnvConfig
+from primal2.config import (
+    ConventionsConfig,
+    EnvConfig,
+    MazeEnvConfig,
+    MovingAIEnvConfig,
+    ObservationConfig,
+    RewardConfig,
+)
 from primal2.env.environment import Environment
 from primal2.env.factory import make_env, make_grid
 from primal2.env.state import Mode
@@ -289,18 +297,24 @@ def build_env(scenario: Scenario, cfg: Any) -> Environment:
         cfg: a config with ``observation``, ``conventions`` and ``rewards`` (the planner's view
             of the world; not part of the task), and optionally ``env.distance_cache_mb``.
     """
-    cache_mb = OmegaConf.select(cfg, "env.distance_cache_mb", default=None)
+    cache_mb = getattr(getattr(cfg, "env", None), "distance_cache_mb", None)
     grid, starts, goals = build_world(scenario, cache_mb)
-    env_cfg = env_config(scenario, cache_mb)
-    full = OmegaConf.create(
-        {
-            "env": env_cfg,
-            "observation": cfg.observation,
-            "conventions": cfg.conventions,
-            "rewards": cfg.rewards,
-        }
+    # Plain dataclasses, not config nodes: the env reads them every step, and a config node's
+    # attribute access costs about as much as a small team's whole step.
+    full = SimpleNamespace(
+        env=env_config(scenario, cache_mb),
+        observation=_plain_node(cfg.observation, ObservationConfig),
+        conventions=_plain_node(cfg.conventions, ConventionsConfig),
+        rewards=_plain_node(cfg.rewards, RewardConfig),
     )
     return make_env(full, grid=grid, starts=starts, goals=goals)
+
+
+def _plain_node(node: Any, schema: type) -> Any:
+    """A config node as an instance of its dataclass ``schema``."""
+    if isinstance(node, schema):
+        return node
+    return schema(**OmegaConf.to_container(node, resolve=True))
 
 
 def world_digest(grid: Grid, starts: np.ndarray, goals: np.ndarray) -> str:
@@ -335,14 +349,8 @@ def goal_sequences(env: Environment, length: int) -> np.ndarray:
 def materialize_scenario(scenario: Scenario) -> dict:
     """The fields of a materialized scenario line: ``world``, ``starts``, ``goals``,
     ``goal_sequences`` (lifelong) and ``digest``."""
-    from primal2.config import ConventionsConfig, ObservationConfig, RewardConfig
-
-    cfg = OmegaConf.create(
-        {
-            "observation": OmegaConf.structured(ObservationConfig),
-            "conventions": OmegaConf.structured(ConventionsConfig),
-            "rewards": OmegaConf.structured(RewardConfig),
-        }
+    cfg = SimpleNamespace(
+        observation=ObservationConfig(), conventions=ConventionsConfig(), rewards=RewardConfig()
     )
     env = build_env(scenario, cfg)
     s = env.state
