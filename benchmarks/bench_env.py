@@ -18,9 +18,9 @@ import argparse
 import resource
 import time
 
-import numba
 import numpy as np
 
+from primal2.env import observation
 from primal2.env.environment import Environment
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
@@ -64,10 +64,15 @@ def bench(grid, n: int, steps: int, reps: int, seed: int = 0) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps and repetitions")
-    ap.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="threads that render teams of 256+ agents (default: NUMBA_NUM_THREADS if set, else 1)",
+    )
     args = ap.parse_args()
     if args.threads:
-        numba.set_num_threads(args.threads)
+        observation.RENDER_THREADS = args.threads
     steps, reps = (5, 3) if args.quick else (20, 7)
     worlds = {
         "maze-160-0.3-10": generate_maze(160, 0.3, 10, seed=0),
@@ -75,7 +80,7 @@ def main() -> None:
     }
     print(
         f"lifelong, observe + valid_actions + step, random valid actions; median of {reps} x "
-        f"{steps} steps; numba threads: {numba.get_num_threads()}"
+        f"{steps} steps; render threads for 256+ agents: {observation.RENDER_THREADS}"
     )
     head = (
         f"{'world':<24} {'agents':>6} {'agent-steps/s':>14} {'vs 740':>8} {'per CPU-s':>10} "

@@ -422,23 +422,20 @@ def test_matches_reference_on_random_scenes(seed, mode, n, steps, view):
 
 @pytest.mark.parametrize("mode", list(Mode))
 def test_parallel_and_single_thread_rendering_agree(monkeypatch, mode):
-    # The reference tests use small teams, which render on one thread: large teams take the
+    # The reference tests use small teams, which render on one thread: large teams may take the
     # parallel path, which must give the same maps.
     grid = generate_maze(40, 0.4, 8, seed=3)
-    env = Environment(grid, 400, mode=mode, seed=1, max_steps=100)
+    env = Environment(grid, 400, mode=mode, seed=1)
     rng = np.random.default_rng(0)
     for _ in range(15):
         m = env.valid_actions()
         env.step((rng.random(m.shape) * m + m).argmax(axis=1))
-    monkeypatch.setattr(observation, "PARALLEL_MIN_AGENTS", 10**9)
+    before = numba.get_num_threads()
+    monkeypatch.setattr(observation, "RENDER_THREADS", 1)
     serial = env.observe()
-    monkeypatch.setattr(observation, "PARALLEL_MIN_AGENTS", 1)
-    threads = numba.get_num_threads()
-    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-    try:
-        parallel = env.observe()
-    finally:
-        numba.set_num_threads(threads)
+    monkeypatch.setattr(observation, "RENDER_THREADS", numba.config.NUMBA_NUM_THREADS)
+    parallel = env.observe()
+    assert numba.get_num_threads() == before
     assert (serial.maps == parallel.maps).all()
     assert (serial.goal_vector == parallel.goal_vector).all()
     assert serial.maps[env.state.active].any(axis=(1, 2, 3)).all()

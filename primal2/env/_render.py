@@ -1,7 +1,7 @@
 """Compiled observation kernels (numba), one pass over all agents.
 
 :mod:`primal2.env.observation` documents the channels; these kernels fill them. They run in
-parallel over chunks of agents (``prange``; small teams on one thread, see
+parallel over chunks of agents (``prange``; how many threads: ``observation.RENDER_THREADS`` and
 ``observation.PARALLEL_MIN_AGENTS``), so a team of 1024 renders in a few milliseconds; the numpy
 version of the same gathers spent most of its time in temporaries of shape ``(N, F*F)``.
 Predictions are short lists of flat cells per agent and step, not windows.

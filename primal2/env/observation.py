@@ -34,6 +34,7 @@ from gathers into padded maps; there is no Python loop over agents.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -49,10 +50,14 @@ if TYPE_CHECKING:
     from primal2.config import ObservationConfig
     from primal2.world.grid import Grid
 
-#: Teams smaller than this render on the calling thread alone: for them the parallel kernels'
-#: start-up and synchronisation cost more than they save (more so on a busy machine, and in the
-#: many single-team processes of distributed training).
+#: Teams smaller than this always render on the calling thread: for them the parallel kernels'
+#: start-up and synchronisation cost more than they save.
 PARALLEL_MIN_AGENTS = 256
+#: Threads that render larger teams: ``NUMBA_NUM_THREADS`` where the user sets it, else one. On a
+#: busy 2-core machine two threads were 2-3x slower than one (each parallel region waits for a
+#: descheduled thread), and parallel workers (Ray) already fill the cores; on an idle machine two
+#: threads render a 1024-agent team about 1.5x faster.
+RENDER_THREADS = numba.config.NUMBA_NUM_THREADS if "NUMBA_NUM_THREADS" in os.environ else 1
 
 #: Every channel family, in the canonical order.
 CHANNEL_FAMILIES = (
@@ -145,15 +150,17 @@ class Observer:
         Returns:
             :class:`Observation` with ``maps (N, C, F, F)`` and ``goal_vector (N, 3)``.
         """
-        threads = numba.get_num_threads()
-        serial = state.num_agents < PARALLEL_MIN_AGENTS and threads > 1
-        if serial:
-            numba.set_num_threads(1)
+        want = 1
+        if state.num_agents >= PARALLEL_MIN_AGENTS:
+            want = max(1, min(RENDER_THREADS, numba.config.NUMBA_NUM_THREADS))
+        before = numba.get_num_threads()
+        if want == before:
+            return self._observe(state, blocking)
+        numba.set_num_threads(want)
         try:
             return self._observe(state, blocking)
         finally:
-            if serial:
-                numba.set_num_threads(threads)
+            numba.set_num_threads(before)
 
     def _observe(self, state: State, blocking: np.ndarray | None) -> Observation:
         grid, cfg = self.grid, self.cfg
