@@ -1,8 +1,9 @@
 """Compiled breadth-first search (numba), the inner loop of the distance fields.
 
 numba is a dependency because BFS is the hot path of lifelong MAPF (a new field at every goal
-arrival): this queue-based BFS takes 0.45 ms per field on a 163x163 maze, 6.5x faster than SciPy's
-compiled unweighted ``shortest_path`` (2.9 ms), see ``benchmarks/bench_distance.py``.
+arrival): this queue-based BFS takes about 0.5 ms of CPU per field on a 163x163 maze, about 5x
+faster than SciPy's compiled unweighted ``shortest_path`` (2.3-3 ms), and 0.04-0.07 ms on the
+warehouse (10-15x); see ``benchmarks/bench_distance.py``.
 """
 
 from __future__ import annotations
