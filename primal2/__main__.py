@@ -31,7 +31,30 @@ def app(cfg: DictConfig) -> None:
         sys.exit(130)
 
 
+def unknown_option(argv: list[str], conf_dir: str | Path = CONF_DIR) -> str | None:
+    """A one-line message for a ``group=option`` argument whose option does not exist (each of
+    a multirun's comma-separated options is checked), or None."""
+    conf = Path(conf_dir)
+    for arg in argv:
+        arg = arg.lstrip("+")
+        if arg.startswith(("-", "~", "hydra")) or "=" not in arg:
+            continue
+        group, value = arg.split("=", 1)
+        if "." in group or "@" in group or "/" in group or not (conf / group).is_dir():
+            continue
+        options = sorted(p.stem for p in (conf / group).glob("*.yaml"))
+        for opt in value.split(","):
+            opt = opt.strip()
+            if opt and opt not in options and not opt.startswith(("choice(", "range(", "glob(")):
+                return f"unknown {group} {opt!r} in {arg!r}; known: {', '.join(options)}"
+    return None
+
+
 def main() -> None:
+    problem = unknown_option(sys.argv[1:])
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        sys.exit(2)
     app()
 
 
