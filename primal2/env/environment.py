@@ -13,7 +13,7 @@ Every mode also ends at ``max_steps``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -25,6 +25,14 @@ from primal2.env.observation import Observation, Observer
 from primal2.env.state import Mode, State
 from primal2.errors import ConfigError, Primal2Error
 from primal2.world.grid import Grid
+
+
+def _plain(schema: type, node: object | None):
+    """A ``schema`` dataclass holding the values of ``node`` (a config node, a dataclass or
+    None for the defaults)."""
+    if node is None:
+        return schema()
+    return schema(**{f.name: getattr(node, f.name) for f in fields(schema)})
 
 
 @dataclass
@@ -94,8 +102,9 @@ class Environment:
         if self.max_steps < 1:
             raise ConfigError(f"env.max_steps={max_steps} must be >= 1")
         self.observation_cfg = observation or ObservationConfig()
-        self.conventions = conventions or ConventionsConfig()
-        self.rewards = rewards or RewardConfig()
+        # Plain dataclass copies: config nodes are slow to read on every step.
+        self.conventions = _plain(ConventionsConfig, conventions)
+        self.rewards = _plain(RewardConfig, rewards)
         self.corridor_placement = corridor_placement
         self.start_goal_distance = start_goal_distance
         self.goal_sequences = GoalSequences(grid, seed, new_goal_distance=new_goal_distance)
