@@ -11,6 +11,7 @@ config picks it, and ``planner.*`` keys reach its constructor as its config node
 
 from __future__ import annotations
 
+import importlib
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -76,6 +77,20 @@ def register_planner(name: str):
     return deco
 
 
+#: Built-in planners and the module that registers each, imported only when asked for (the
+#: learned planners import torch, which costs seconds in every fresh worker process).
+BUILTIN = {
+    "random": "simple",
+    "greedy": "simple",
+    "pibt": "pibt",
+    "odrmstar": "odrmstar",
+    "cbsh": "cbsh",
+    "pbs": "pbs",
+    "primal2": "learned",
+    "primal": "learned",
+}
+
+
 def planner_names() -> list[str]:
     _load_builtin()
     return sorted(_REGISTRY)
@@ -83,8 +98,11 @@ def planner_names() -> list[str]:
 
 def make_planner(cfg: Any) -> Planner:
     """Build the planner named by ``cfg.name``, raising a clear error for an unknown name."""
-    _load_builtin()
     name = cfg.name if hasattr(cfg, "name") else str(cfg)
+    if name not in _REGISTRY and name in BUILTIN:
+        importlib.import_module(f"primal2.planners.{BUILTIN[name]}")
+    if name not in _REGISTRY:
+        _load_builtin()
     if name not in _REGISTRY:
         raise ConfigError(f"unknown planner {name!r}; known: {', '.join(sorted(_REGISTRY))}")
     return _REGISTRY[name](cfg)
@@ -92,4 +110,5 @@ def make_planner(cfg: Any) -> Planner:
 
 def _load_builtin() -> None:
     # Importing the modules runs their @register_planner decorators.
-    from primal2.planners import cbsh, learned, odrmstar, pbs, pibt, simple  # noqa: F401
+    for module in sorted(set(BUILTIN.values())):
+        importlib.import_module(f"primal2.planners.{module}")
