@@ -42,6 +42,7 @@ def kernel(grid: Grid, positions, goals, order, active=None, noise=None) -> np.n
     pibt_step(
         grid.neighbors, grid.distances.table, slots, cells, active,
         np.asarray(order, dtype=np.int64), noise, occ_now, occ_next, nxt,
+        np.ones((n, 5), dtype=bool), np.zeros((n, 5)),
     )  # fmt: skip
     # The scratch arrays come back clean, ready for the next step.
     assert (occ_now == -1).all() and (occ_next == -1).all()

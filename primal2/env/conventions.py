@@ -1,8 +1,10 @@
 """The corridor conventions: the blocking map and the valid-action masks (the paper's Sec. V-A-1).
 
-Valid actions of an active agent always exclude moves into walls, off the map, and into cells held
-by other agents. The conventions, each switchable (``conventions.*`` in the config), add:
+Valid actions of an active agent always exclude moves into walls and off the map. The rules, each
+switchable (``conventions.*`` in the config), add:
 
+- ``no_following``: no move into a cell another agent holds now (the original's rule, on by
+  default). Switched off, following an agent into the cell it leaves is valid, as the env allows.
 - ``no_return``: outside corridors, no move back to the cell occupied one step ago. Staying is
   always valid there.
 - ``corridor_blocking``: no entering a corridor at an endpoint whose blocking value is 1, that is,
@@ -169,6 +171,7 @@ def _valid(
     no_return: bool,
     corridor_blocking: bool,
     no_reversing: bool,
+    no_following: bool,
     occupied: np.ndarray,
     mask: np.ndarray,
 ) -> None:
@@ -189,7 +192,7 @@ def _valid(
         inside = k >= 0
         for a in range(1, 5):
             t = neighbors[c, a]
-            if t < 0 or occupied[t]:
+            if t < 0 or (no_following and occupied[t]):
                 continue
             if no_return and not (no_reversing and inside) and t == prev[i]:
                 continue
@@ -243,6 +246,7 @@ def valid_actions(
         bool(conventions.no_return),
         bool(conventions.corridor_blocking),
         bool(conventions.no_reversing),
+        bool(getattr(conventions, "no_following", True)),
         np.empty(grid.num_cells, dtype=bool),
         mask,
     )

@@ -21,20 +21,24 @@ def _sorted_candidates(
     parent_slot: int,
     occ_now: np.ndarray,
     noise: np.ndarray,
+    allowed: np.ndarray,
+    preference: np.ndarray,
     cand: np.ndarray,
     keys: np.ndarray,
 ) -> int:
-    """Write agent ``i``'s candidate cells (own cell and free neighbours) into ``cand[i]``, best
-    first: shortest distance to its goal; then, for an agent pushed by a parent (``parent_slot``
-    >= 0, the table row of the parent's goal), the cell farthest from the parent's goal, which
-    steps out of the parent's way (into a side pocket rather than ahead of it along a corridor);
-    then a cell nobody stands on now; then ``noise``. ``keys`` is ``(4, 5)`` float64 scratch.
-    Returns the number of candidates."""
+    """Write agent ``i``'s candidate cells (own cell and free neighbours whose action is
+    ``allowed``) into ``cand[i]``, best first: lowest ``preference`` (all zeros for plain PIBT;
+    a learned policy's ranking for the shield); then shortest distance to its goal; then, for an
+    agent pushed by a parent (``parent_slot`` >= 0, the table row of the parent's goal), the cell
+    farthest from the parent's goal, which steps out of the parent's way (into a side pocket rather
+    than ahead of it along a corridor); then a cell nobody stands on now; then ``noise``. ``keys``
+    is ``(5, 5)`` float64 scratch. Returns the number of candidates."""
     m = 0
     for a in range(5):
         u = neighbors[cell, a]
-        if u < 0:
+        if u < 0 or not allowed[i, a]:
             continue
+        f = preference[i, a]
         d = np.float64(table[slot, u])
         q = -np.float64(table[parent_slot, u]) if parent_slot >= 0 else 0.0
         o = 1.0 if occ_now[u] >= 0 else 0.0
@@ -42,13 +46,14 @@ def _sorted_candidates(
         # Insertion into the sorted prefix (at most five entries).
         j = m
         while j > 0:
-            pd, pq, po, pr = keys[0, j - 1], keys[1, j - 1], keys[2, j - 1], keys[3, j - 1]
-            if (pd, pq, po, pr) <= (d, q, o, r):
+            pf, pd, pq = keys[0, j - 1], keys[1, j - 1], keys[2, j - 1]
+            po, pr = keys[3, j - 1], keys[4, j - 1]
+            if (pf, pd, pq, po, pr) <= (f, d, q, o, r):
                 break
-            keys[0, j], keys[1, j], keys[2, j], keys[3, j] = pd, pq, po, pr
+            keys[0, j], keys[1, j], keys[2, j], keys[3, j], keys[4, j] = pf, pd, pq, po, pr
             cand[i, j] = cand[i, j - 1]
             j -= 1
-        keys[0, j], keys[1, j], keys[2, j], keys[3, j] = d, q, o, r
+        keys[0, j], keys[1, j], keys[2, j], keys[3, j], keys[4, j] = f, d, q, o, r
         cand[i, j] = u
         m += 1
     return m
@@ -66,6 +71,8 @@ def pibt_step(
     occ_now: np.ndarray,
     occ_next: np.ndarray,
     next_cells: np.ndarray,
+    allowed: np.ndarray,
+    preference: np.ndarray,
 ) -> None:
     """Plan one joint move with PIBT.
 
@@ -80,6 +87,11 @@ def pibt_step(
         occ_now, occ_next: ``(H*W,)`` int64 scratch, all -1 on entry and on return.
         next_cells: ``(N,)`` int64 output: the flat cell of each agent after the move (its
             current cell for inactive agents).
+        allowed: ``(N, 5)`` bool, the actions an agent may take (all True for plain PIBT; the
+            valid-action masks for convention-abiding PIBT). An agent left with no allowed cell
+            stays.
+        preference: ``(N, 5)`` float64, the first sort key of the candidates (all zeros for
+            plain PIBT; e.g. ``-log pi`` of a learned policy for the shield).
 
     Every active agent gets a distinct next cell, no two agents swap cells, and every move goes
     to a free neighbour. An agent that wants the cell of a lower-priority agent makes that agent
@@ -97,7 +109,7 @@ def pibt_step(
     pos = np.zeros(n, dtype=np.int64)  # next candidate to try, per agent on the stack
     stack = np.empty(n, dtype=np.int64)
     parent = np.empty(n, dtype=np.int64)
-    keys = np.empty((4, 5), dtype=np.float64)
+    keys = np.empty((5, 5), dtype=np.float64)
 
     for root in order:
         if next_cells[root] >= 0:
@@ -105,7 +117,8 @@ def pibt_step(
         stack[0] = root
         parent[0] = -1
         ncand[root] = _sorted_candidates(
-            root, cells[root], neighbors, table, slots[root], -1, occ_now, noise, cand, keys
+            root, cells[root], neighbors, table, slots[root], -1, occ_now, noise, allowed,
+            preference, cand, keys,
         )
         pos[root] = 0
         depth = 1
@@ -143,6 +156,8 @@ def pibt_step(
                         slots[i],
                         occ_now,
                         noise,
+                        allowed,
+                        preference,
                         cand,
                         keys,
                     )

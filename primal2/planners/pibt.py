@@ -58,6 +58,7 @@ class PIBTPlanner(Planner):
         self._occ_now = np.full(env.grid.num_cells, -1, dtype=np.int64)
         self._occ_next = np.full(env.grid.num_cells, -1, dtype=np.int64)
         self._next = np.empty(n, dtype=np.int64)
+        self._all = np.ones((n, 5), dtype=bool)
         self.last_info = {}
         # Load the compiled kernel now, so that the first timed step is not charged for it.
         none = np.zeros(0, dtype=np.int64)
@@ -72,6 +73,8 @@ class PIBTPlanner(Planner):
             self._occ_now,
             self._occ_next,
             none,
+            np.zeros((0, 5), dtype=bool),
+            np.zeros((0, 5)),
         )
 
     def priorities(self, env: Environment) -> np.ndarray:
@@ -82,7 +85,11 @@ class PIBTPlanner(Planner):
         self.elapsed = np.where(arrived | s.on_goal(), 0, self.elapsed + 1)
         return self.elapsed + self.tie
 
-    def act(self, env: Environment, budget: float) -> np.ndarray:
+    def act(
+        self, env: Environment, budget: float, preference: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The joint move; ``preference (N, 5)`` (lower first) ranks each agent's candidates
+        before the distance to its goal (the learned policy's shield uses it)."""
         grid, s = env.grid, env.state
         n = env.num_agents
         cells = grid.flat(s.positions)
@@ -103,6 +110,8 @@ class PIBTPlanner(Planner):
             self._occ_now,
             self._occ_next,
             self._next,
+            env.valid_actions() if getattr(self.cfg, "conventions", False) else self._all,
+            np.zeros((n, 5)) if preference is None else np.asarray(preference, dtype=np.float64),
         )
         # The action is the column of Grid.neighbors that leads to the planned cell (0 = stay).
         return (grid.neighbors[cells] == self._next[:, None]).argmax(axis=1).astype(np.int64)
