@@ -104,6 +104,9 @@ class ConventionsConfig:
     """no entering a corridor at an endpoint whose blocking value is 1"""
     no_reversing: bool = True
     """inside a corridor, no reversing and no waiting unless nothing else is possible"""
+    no_following: bool = True
+    """no move into a cell another agent holds now (the original's rule; the env itself lets an
+    agent follow into a cell vacated in the same step)"""
 
 
 @dataclass
@@ -290,6 +293,9 @@ class PIBTConfig(PlannerConfig):
     name: str = "pibt"
     seed: int = 0
     """seed of the priority tie-breakers and of the tie-breaks among equally good cells"""
+    conventions: bool = False
+    """choose only among env.valid_actions() (the conventions= rules), for demonstrations that a
+    convention-abiding policy can imitate"""
 
 
 @dataclass
