@@ -225,6 +225,30 @@ def _find_conflicts(cells, offsets, stay, among):
     return out[:k]
 
 
+@numba.njit(cache=True, nogil=True)
+def _window_conflict_table(nbr, paths, agents):
+    """A conflict avoidance table of windowed paths ``(N, w + 1)`` (-1: absent) of ``agents``,
+    in the layout of :func:`_conflict_avoidance_table` (nobody holds a cell past the window)."""
+    num_cells = nbr.shape[0]
+    steps = paths.shape[1]
+    cat_v = np.zeros((steps, num_cells), dtype=np.uint8)
+    cat_e = np.zeros((steps, num_cells), dtype=np.uint8)
+    cat_from = np.full(num_cells, INF, dtype=np.int64)
+    for k in range(agents.shape[0]):
+        p = paths[agents[k]]
+        for t in range(steps):
+            c = p[t]
+            if c < 0:
+                break
+            if cat_v[t, c] < 255:
+                cat_v[t, c] += 1
+            if t + 1 < steps and p[t + 1] >= 0 and p[t + 1] != c:
+                a = _action_between(nbr, p[t + 1], c)
+                if a >= 0:
+                    cat_e[t, p[t + 1]] |= np.uint8(1 << a)
+    return cat_v, cat_e, cat_from
+
+
 # ------------------------------------------------------------------------------------ heap
 @numba.njit(cache=True, nogil=True)
 def _heap_push(keys, vals, size, key, val):
@@ -795,6 +819,11 @@ class SpaceTimeAStar:
             mask[:] = False
             mask[list(among)] = True
         return _find_conflicts(cells, offsets, bool(stay), mask)
+
+    def window_conflict_table(self, paths: np.ndarray, agents: np.ndarray) -> ConflictTable:
+        """A conflict avoidance table of ``agents``' rows of windowed paths ``(N, w + 1)``."""
+        v, e, f = _window_conflict_table(self.nbr, paths, np.asarray(agents, dtype=np.int64))
+        return ConflictTable(v, e, f)
 
     def reservation_table(self, paths: np.ndarray, agents: np.ndarray) -> np.ndarray:
         """The PBS reservation table ``(w + 1, C)`` of ``agents``' rows of ``paths (N, w + 1)``."""

@@ -17,9 +17,10 @@ Windowed (the rolling-horizon scheme of RHCR, the paper's baseline with w = h = 
 
 Goal semantics follow the env mode as in :mod:`primal2.planners.cbsh`: agents hold their goals in
 classic mode and vanish on arrival otherwise. PBS is incomplete: when its search tree is
-exhausted, the planner falls back, as RHCR does, to the root's individual paths with their
-conflicts resolved by waiting (the env's own collision rules applied to the first step), so the
-executed move is always collision-free and the next step replans. A call past its time limit
+exhausted, the planner falls back, as RHCR does, to the paths of the node whose first conflict
+came latest, with their conflicts resolved by waiting (the env's own collision rules applied to
+the first step), so the executed move is always collision-free and the next step replans. Agent
+pairs that failed both ways (RHCR's "nogoods") are split first in the rest of the search. A call past its time limit
 raises :class:`SolverTimeout`.
 """
 
@@ -36,7 +37,7 @@ from primal2.env.collisions import resolve_moves
 from primal2.env.state import Mode
 from primal2.planners.base import register_planner
 from primal2.planners.driver import OneShotPlanner, Plan, SolverTimeout, path_actions
-from primal2.planners.low_level import SpaceTimeAStar, warm_up
+from primal2.planners.low_level import ConflictTable, SpaceTimeAStar, warm_up
 from primal2.world.grid import ACTION_DELTAS
 
 if TYPE_CHECKING:
@@ -83,6 +84,25 @@ def _first_conflict(paths, num_cells):
                 prev[paths[a, t]] = a
                 occ[paths[a, t]] = -1
     return -1, -1, -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_conflict(paths, a, b):
+    """The earliest conflict time between agents ``a`` and ``b`` (-1 if none)."""
+    pa, pb = paths[a], paths[b]
+    for t in range(paths.shape[1]):
+        if pa[t] >= 0 and pa[t] == pb[t]:
+            return t
+        if (
+            t > 0
+            and pa[t] >= 0
+            and pb[t] >= 0
+            and pa[t] != pa[t - 1]
+            and pa[t] == pb[t - 1]
+            and pb[t] == pa[t - 1]
+        ):
+            return t
+    return -1
 
 
 @numba.njit(cache=True, nogil=True)
@@ -143,6 +163,8 @@ class WindowedPBS:
         stay: agents hold their goals (classic) or vanish on arrival.
         window: ``w``.
         deadline: a ``time.perf_counter()`` value; past it :class:`SolverTimeout` is raised.
+        conflict_avoidance: break ties between a replanning agent's best paths by the fewest
+            conflicts with the agents it does not yield to.
     """
 
     def __init__(
@@ -153,6 +175,7 @@ class WindowedPBS:
         stay: bool,
         window: int = 5,
         deadline: float | None = None,
+        conflict_avoidance: bool = True,
     ):
         if window < 1:
             raise ValueError(f"window={window} must be >= 1")
@@ -163,8 +186,10 @@ class WindowedPBS:
         self.stay = bool(stay)
         self.window = int(window)
         self.deadline = deadline
+        self.cat = bool(conflict_avoidance)
         self.stats = PBSStats()
         self.root: PBSNode | None = None
+        self.best: PBSNode | None = None
 
     def _check_time(self) -> None:
         if self.deadline is not None and time.perf_counter() > self.deadline:
@@ -177,11 +202,14 @@ class WindowedPBS:
         out[k:] = path[-1] if self.stay else -1
         return out
 
-    def _plan(self, agent: int, ct: np.ndarray | None) -> tuple[np.ndarray, int] | None:
+    def _plan(
+        self, agent: int, ct: np.ndarray | None, cat: ConflictTable | None = None
+    ) -> tuple[np.ndarray, int] | None:
         res = self.low.search(
             int(self.starts[agent]),
             int(self.goals[agent]),
             stay=self.stay,
+            cat=cat,
             window=self.window,
             ct=ct,
         )
@@ -214,7 +242,15 @@ class WindowedPBS:
             ct = self.low.reservation_table(node.paths, above)
             if k != agent and _path_obeys(ct, node.paths[k], self.low.nbr):
                 continue
-            out = self._plan(int(k), ct)
+            # Among the paths that avoid the higher agents, take one that conflicts least with
+            # the others (RHCR's tie-break): fewer conflicts, smaller trees.
+            cat = None
+            if self.cat:
+                rest = np.ones(self.n, dtype=bool)
+                rest[above] = False
+                rest[k] = False
+                cat = self.low.window_conflict_table(node.paths, np.flatnonzero(rest))
+            out = self._plan(int(k), ct, cat)
             if out is None:
                 return False
             node.paths[k], node.costs[k] = out
@@ -225,7 +261,8 @@ class WindowedPBS:
 
         Returns:
             ``(paths, solved)``: ``(N, w + 1)`` flat cells (-1 where vanished); ``solved`` is
-            False when the tree was exhausted and the paths are the root's (conflicting) ones.
+            False when the tree was exhausted, and the paths are then those of the node whose
+            first conflict came latest (RHCR's best node), still conflicting.
 
         Raises:
             SolverTimeout: past the deadline.
@@ -234,6 +271,9 @@ class WindowedPBS:
         try:
             root = self._root()
             self.root = root
+            self.best = root
+            best_t = -1
+            nogood: list[tuple[int, int]] = []
             stack = [root]
             self.stats.generated = 1
             num_cells = self.low.num_cells
@@ -243,6 +283,13 @@ class WindowedPBS:
                 t, i, j = _first_conflict(node.paths, num_cells)
                 if t < 0:
                     return node.paths, True
+                if t > best_t or (t == best_t and node.cost < self.best.cost):
+                    self.best, best_t = node, t
+                # Pairs that already failed both ways go first, so a hopeless branch fails fast.
+                for a, b in nogood:
+                    if _pair_conflict(node.paths, a, b) >= 0:
+                        i, j = a, b
+                        break
                 self.stats.expanded += 1
                 children = []
                 for hi, lo in ((i, j), (j, i)):
@@ -257,11 +304,13 @@ class WindowedPBS:
                     if self._update(child, lo):
                         children.append(child)
                         self.stats.generated += 1
+                if not children and (i, j) not in nogood:
+                    nogood.append((i, j))
                 # Depth first, the cheaper child first.
                 children.sort(key=lambda c: -c.cost)
                 stack.extend(children)
             self.stats.fallback = True
-            return root.paths, False
+            return self.best.paths, False
         finally:
             self.stats.runtime = time.perf_counter() - t0
 
