@@ -138,7 +138,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3)
     args = ap.parse_args()
     expert = expert_cfg(args.expert)
-    episodes = 4 if args.quick else 16
+    episodes = 6 if args.quick else 64
     with tempfile.TemporaryDirectory(prefix="bench-dataset-") as tmp:
         root = Path(tmp)
         print(f"expert={args.expert}, 8 agents, 64-step episodes, sizes 10-70, {episodes} episodes")
