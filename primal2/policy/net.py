@@ -279,7 +279,7 @@ class InferenceNet:
     """A frozen snapshot of a :class:`Primal2Net` for fast batched inference (no gradients).
 
     The convolutional torso runs on oneDNN (MKL-DNN) tensors with its weights packed once, here,
-    instead of at every call: on a 2-core CPU this is 1.5-3x faster than the eager NCHW network
+    instead of at every call: on a 2-core CPU this is 1.3-1.7x faster than the eager NCHW network
     (``benchmarks/bench_inference.py``). Where oneDNN is not available the torso runs in
     ``channels_last`` layout. Outputs equal the network's up to float rounding. Build a new
     snapshot after the network's weights change.
