@@ -315,7 +315,7 @@ class CBSHConfig(PlannerConfig):
     """corridor reasoning (range constraints for agents meeting head on in a corridor)"""
     target: bool = True
     """target reasoning (length constraints for agents crossing a finished agent's goal)"""
-    wdg_node_limit: int = 64
+    wdg_node_limit: int = 10
     """expansions of each two-agent search behind a WDG edge weight"""
 
 

@@ -16,7 +16,8 @@ more), semi-cardinal (one does) or non-cardinal, and may be replaced by a strong
 - **target reasoning** (stay semantics): an agent passes through another's goal after that one
   finished; branch on the finished agent's length, ``l <= t`` or ``l > t``;
 - **corridor reasoning**: two agents meet head on in a corridor of ``k + 1`` cells between
-  endpoints ``e1`` and ``e2``; one of them has to wait for the other to get through, so one child
+  endpoints ``e1`` and ``e2`` (a two-ended corridor of :mod:`primal2.world.corridors`, so at
+  least two cells: a lone two-neighbour cell between junctions is left to standard splitting); one of them has to wait for the other to get through, so one child
   keeps ``a1`` off ``e2`` during ``[0, min(t1' - 1, t2 + k)]`` and the other keeps ``a2`` off
   ``e1`` during ``[0, min(t2' - 1, t1 + k)]``, where ``t_i`` is the earliest arrival at the far
   endpoint and ``t_i'`` the earliest arrival there from outside the corridor;

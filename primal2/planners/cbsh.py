@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from primal2.env.state import Mode
+from primal2.errors import ConfigError
 from primal2.planners import cbs_reasoning as rs
 from primal2.planners.base import register_planner
 from primal2.planners.cbs_reasoning import CARDINAL, NON, SEMI, Conflict
@@ -59,7 +60,7 @@ class CBSOptions:
     rectangle: bool = True
     corridor: bool = True
     target: bool = True
-    wdg_node_limit: int = 64
+    wdg_node_limit: int = 10
     """expansions of each two-agent CBS behind a WDG edge weight"""
 
     @classmethod
@@ -81,8 +82,6 @@ class CBSOptions:
             wdg_node_limit=int(get("wdg_node_limit", base.wdg_node_limit)),
         )
         if opts.heuristic not in HEURISTICS:
-            from primal2.errors import ConfigError
-
             raise ConfigError(
                 f"planner.heuristic={opts.heuristic!r}: expected one of {', '.join(HEURISTICS)}"
             )
@@ -140,6 +139,7 @@ class CBSNode:
         "h_done",
         "keys",
         "nid",
+        "pair_h",
         "parent",
         "paths",
     )
@@ -158,6 +158,9 @@ class CBSNode:
         self.depth = 0 if parent is None else parent.depth + 1
         self.nid = nid
         self.keys: dict[int, frozenset] = {}
+        # Heuristic edge weights of agent pairs (they depend on the two constraint sets only,
+        # so a child keeps those of the agents it did not replan).
+        self.pair_h: dict[tuple[int, int], int] = {}
 
 
 class _LRU:
@@ -379,6 +382,9 @@ class CBSSearch:
         child.h = max(0, parent.f - child.g)
         child.f = child.g + child.h
         moved = set(replan)
+        child.pair_h = {
+            k: v for k, v in parent.pair_h.items() if k[0] not in moved and k[1] not in moved
+        }
         kept = [c for c in parent.conflicts if c.a1 not in moved and c.a2 not in moved]
         child.conflicts = kept + find_conflicts(child.paths, self.stay, among=replan)
         child.classified = all(c.priority != rs.UNKNOWN for c in child.conflicts)
@@ -543,12 +549,17 @@ class CBSSearch:
                 if card:
                     edges[(a, b)] = 1
                 continue
-            if not card and not self._dependent(node, a, b):
-                continue
-            if kind == "dg":
-                edges[(a, b)] = 1
-            else:
-                edges[(a, b)] = max(1, self._pair_weight(node, a, b))
+            w = node.pair_h.get((a, b))
+            if w is None:
+                if not card and not self._dependent(node, a, b):
+                    w = 0
+                elif kind == "dg":
+                    w = 1
+                else:
+                    w = max(1, self._pair_weight(node, a, b))
+                node.pair_h[(a, b)] = w
+            if w:
+                edges[(a, b)] = w
         return rs.min_weighted_vertex_cover(edges)
 
     def _dependent(self, node: CBSNode, a: int, b: int) -> bool:
@@ -639,12 +650,10 @@ class CBSSearch:
         t0 = time.perf_counter()
         root = self._root()
         self._push(root)
-        best_lb = root.g
         try:
             while self._open:
                 self._check_time()
-                f, _, _, node = heapq.heappop(self._open)
-                best_lb = max(best_lb, f)
+                _, _, _, node = heapq.heappop(self._open)
                 if not node.conflicts:
                     return self._result(True, node, node.g, t0)
                 if not node.classified and self.opt.classify:
@@ -653,7 +662,7 @@ class CBSSearch:
                     node.h_done = True
                     h = self._heuristic(node)
                     if node.g + h > node.f:
-                        node.h = node.g + h - node.g
+                        node.h = h
                         node.f = node.g + h
                         heapq.heappush(self._open, (node.f, len(node.conflicts), node.nid, node))
                         continue

@@ -739,12 +739,19 @@ class SearchResult:
         return self.status == FOUND
 
 
-@dataclass
 class MDD:
-    """All paths of one cost: ``nodes (cost + 1, C)`` bool and ``moves (cost, C)`` uint8 bits."""
+    """All paths of one cost: ``nodes (cost + 1, C)`` bool and ``moves (cost, C)`` uint8 bits.
 
-    nodes: np.ndarray
-    moves: np.ndarray
+    Attributes:
+        widths: ``(cost + 1,)`` number of cells per level, as a list of ints.
+    """
+
+    __slots__ = ("moves", "nodes", "widths")
+
+    def __init__(self, nodes: np.ndarray, moves: np.ndarray):
+        self.nodes = nodes
+        self.moves = moves
+        self.widths: list[int] = nodes.sum(axis=1).tolist()
 
     @property
     def cost(self) -> int:
@@ -753,11 +760,6 @@ class MDD:
     @property
     def empty(self) -> bool:
         return not bool(self.nodes[-1].any())
-
-    @property
-    def widths(self) -> np.ndarray:
-        """``(cost + 1,)`` number of cells per level."""
-        return self.nodes.sum(axis=1)
 
 
 class SpaceTimeAStar:

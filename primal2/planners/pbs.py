@@ -35,6 +35,7 @@ import numpy as np
 
 from primal2.env.collisions import resolve_moves
 from primal2.env.state import Mode
+from primal2.errors import ConfigError
 from primal2.planners.base import register_planner
 from primal2.planners.driver import OneShotPlanner, Plan, SolverTimeout, path_actions
 from primal2.planners.low_level import ConflictTable, SpaceTimeAStar, warm_up
@@ -340,8 +341,6 @@ class PBSPlanner(OneShotPlanner):
         self.window = int(getattr(self.cfg, "window", 5))
         self.horizon = int(getattr(self.cfg, "horizon", 5))
         if self.window < 1 or self.horizon < 1:
-            from primal2.errors import ConfigError
-
             raise ConfigError(
                 f"planner.window={self.window} and planner.horizon={self.horizon} must be >= 1"
             )
