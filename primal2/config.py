@@ -361,6 +361,9 @@ class PolicyPlannerConfig(PlannerConfig):
     """choose among env.valid_actions() only (the policy renormalised over the valid actions)"""
     threads: int = 2
     """torch.set_num_threads for the forward passes"""
+    shield: Optional[str] = None
+    """pibt: the policy's preferences rank PIBT's candidates, which resolves collisions and
+    deadlocks (beyond the paper); null: the policy alone"""
     seed: int = 0
     """seed of the action sampler (with greedy=false)"""
 

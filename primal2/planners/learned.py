@@ -13,6 +13,13 @@ Per step, for the active agents:
 3. act: with ``planner.mask_invalid`` (default), the policy renormalised over
    ``env.valid_actions()``; then the argmax (``planner.greedy``, default) or a sample.
 
+With ``planner.shield=pibt`` (beyond the paper) the policy's action preferences rank PIBT's
+candidates: every agent takes its most probable action unless that collides, in which case
+priority inheritance with backtracking (:mod:`primal2.planners.pibt`) finds the joint move that
+departs least from the preferences of the agents in priority order. This breaks the looping and
+the deadlocks the paper names as future work, at the cost of a centralized conflict check (the
+policy stays decentralized; the shield only resolves collisions).
+
 The network and its observation config come from ``planner.checkpoint`` (required until a
 trained model ships): the env's ``observation=`` must be the checkpoint's, or the rollout stops
 with a :class:`primal2.errors.CheckpointError` naming the key. ``planner=primal`` selects the
@@ -59,9 +66,23 @@ class LearnedPlanner(Planner):
         if self.threads < 1:
             raise ConfigError(f"planner.threads={self.threads} must be >= 1")
         self.state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.shield = getattr(cfg, "shield", None) or None
+        self._pibt = None
+        if self.shield is not None:
+            if self.shield != "pibt":
+                raise ConfigError(f"planner.shield={self.shield!r}: expected pibt or null")
+            from types import SimpleNamespace
+
+            from primal2.planners.pibt import PIBTPlanner
+
+            self._pibt = PIBTPlanner(
+                SimpleNamespace(name="pibt", seed=int(getattr(cfg, "seed", 0)))
+            )
 
     def reset(self, env: Environment) -> None:
         super().reset(env)
+        if self._pibt is not None:
+            self._pibt.reset(env)
         self.checkpoint.check(observation=env.observation_cfg)
         torch.set_num_threads(self.threads)
         self.state = self.net.initial_state(env.num_agents)
@@ -80,12 +101,17 @@ class LearnedPlanner(Planner):
             return actions
         obs = env.observe()
         with torch.inference_mode():
+            if self._pibt is not None:
+                logits = self._forward(env, obs, idx)
+                preference = np.zeros((n, 5))
+                preference[idx] = -torch.log_softmax(logits, dim=-1).numpy()
+                return self._pibt.act(env, budget, preference=preference)
             chosen = self._choose(env, obs, idx)
         actions[idx] = chosen.numpy()
         return actions
 
-    def _choose(self, env: Environment, obs, idx: np.ndarray) -> torch.Tensor:
-        """Forward the agents ``idx`` (carrying their LSTM states) and pick their actions."""
+    def _forward(self, env: Environment, obs, idx: np.ndarray) -> torch.Tensor:
+        """Forward the agents ``idx``, carrying their LSTM states; returns their logits."""
         everyone = idx.size == env.num_agents
         maps = torch.from_numpy(obs.maps if everyone else obs.maps[idx])
         goal = torch.from_numpy(obs.goal_vector if everyone else obs.goal_vector[idx])
@@ -96,11 +122,17 @@ class LearnedPlanner(Planner):
             self.state = out.state
         else:
             h[sel], c[sel] = out.state
+        return out.logits
+
+    def _choose(self, env: Environment, obs, idx: np.ndarray) -> torch.Tensor:
+        """Forward the agents ``idx`` and pick their actions (masked, greedy or sampled)."""
+        logits = self._forward(env, obs, idx)
+        everyone = idx.size == env.num_agents
         valid = None
         if self.mask_invalid:
             mask = env.valid_actions()
             valid = torch.from_numpy(mask if everyone else mask[idx])
-        return sample_actions(out.logits, valid, greedy=self.greedy, generator=self.generator)
+        return sample_actions(logits, valid, greedy=self.greedy, generator=self.generator)
 
 
 @register_planner("primal")

@@ -1,0 +1,75 @@
+"""The PIBT collision shield of the learned policy (planner.shield=pibt)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from primal2.config import ObservationConfig, PolicyConfig, PolicyPlannerConfig
+from primal2.env.environment import Environment
+from primal2.errors import ConfigError
+from primal2.eval.episode import run_episode
+from primal2.planners.learned import LearnedPlanner
+from primal2.policy.checkpoint import save_checkpoint
+from primal2.policy.net import make_net
+from primal2.world.warehouse import generate_warehouse
+
+SMALL = PolicyConfig(name="small", conv_channels=8, hidden=32, goal_fc=4)
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    torch.manual_seed(3)
+    obs = ObservationConfig()
+    net = make_net(SMALL, obs)
+    path = tmp_path_factory.mktemp("shield") / "p.pt"
+    return save_checkpoint(path, net, None, 0, {"observation": obs, "policy": SMALL})
+
+
+def planner(ckpt, shield):
+    return LearnedPlanner(PolicyPlannerConfig(checkpoint=str(ckpt), shield=shield, threads=1))
+
+
+def test_unknown_shield_is_a_config_error(ckpt):
+    with pytest.raises(ConfigError, match=r"planner\.shield"):
+        planner(ckpt, "nope")
+
+
+def test_shielded_joint_moves_never_collide_and_follow_the_policy(ckpt):
+    env = Environment(generate_warehouse(), 96, max_steps=40, seed=2, corridor_placement=False)
+    p = planner(ckpt, "pibt")
+    collisions = []
+
+    def on_step(e, actions, reached):
+        if actions is not None:
+            collisions.append(e.stats.collisions)
+
+    result = run_episode(env, p, on_step=on_step)
+    assert collisions[-1] == 0  # the shield resolves every conflict before the env sees it
+    assert result.metrics["steps"] == 40
+
+    # Where the policy's favourite action is free of conflicts, the shield keeps it: with
+    # all agents far apart, the shielded action equals the unshielded argmax.
+    env = Environment(generate_warehouse(), 4, max_steps=1, seed=5, corridor_placement=False)
+    env.warm_up()
+    shielded, plain = planner(ckpt, "pibt"), planner(ckpt, None)
+    plain.mask_invalid = False
+    shielded.reset(env)
+    plain.reset(env)
+    a = shielded.act(env, 1.0)
+    b = plain.act(env, 1.0)
+    moves_ok = env.grid.neighbors[env.grid.flat(env.state.positions), b] >= 0
+    assert np.array_equal(a[moves_ok], b[moves_ok])
+
+
+def test_the_unshielded_unmasked_policy_collides_where_the_shield_does_not(ckpt):
+    def collisions(shield):
+        env = Environment(generate_warehouse(), 256, max_steps=32, seed=1, corridor_placement=False)
+        p = planner(ckpt, shield)
+        p.mask_invalid = False
+        run_episode(env, p)
+        return env.stats.collisions
+
+    assert collisions(None) > 0
+    assert collisions("pibt") == 0
