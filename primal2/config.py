@@ -233,8 +233,11 @@ class LearnerConfig:
     """Ray workers running imitation episodes (the RL/IL ratio; the paper: 5 RL, 4 IL)"""
     il_source: str = "live"
     """live (the expert= planner, e.g. ODrM* eps=2) or dataset (episodes of `dataset`)"""
-    dataset: Optional[str] = None
-    """a recorded dataset folder (datasets/NAME) for il_source=dataset and learner=bc"""
+    dataset: Any = None
+    """recorded dataset folder(s) (datasets/NAME, made by task=record) for il_source=dataset and
+    learner=bc: a path, or a list [PATH, PATH]"""
+    agents_per_episode: int = 32
+    """bc: at most this many agents' sequences are kept per recorded episode (0: all)"""
     max_segment: int = 256
     """an agent's RL experience is cut into segments of at most this many steps"""
     threads: int = 1

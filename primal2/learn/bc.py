@@ -36,6 +36,19 @@ class _Sequences:
     mask: np.ndarray  # (S, T) bool
 
 
+def open_datasets(sources: Any) -> DatasetReader:
+    """One reader over the episodes of one or several dataset folders (``learner.dataset`` is a
+    path or a list of paths)."""
+    if not sources:
+        raise ConfigError("learner.dataset=PATH (or [PATH, ...]) is required: folders made by task=record")
+    paths = [sources] if isinstance(sources, str) else list(sources)
+    readers = [DatasetReader(p) for p in paths]
+    files = [f for r in readers for f in r.files]
+    if not files:
+        raise ConfigError(f"learner.dataset={paths}: no usable episodes")
+    return DatasetReader(files)
+
+
 def _to_sequences(episodes: list[ImitationEpisode]) -> _Sequences:
     t_max = max(e.actions.shape[0] for e in episodes)
     s = sum(e.actions.shape[1] for e in episodes)
@@ -63,11 +76,7 @@ def _to_sequences(episodes: list[ImitationEpisode]) -> _Sequences:
 def load_sequences(cfg: Any, progress: bool = False) -> tuple[_Sequences, _Sequences | None, dict]:
     """Render a dataset into training and validation sequences (split by episode)."""
     learner = cfg.learner
-    if not learner.dataset:
-        raise ConfigError("learner=bc needs learner.dataset=PATH (a folder made by task=record)")
-    reader = DatasetReader(learner.dataset)
-    if len(reader) == 0:
-        raise ConfigError(f"learner.dataset={learner.dataset}: no usable episodes")
+    reader = open_datasets(learner.dataset)
     rng = np.random.default_rng([learner.seed, 99])
     order = rng.permutation(len(reader))
     n_val = round(len(reader) * float(learner.val_fraction))
@@ -80,8 +89,13 @@ def load_sequences(cfg: Any, progress: bool = False) -> tuple[_Sequences, _Seque
         it = tqdm(it, desc="rendering demonstrations", unit="ep", leave=False)
     train, val = [], []
     steps = 0
+    cap = int(learner.agents_per_episode)
     for i in it:
-        ep = imitation_from_states(reader.states(i), cfg.observation, cfg.conventions)
+        states = reader.states(i)
+        agents = None
+        if cap and states.num_agents > cap:
+            agents = np.sort(rng.choice(states.num_agents, size=cap, replace=False))
+        ep = imitation_from_states(states, cfg.observation, cfg.conventions, agents)
         steps += int(ep.mask.sum())
         (val if i in val_idx else train).append(ep)
     del train_idx

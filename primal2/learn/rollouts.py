@@ -189,13 +189,20 @@ class ImitationEpisode:
     stats: dict = field(default_factory=dict)
 
 
-def imitation_from_states(states: Any, observation: Any, conventions: Any) -> ImitationEpisode:
+def imitation_from_states(
+    states: Any, observation: Any, conventions: Any, agents: np.ndarray | None = None
+) -> ImitationEpisode:
     """A recorded expert episode (:class:`primal2.data.replay_state.EpisodeStates`) as team
-    sequences, its observations rendered for ``observation`` and masks for ``conventions``."""
+    sequences of ``agents`` (default: all), its observations rendered for ``observation`` and
+    masks for ``conventions``."""
     from primal2.data.reader import EpisodeRenderer
 
     renderer = EpisodeRenderer(states, observation, conventions)
-    t_steps, n = states.num_steps, states.num_agents
+    t_steps = states.num_steps
+    keep = np.arange(states.num_agents) if agents is None else np.asarray(agents, dtype=np.int64)
+    column = np.full(states.num_agents, -1, dtype=np.int64)
+    column[keep] = np.arange(keep.size)
+    n = keep.size
     shape = (renderer.observer.num_channels, observation.fov, observation.fov)
     maps = np.zeros((t_steps, n, *shape), dtype=np.float32)
     goal = np.zeros((t_steps, n, 3), dtype=np.float32)
@@ -205,14 +212,14 @@ def imitation_from_states(states: Any, observation: Any, conventions: Any) -> Im
     mask = np.zeros((t_steps, n), dtype=bool)
     for t in range(t_steps):
         r = renderer.render(t)
-        maps[t, r.agents] = r.maps
-        goal[t, r.agents] = r.goal_vector
-        valid[t, r.agents] = r.valid
-        actions[t, r.agents] = r.action
-        mask[t, r.agents] = True
-    return ImitationEpisode(
-        maps, goal, actions, valid, mask, stats={"episode_length": float(t_steps)}
-    )
+        sel = column[r.agents] >= 0
+        cols = column[r.agents[sel]]
+        maps[t, cols] = r.maps[sel]
+        goal[t, cols] = r.goal_vector[sel]
+        valid[t, cols] = r.valid[sel]
+        actions[t, cols] = r.action[sel]
+        mask[t, cols] = True
+    return ImitationEpisode(maps, goal, actions, valid, mask, stats={"episode_length": float(t_steps)})
 
 
 def collect_imitation_episode(

@@ -57,13 +57,9 @@ class TrainingWorker:
                     raise ConfigError("learner.il_source=live needs an expert= planner")
                 self.expert = make_planner(self.cfg.expert)
             elif learner.il_source == "dataset":
-                from primal2.data.reader import DatasetReader
+                from primal2.learn.bc import open_datasets
 
-                if not learner.dataset:
-                    raise ConfigError("learner.il_source=dataset needs learner.dataset=PATH")
-                self.reader = DatasetReader(learner.dataset)
-                if len(self.reader) == 0:
-                    raise ConfigError(f"learner.dataset={learner.dataset}: no usable episodes")
+                self.reader = open_datasets(learner.dataset)
             else:
                 raise ConfigError(
                     f"learner.il_source={learner.il_source!r}: expected live or dataset"
