@@ -1,20 +1,24 @@
 """Compiled kernels of ODrM*: recursive M* with operator decomposition (Wagner & Choset 2015).
 
-The search runs in numba. Its whole state is one tuple of flat arrays (see :func:`make_state`), so
-that every node costs a few array rows and no Python object:
+The search runs in numba over flat arrays (see :func:`allocate`), so that a node costs a few
+array rows and no Python object:
 
-- an agent's *vertex* is an ``int32``: a flat cell ``c`` (``0 <= c < H*W``) for an agent still on
-  its way, ``H*W + goal`` for an agent that has *finished* on its goal, and ``2*H*W`` for an agent
-  that has left the world. Two cost models:
+- an agent's *vertex* is an ``int32``; a flat cell ``c`` (``0 <= c < H*W``) is an agent on that
+  cell, and the other codes depend on the cost model (``H*W`` is written ``HW``):
 
-  - ``classic`` (standard MAPF, agents stay): on its goal an agent may finish (cost 0; it then
-    rests there for ever) or carry on; every other step, a move or a wait anywhere, costs 1. The
-    cost of a joint path is then the true sum of costs: a wait on the goal is free only if the
-    agent never leaves again;
-  - ``vanish`` (the paper's one-shot variant, and the part of a lifelong plan executed before the
-    first arrival triggers a replan): stepping onto the goal finishes the agent (cost 1), which
-    holds its goal cell for that timestep only and then leaves the world (cost 0), so it blocks no
-    one afterwards and several agents may share a goal;
+  - :data:`CLASSIC` (standard MAPF, agents stay on their goals; the true sum of costs): every move,
+    and every wait off the goal, costs 1. An agent resting on its goal is *parked*: ``goal +
+    HW * p`` after ``p`` waits there. Parking is free, but leaving the goal costs ``1 + p``: the
+    waits are due after all, since the agent arrives again later. So a wait on the goal is free
+    until the agent leaves it, and a path's cost is the true sum of costs (each agent's last
+    arrival time). After ``pmax`` waits a parked agent stays for good (``goal + HW * (pmax +
+    1)``), which keeps the search space finite;
+  - :data:`VANISH` (the paper's one-shot variant, and the part of a lifelong plan executed before
+    the first arrival triggers a replan): stepping onto the goal (``HW + goal``, cost 1) finishes
+    the agent, which holds its goal cell for that timestep only and then leaves the world (``-1``,
+    cost 0), so it blocks no one afterwards and several agents may share a goal;
+  - :data:`FREE_WAIT` (the original od_mstar3's cost): a wait on the goal costs 0 even if the agent
+    leaves later, so a path's cost is a lower bound of its sum of costs;
 - a *node* is a joint vertex of one (sub-)planner: its ``k`` vertices (standard node) or, under
   operator decomposition, the vertices of an unfinished joint step: the first ``r`` agents already
   moved, the others not yet, plus the cells the ``r`` movers came from (intermediate node);
@@ -24,58 +28,79 @@ that every node costs a few array rows and no Python object:
   found in the shared node hash table; sub-planner searches cache their solutions as forward
   pointers, so a later query from any node of a solved path is answered at once.
 
-Only :func:`find_path` is recursive (a sub-planner's search runs inside the expansion of a node of
-its parent); the helpers it calls never call it back, which keeps numba's disk cache usable.
+A node whose agents all stand on their goals (parked, finished or gone) ends a search.
 
-Statuses: :data:`OK`, :data:`NO_SOLUTION`, :data:`TIMEOUT`, :data:`OVERFLOW` (a capacity ran out;
-the caller grows the state and runs again).
+Two choices keep numba fast and its disk cache sound:
+
+- the state is a tuple of integers, the address and the row count of each array (the slots
+  ``A_*``), and every function makes its array views from it (``numba.carray`` on the address).
+  Such views carry no reference count: passing arrays themselves costs two atomic operations per
+  array per call, which took most of the run time;
+- a sub-planner's search does not recurse into compiled code (numba cannot cache a recursive
+  function called from another compiled function): :func:`search` runs a stack of search frames,
+  and an rM* expansion that needs a sub-planner's answer suspends its frame, runs the
+  sub-search in the next frame, and is then redone (its sub-planner queries now hit the cache).
+
+Statuses: :data:`OK`, :data:`NO_SOLUTION`, :data:`TIMEOUT`, :data:`OVERFLOW` (a pool ran out; the
+counters name it, and the caller grows it and runs again).
 """
 
 from __future__ import annotations
 
-import heapq
 import time
 
 import numba
 import numpy as np
-from numba import types
-from numba.typed import Dict
+from numba.core import types
+from numba.core.extending import intrinsic
 
 OK = 0
 NO_SOLUTION = 1
 TIMEOUT = 2
 OVERFLOW = 3
+NEED = 4  # an rM* expansion waits for a sub-planner's search (internal)
 
 #: g-value of a node not reached in the current search.
 INF = 1 << 30
 
-# ------------------------------------------------------------------ state tuple slots
-NBR = 0  # (HW, 5) int32: the cell each action leads to, -1 if blocked (column 0 = stay)
-DIST = 1  # (M, HW) int32: each agent's BFS distance to its goal, INF if unreachable
-GOAL = 2  # (M,) int32: goal cells
-PF = 3  # (2,) float64: inflation, deadline (time.perf_counter seconds)
-PI = 4  # (5,) int64: recursive, operator decomposition, collision-set memory, M, vanish
-N32 = 5  # (NC, 8) int32 node fields, see F_*
-N64 = 6  # (NC, 5) int64 node fields, see L_*
-NHASH = 7  # (NC,) uint64 node key hashes
-CPOOL = 8  # (CC,) int32 node keys (vertices, then the movers' origins)
-HTAB = 9  # (HC,) int64 hash buckets of the node table, -1 empty
-EDGE = 10  # (EC, 2) int64 back-propagation lists: (predecessor node, next edge)
-CNT = 11  # (16,) int64 counters, see K_*
-P32 = 12  # (PC, 4) int32 planner fields, see Q_*
-P64 = 13  # (PC,) int64 goal node of each planner, -1 until made
-SPOOL = 14  # (SP,) int32 sorted agent ids of the interned groups
-S64 = 15  # (SC, 4) int64 group fields: pool offset, size, planner (-1 none), next in hash chain
-GPOOL = 16  # (GP,) int32 sorted group ids of the interned collision sets
-G64 = 17  # (GC, 3) int64 collision-set fields: pool offset, number of groups, next in chain
-S_INDEX = 18  # Dict hash -> first group id with that hash
-G_INDEX = 19  # Dict hash -> first collision-set id with that hash
-MERGE = 20  # Dict (c1, c2) -> merged collision set
-EFFECT = 21  # Dict (col, prev) -> effective collision set
-PAIR = 22  # Dict (a, b) -> collision set {{a, b}}
-UF = 23  # (M,) int32 scratch union-find parents, -1 when unused
-MARK = 24  # (M,) int32 scratch marks, -1 when unused
-OCC = 25  # (HW, 4) int64 scratch occupancy: (stamp, agent) after and before a joint move
+#: cost models (see the module docstring)
+CLASSIC = 0
+VANISH = 1
+FREE_WAIT = 2
+
+# ------------------------------------------------------------------ state slots
+# T[2 * slot] is the array's address, T[2 * slot + 1] its number of rows.
+A_NBR = 0  # (HW, 5) int32: the cell each action leads to, -1 if blocked (column 0 = stay)
+A_DIST = 1  # (M, HW) int32: each agent's BFS distance to its goal, INF if unreachable
+A_GOAL = 2  # (M,) int32: goal cells
+A_PF = 3  # (2,) float64: inflation, deadline (time.perf_counter seconds)
+A_PI = 4  # (6,) int64: recursive, operator decomposition, collision-set memory, M, model, pmax
+A_N32 = 5  # (NC, 8) int32 node fields, see F_*
+A_N64 = 6  # (NC, 6) int64 node fields, see L_*
+A_CPOOL = 7  # (KC,) int32 node keys (vertices, then the movers' origins)
+A_HTAB = 8  # (HC,) int64 hash buckets of the node table, -1 empty
+A_EDGE = 9  # (EC, 2) int64 back-propagation lists: (predecessor node, next edge)
+A_CNT = 10  # (32,) int64 counters, see K_*
+A_P32 = 11  # (GC, 4) int32 planner fields, see Q_*
+A_SPOOL = 12  # (SP,) int32 sorted agent ids of the interned groups
+A_S64 = 13  # (GC, 4) int64 group fields: pool offset, size, planner (-1 none), next in hash chain
+A_GPOOL = 14  # (GP,) int32 sorted group ids of the interned collision sets
+A_G64 = 15  # (CC, 3) int64 collision-set fields: pool offset, number of groups, next in chain
+# hash maps, (capacity, 2) int64 rows (key >= 0, value), key -1 empty; see _map_get
+A_SMAP = 16  # group hash -> first group id with that hash
+A_GMAP = 17  # collision-set hash -> first collision-set id with that hash
+A_MERGE = 18  # (c1, c2) -> merged collision set (a cache)
+A_EFFECT = 19  # (col, prev) -> effective collision set (a cache)
+A_PAIR = 20  # (a, b) -> collision set {{a, b}} (a cache)
+A_UF = 21  # (M,) int32 scratch union-find parents, -1 when unused
+A_MARK = 22  # (M,) int32 scratch marks, -1 when unused
+A_OCC = 23  # (HW, 4) int64 scratch occupancy: (stamp, agent) after and before a joint move
+A_SCR = 24  # (6M + 8,) int32 scratch of one expansion
+A_HKEY = 25  # (HK,) float64 open-list keys, a stack of binary heaps (one per search frame)
+A_HVAL = 26  # (HK, 3) int64 open-list entries: (h, -sequence, node)
+A_BPS = 27  # (BC, 2) int64 back-propagation stack
+A_FR = 28  # (M + 2, 8) int64 search frames, see R_*
+NUM_SLOTS = 29
 
 # node int32 fields
 F_PLANNER = 0
@@ -89,9 +114,10 @@ F_FLAGS = 7
 # node int64 fields
 L_OFF = 0  # key offset in CPOOL
 L_BACK = 1  # back pointer (itself at the start)
-L_FWD = 2  # forward pointer along a solved path (itself at the goal), -1 none
+L_FWD = 2  # forward pointer along a solved path (itself at a goal node), -1 none
 L_BP = 3  # head of the back-propagation list, -1 empty
 L_HNEXT = 4  # next node in the hash bucket
+L_HASH = 5  # key hash
 # flags
 OPEN = 1
 CLOSED = 2
@@ -101,6 +127,13 @@ Q_GROUP = 0
 Q_K = 1
 Q_FULL = 2  # the collision set {all agents of the planner}
 Q_UPD = 3
+# search frame fields
+R_PLANNER = 0
+R_INIT = 1
+R_HBASE = 2  # the frame's heap occupies HKEY[hbase : hbase + hsize]
+R_HSIZE = 3
+R_PENDING = 4  # a node whose rM* expansion waits for a sub-search, -1 none
+R_AGAIN = 5  # whether that expansion is a re-expansion
 # counters
 K_NODES = 0
 K_CPOOL = 1
@@ -116,68 +149,84 @@ K_STATUS = 10
 K_STAMP = 11
 K_EXPANDED = 12
 K_SEARCHES = 13
+K_OVERFLOW = 14  # the pool that ran out, see POOL_*
+K_BACKPROP = 15  # nodes visited by back-propagation
+K_MAPS = 16  # K_MAPS + slot - A_SMAP: entries in each hash map
+#: pools (indices of the capacities given to :func:`allocate`)
+POOL_NODES = 0
+POOL_KEYS = 1
+POOL_EDGES = 2
+POOL_GROUPS = 3
+POOL_COLSETS = 4
 
 _HASH_MUL = np.uint64(0x100000001B3)
 _HASH_SEED = np.uint64(0xCBF29CE484222325)
 
 
-def make_state(
+def allocate(
     nbr: np.ndarray,
     dist: np.ndarray,
     goal: np.ndarray,
-    inflation: float,
-    deadline: float,
-    recursive: bool,
-    operator_decomposition: bool,
-    col_set_memory: bool,
-    vanish: bool,
-    node_capacity: int,
-) -> tuple:
-    """A fresh search state.
+    fparams: np.ndarray,
+    iparams: np.ndarray,
+    caps: np.ndarray,
+) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """The arrays of a fresh search, and the state tuple that addresses them.
 
     Args:
         nbr: ``(H*W, 5)`` int32 ``Grid.neighbors``.
         dist: ``(M, H*W)`` int32 distances of each agent to its goal (:data:`INF` unreachable).
         goal: ``(M,)`` int32 goal cells.
-        inflation: the heuristic's weight ε >= 1 in the open-list key ``g + ε·h``.
-        deadline: ``time.perf_counter()`` value past which the search gives up.
-        recursive, operator_decomposition, col_set_memory: the variant.
-        vanish: the cost model (see the module docstring), else ``classic``.
-        node_capacity: nodes before :data:`OVERFLOW`.
+        fparams: ``(2,)`` float64: the inflation ε >= 1 of the open-list key ``g + ε·h``, and the
+            deadline (a ``time.perf_counter()`` value).
+        iparams: ``(6,)`` int64: recursive, operator decomposition, collision-set memory, M, the
+            cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`) and ``pmax``.
+        caps: ``(5,)`` int64 capacities of the pools (see ``POOL_*``).
+
+    Returns:
+        ``(T, arrays)``: keep ``arrays`` alive while ``T`` is in use.
     """
     m = int(goal.shape[0])
     hw = int(nbr.shape[0])
-    nc = int(node_capacity)
-    hc = 1 << max(4, int(2 * nc - 1).bit_length())
-    gc = max(1024, 8 * m)
-    return (
-        np.ascontiguousarray(nbr, dtype=np.int32),
-        np.ascontiguousarray(dist, dtype=np.int32),
-        np.ascontiguousarray(goal, dtype=np.int32),
-        np.array([inflation, deadline], dtype=np.float64),
-        np.array([recursive, operator_decomposition, col_set_memory, m, vanish], dtype=np.int64),
-        np.empty((nc, 8), dtype=np.int32),
-        np.empty((nc, 5), dtype=np.int64),
-        np.empty(nc, dtype=np.uint64),
-        np.empty(nc * (m + 4) + 2 * m, dtype=np.int32),
-        np.full(hc, -1, dtype=np.int64),
-        np.empty((2 * nc, 2), dtype=np.int64),
-        np.zeros(16, dtype=np.int64),
-        np.empty((gc, 4), dtype=np.int32),
-        np.full(gc, -1, dtype=np.int64),
-        np.empty(gc * max(m, 2), dtype=np.int32),
-        np.empty((gc, 4), dtype=np.int64),
-        np.empty(4 * gc * max(m // 2, 1), dtype=np.int32),
-        np.empty((4 * gc, 3), dtype=np.int64),
-        Dict.empty(types.uint64, types.int64),
-        Dict.empty(types.uint64, types.int64),
-        Dict.empty(types.int64, types.int64),
-        Dict.empty(types.int64, types.int64),
-        Dict.empty(types.int64, types.int64),
-        np.full(m, -1, dtype=np.int32),
-        np.full(m, -1, dtype=np.int32),
-        np.zeros((hw, 4), dtype=np.int64),
-    )
+    nc, kc, ec, gc, cc = (int(c) for c in caps)
+
+    def pow2(n: int) -> int:
+        return 1 << max(4, int(n - 1).bit_length())
+
+    arrays: list[np.ndarray] = [None] * NUM_SLOTS  # type: ignore[list-item]
+    arrays[A_NBR] = np.ascontiguousarray(nbr, dtype=np.int32)
+    arrays[A_DIST] = np.ascontiguousarray(dist, dtype=np.int32)
+    arrays[A_GOAL] = np.ascontiguousarray(goal, dtype=np.int32)
+    arrays[A_PF] = np.ascontiguousarray(fparams, dtype=np.float64)
+    arrays[A_PI] = np.ascontiguousarray(iparams, dtype=np.int64)
+    arrays[A_N32] = np.empty((nc, 8), dtype=np.int32)
+    arrays[A_N64] = np.empty((nc, 6), dtype=np.int64)
+    arrays[A_CPOOL] = np.empty(kc, dtype=np.int32)
+    arrays[A_HTAB] = np.full(pow2(2 * nc), -1, dtype=np.int64)
+    arrays[A_EDGE] = np.empty((ec, 2), dtype=np.int64)
+    arrays[A_CNT] = np.zeros(32, dtype=np.int64)
+    arrays[A_P32] = np.empty((gc, 4), dtype=np.int32)
+    arrays[A_SPOOL] = np.empty(gc * min(m, 8) + m, dtype=np.int32)
+    arrays[A_S64] = np.empty((gc, 4), dtype=np.int64)
+    arrays[A_GPOOL] = np.empty(4 * cc, dtype=np.int32)
+    arrays[A_G64] = np.empty((cc, 3), dtype=np.int64)
+    arrays[A_SMAP] = np.full((pow2(2 * gc), 2), -1, dtype=np.int64)
+    arrays[A_GMAP] = np.full((pow2(2 * cc), 2), -1, dtype=np.int64)
+    arrays[A_MERGE] = np.full((pow2(4 * cc), 2), -1, dtype=np.int64)
+    arrays[A_EFFECT] = np.full((pow2(4 * cc), 2), -1, dtype=np.int64)
+    arrays[A_PAIR] = np.full((pow2(2 * cc), 2), -1, dtype=np.int64)
+    arrays[A_UF] = np.full(m, -1, dtype=np.int32)
+    arrays[A_MARK] = np.full(m, -1, dtype=np.int32)
+    arrays[A_OCC] = np.zeros((hw, 4), dtype=np.int64)
+    arrays[A_SCR] = np.empty(6 * m + 8, dtype=np.int32)
+    arrays[A_HKEY] = np.empty(4 * nc, dtype=np.float64)
+    arrays[A_HVAL] = np.empty((4 * nc, 3), dtype=np.int64)
+    arrays[A_BPS] = np.empty((2 * ec, 2), dtype=np.int64)
+    arrays[A_FR] = np.zeros((m + 2, 8), dtype=np.int64)
+    state: list[int] = []
+    for a in arrays:
+        state += [a.ctypes.data, a.shape[0]]
+    return tuple(state), arrays
 
 
 @numba.njit(cache=True)
@@ -187,98 +236,308 @@ def _now() -> float:
     return t
 
 
+# ------------------------------------------------------------------ array views
+@intrinsic
+def _ptr_i32(typingctx, addr):
+    ptype = types.CPointer(types.int32)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(ptype))
+
+    return ptype(types.int64), codegen
+
+
+@intrinsic
+def _ptr_i64(typingctx, addr):
+    ptype = types.CPointer(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(ptype))
+
+    return ptype(types.int64), codegen
+
+
+@intrinsic
+def _ptr_f64(typingctx, addr):
+    ptype = types.CPointer(types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(ptype))
+
+    return ptype(types.int64), codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _i32(T, slot):
+    return numba.carray(_ptr_i32(T[2 * slot]), (T[2 * slot + 1],))
+
+
+@numba.njit(cache=True, inline="always")
+def _i64(T, slot):
+    return numba.carray(_ptr_i64(T[2 * slot]), (T[2 * slot + 1],))
+
+
+@numba.njit(cache=True, inline="always")
+def _i32x(T, slot, cols):
+    return numba.carray(_ptr_i32(T[2 * slot]), (T[2 * slot + 1], cols))
+
+
+@numba.njit(cache=True, inline="always")
+def _i64x(T, slot, cols):
+    return numba.carray(_ptr_i64(T[2 * slot]), (T[2 * slot + 1], cols))
+
+
+@numba.njit(cache=True, inline="always")
+def _f64(T, slot):
+    return numba.carray(_ptr_f64(T[2 * slot]), (T[2 * slot + 1],))
+
+
+@numba.njit(cache=True, inline="always")
+def _hw(T):
+    return T[2 * A_NBR + 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _nbr(T):
+    return _i32x(T, A_NBR, 5)
+
+
+@numba.njit(cache=True, inline="always")
+def _dist(T):
+    return _i32x(T, A_DIST, T[2 * A_NBR + 1])
+
+
+@numba.njit(cache=True, inline="always")
+def _n32(T):
+    return _i32x(T, A_N32, 8)
+
+
+@numba.njit(cache=True, inline="always")
+def _n64(T):
+    return _i64x(T, A_N64, 6)
+
+
+@numba.njit(cache=True, inline="always")
+def _edge(T):
+    return _i64x(T, A_EDGE, 2)
+
+
+@numba.njit(cache=True, inline="always")
+def _p32(T):
+    return _i32x(T, A_P32, 4)
+
+
+@numba.njit(cache=True, inline="always")
+def _s64(T):
+    return _i64x(T, A_S64, 4)
+
+
+@numba.njit(cache=True, inline="always")
+def _g64(T):
+    return _i64x(T, A_G64, 3)
+
+
+@numba.njit(cache=True, inline="always")
+def _map(T, slot):
+    return _i64x(T, slot, 2)
+
+
+@numba.njit(cache=True, inline="always")
+def _occ(T):
+    return _i64x(T, A_OCC, 4)
+
+
+@numba.njit(cache=True, inline="always")
+def _hval(T):
+    return _i64x(T, A_HVAL, 3)
+
+
+@numba.njit(cache=True, inline="always")
+def _bps(T):
+    return _i64x(T, A_BPS, 2)
+
+
+@numba.njit(cache=True, inline="always")
+def _fr(T):
+    return _i64x(T, A_FR, 8)
+
+
 # ------------------------------------------------------------------ per-agent graph
 @numba.njit(cache=True, inline="always")
-def _cell(v, hw):
-    """The cell an agent at vertex ``v`` occupies, -1 once it has left the world."""
+def _cell(v, hw, g):
+    """The cell of an agent (goal ``g``) at vertex ``v``; -1 once it has left the world."""
+    if v < 0:
+        return -1
     if v < hw:
         return v
-    if v < 2 * hw:
-        return v - hw
-    return -1
+    return g
 
 
 @numba.njit(cache=True, inline="always")
-def _cost(u, v, hw, vanish):
-    """Cost of one agent's step ``u -> v``: 1 while it is on its way, 0 once finished."""
-    if vanish:
-        return 1 if u < hw else 0
-    return 0 if v >= hw else 1
+def _cost(u, v, g, hw, model):
+    """The cost of one agent's step ``u -> v`` (goal ``g``)."""
+    if model == VANISH:
+        return 1 if 0 <= u < hw else 0
+    if model == FREE_WAIT:
+        return 0 if u == g and v == g else 1
+    if (u == g or u >= hw) and v >= hw:
+        return 0  # parking on the goal: its cost is due only if the agent leaves
+    return 1 + (u // hw if u >= hw else 0)
 
 
 @numba.njit(cache=True, inline="always")
-def _hval(dist, i, v, hw):
-    return 0 if v >= hw else dist[i, v]
+def _hv(dist, i, v, hw):
+    return 0 if v < 0 or v >= hw else dist[i, v]
 
 
-@numba.njit(cache=True)
-def _policy(nbr, dist, goal, i, v, vanish):
+@numba.njit(cache=True, inline="always")
+def _at_goal(v, g, hw, model):
+    if model == CLASSIC:
+        return v == g or v >= hw
+    if model == VANISH:
+        return v < 0 or v >= hw
+    return v == g
+
+
+@numba.njit(cache=True, inline="always")
+def _policy(nbr, dist, goal, i, v, model, pmax):
     """Agent ``i``'s individually optimal step from vertex ``v``: down its distance field (first
-    action in the order up, down, left, right among the ties), then it finishes."""
+    action in the order up, down, left, right among the ties), then it rests on its goal."""
     hw = nbr.shape[0]
+    g = goal[i]
+    if v < 0:
+        return v
     if v >= hw:
-        return 2 * hw if vanish else v
-    if v == goal[i]:
-        return hw + v
+        if model == VANISH:
+            return -1
+        return v + hw if v // hw <= pmax else v
+    if v == g:
+        if model == FREE_WAIT:
+            return v
+        return v + hw
     d = dist[i, v]
     for a in range(1, 5):
         m = nbr[v, a]
         if m >= 0 and dist[i, m] == d - 1:
-            if vanish and m == goal[i]:
+            if model == VANISH and m == g:
                 return hw + m
             return m
     return v
 
 
-@numba.njit(cache=True)
-def _options(nbr, goal, i, u, out, vanish):
-    """Every vertex agent ``i`` can reach from ``u`` in one step; returns how many (<= 6)."""
+@numba.njit(cache=True, inline="always")
+def _options(nbr, goal, i, u, out, model, pmax):
+    """Every vertex agent ``i`` can reach from ``u`` in one step; returns how many (<= 5)."""
     hw = nbr.shape[0]
-    if u >= hw:
-        out[0] = 2 * hw if vanish else u
+    g = goal[i]
+    if u < 0:
+        out[0] = u
         return 1
-    n = 0
-    if u == goal[i]:
-        out[0] = hw + u
+    if u >= hw:
+        if model == VANISH:
+            out[0] = -1
+            return 1
+        if u // hw > pmax:
+            out[0] = u
+            return 1
+        out[0] = u + hw
         n = 1
+        for a in range(1, 5):
+            m = nbr[g, a]
+            if m >= 0:
+                out[n] = m
+                n += 1
+        return n
+    n = 0
     for a in range(5):
         m = nbr[u, a]
-        if m >= 0:
-            out[n] = hw + m if vanish and m == goal[i] else m
-            n += 1
+        if m < 0:
+            continue
+        if a == 0 and m == g and model != FREE_WAIT:
+            m = hw + m
+        elif model == VANISH and m == g:
+            m = hw + m
+        out[n] = m
+        n += 1
     return n
 
 
 @numba.njit(cache=True, inline="always")
-def _collide(ua, va, ub, vb, hw):
-    """Vertex or swap conflict between the moves ``ua -> va`` and ``ub -> vb``."""
-    pa = _cell(va, hw)
-    pb = _cell(vb, hw)
+def _collide(ua, va, ga, ub, vb, gb, hw):
+    """Vertex or swap conflict between the moves ``ua -> va`` and ``ub -> vb`` (goals ``ga``,
+    ``gb``)."""
+    pa = _cell(va, hw, ga)
+    pb = _cell(vb, hw, gb)
     if pa < 0 or pb < 0:
         return False
     if pa == pb:
         return True
-    return pa == _cell(ub, hw) and pb == _cell(ua, hw)
+    return pa == _cell(ub, hw, gb) and pb == _cell(ua, hw, ga)
+
+
+# ------------------------------------------------------------------ hash maps
+@numba.njit(cache=True, inline="always")
+def _mix(key):
+    h = np.uint64(key)
+    h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return h ^ (h >> np.uint64(31))
+
+
+@numba.njit(cache=True, inline="always")
+def _map_get(tab, key):
+    """The value of ``key`` (>= 0) in the open-addressing map ``tab``, -1 if absent."""
+    mask = tab.shape[0] - 1
+    i = np.int64(_mix(key) & np.uint64(mask))
+    while True:
+        k = tab[i, 0]
+        if k == key:
+            return tab[i, 1]
+        if k < 0:
+            return np.int64(-1)
+        i = (i + 1) & mask
+
+
+@numba.njit(cache=True)
+def _map_put(T, slot, key, value):
+    """Set ``key`` (>= 0) to ``value`` in map ``slot``; False if the map is half full."""
+    tab = _map(T, slot)
+    cnt = _i64(T, A_CNT)
+    mask = tab.shape[0] - 1
+    i = np.int64(_mix(key) & np.uint64(mask))
+    while True:
+        k = tab[i, 0]
+        if k == key:
+            tab[i, 1] = value
+            return True
+        if k < 0:
+            if 2 * (cnt[K_MAPS + slot - A_SMAP] + 1) > tab.shape[0]:
+                return False
+            cnt[K_MAPS + slot - A_SMAP] += 1
+            tab[i, 0] = key
+            tab[i, 1] = value
+            return True
+        i = (i + 1) & mask
+
+
+@numba.njit(cache=True, inline="always")
+def _hash_ints(seed, arr, n):
+    h = _HASH_SEED ^ np.uint64(seed)
+    for t in range(n):
+        h = (h ^ np.uint64(arr[t] + 1)) * _HASH_MUL
+    h ^= h >> np.uint64(29)
+    h *= np.uint64(0xBF58476D1CE4E5B9)
+    h ^= h >> np.uint64(32)
+    return np.int64(h >> np.uint64(1))
 
 
 # ------------------------------------------------------------------ interning
 @numba.njit(cache=True)
-def _hash_ints(seed, arr, n):
-    h = _HASH_SEED ^ np.uint64(seed)
-    for t in range(n):
-        h = (h ^ np.uint64(arr[t])) * _HASH_MUL
-    h ^= h >> np.uint64(29)
-    h *= np.uint64(0xBF58476D1CE4E5B9)
-    h ^= h >> np.uint64(32)
-    return h
-
-
-@numba.njit(cache=True)
 def _intern_group(T, agents, n):
     """The id of the group of ``n`` sorted agents ``agents[:n]`` (made on first sight)."""
-    spool, s64, index, cnt = T[SPOOL], T[S64], T[S_INDEX], T[CNT]
+    spool, s64, cnt = _i32(T, A_SPOOL), _s64(T), _i64(T, A_CNT)
     h = _hash_ints(n, agents, n)
-    first = index[h] if h in index else -1
+    first = _map_get(_map(T, A_SMAP), h)
     s = first
     while s >= 0:
         if s64[s, 1] == n:
@@ -295,7 +554,8 @@ def _intern_group(T, agents, n):
     off = cnt[K_SPOOL]
     if s >= s64.shape[0] or off + n > spool.shape[0]:
         cnt[K_STATUS] = OVERFLOW
-        return 0
+        cnt[K_OVERFLOW] = POOL_GROUPS
+        return np.int64(0)
     cnt[K_GROUPS] = s + 1
     cnt[K_SPOOL] = off + n
     for t in range(n):
@@ -304,16 +564,18 @@ def _intern_group(T, agents, n):
     s64[s, 1] = n
     s64[s, 2] = -1
     s64[s, 3] = first
-    index[h] = s
+    if not _map_put(T, A_SMAP, h, s):
+        cnt[K_STATUS] = OVERFLOW
+        cnt[K_OVERFLOW] = POOL_GROUPS
     return s
 
 
 @numba.njit(cache=True)
 def _intern_colset(T, groups, n):
     """The id of the collision set of ``n`` sorted group ids ``groups[:n]``."""
-    gpool, g64, index, cnt = T[GPOOL], T[G64], T[G_INDEX], T[CNT]
+    gpool, g64, cnt = _i32(T, A_GPOOL), _g64(T), _i64(T, A_CNT)
     h = _hash_ints(n + 7, groups, n)
-    first = index[h] if h in index else -1
+    first = _map_get(_map(T, A_GMAP), h)
     c = first
     while c >= 0:
         if g64[c, 1] == n:
@@ -330,7 +592,8 @@ def _intern_colset(T, groups, n):
     off = cnt[K_GPOOL]
     if c >= g64.shape[0] or off + n > gpool.shape[0]:
         cnt[K_STATUS] = OVERFLOW
-        return 0
+        cnt[K_OVERFLOW] = POOL_COLSETS
+        return np.int64(0)
     cnt[K_COLSETS] = c + 1
     cnt[K_GPOOL] = off + n
     for t in range(n):
@@ -338,7 +601,9 @@ def _intern_colset(T, groups, n):
     g64[c, 0] = off
     g64[c, 1] = n
     g64[c, 2] = first
-    index[h] = c
+    if not _map_put(T, A_GMAP, h, c):
+        cnt[K_STATUS] = OVERFLOW
+        cnt[K_OVERFLOW] = POOL_COLSETS
     return c
 
 
@@ -354,7 +619,7 @@ def _find(uf, a):
 def _build_colset(T, touched, nt):
     """Intern the collision set whose groups are the union-find classes of ``touched[:nt]``
     (sorted), then clear the scratch arrays."""
-    uf, mark = T[UF], T[MARK]
+    uf, mark = _i32(T, A_UF), _i32(T, A_MARK)
     roots = np.empty(nt, dtype=np.int64)
     ngroups = 0
     for t in range(nt):
@@ -384,7 +649,7 @@ def _build_colset(T, touched, nt):
     return _intern_colset(T, ids, ngroups)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _merge(T, c1, c2):
     """The collision set holding both ``c1`` and ``c2``: groups that overlap are united (rM*), or
     everything becomes one group (plain M*)."""
@@ -392,15 +657,19 @@ def _merge(T, c1, c2):
         return c1
     if c1 == 0:
         return c2
+    return _merge_sets(T, c1, c2)
+
+
+@numba.njit(cache=True)
+def _merge_sets(T, c1, c2):
     a = min(c1, c2)
     b = max(c1, c2)
     key = (a << 32) | b
-    cache = T[MERGE]
-    got = cache[key] if key in cache else -1
+    got = _map_get(_map(T, A_MERGE), key)
     if got >= 0:
         return got
-    spool, s64, gpool, g64, uf = T[SPOOL], T[S64], T[GPOOL], T[G64], T[UF]
-    recursive = T[PI][0]
+    spool, s64, gpool, g64, uf = _i32(T, A_SPOOL), _s64(T), _i32(T, A_GPOOL), _g64(T), _i32(T, A_UF)
+    recursive = _i64(T, A_PI)[0]
     touched = np.empty(uf.shape[0], dtype=np.int64)
     nt = 0
     anchor = -1
@@ -428,20 +697,24 @@ def _merge(T, c1, c2):
                 if ra != rf:
                     uf[rf] = ra
     out = _build_colset(T, np.sort(touched[:nt]), nt)
-    cache[key] = out
+    _map_put(T, A_MERGE, key, out)
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _pair(T, a, b):
     """The collision set {{a, b}} of two colliding agents (global ids)."""
     if a > b:
         a, b = b, a
     key = (np.int64(a) << 32) | np.int64(b)
-    cache = T[PAIR]
-    got = cache[key] if key in cache else -1
+    got = _map_get(_map(T, A_PAIR), key)
     if got >= 0:
         return got
+    return _make_pair(T, a, b, key)
+
+
+@numba.njit(cache=True)
+def _make_pair(T, a, b, key):
     buf = np.empty(2, dtype=np.int32)
     buf[0] = a
     buf[1] = b
@@ -449,11 +722,11 @@ def _pair(T, a, b):
     ids = np.empty(1, dtype=np.int32)
     ids[0] = s
     out = _intern_colset(T, ids, 1)
-    cache[key] = out
+    _map_put(T, A_PAIR, key, out)
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _effective(T, col, prev):
     """The collision set to expand with, given the node's own ``col`` and the ``prev`` set its
     predecessor used to reach it (collision-set memory): a group of ``prev`` stays coupled (and
@@ -461,11 +734,16 @@ def _effective(T, col, prev):
     if prev == 0 or prev == col:
         return col
     key = (np.int64(col) << 32) | np.int64(prev)
-    cache = T[EFFECT]
-    got = cache[key] if key in cache else -1
+    got = _map_get(_map(T, A_EFFECT), key)
     if got >= 0:
         return got
-    spool, s64, gpool, g64, mark = T[SPOOL], T[S64], T[GPOOL], T[G64], T[MARK]
+    return _make_effective(T, col, prev, key)
+
+
+@numba.njit(cache=True)
+def _make_effective(T, col, prev, key):
+    spool, s64, gpool, g64 = _i32(T, A_SPOOL), _s64(T), _i32(T, A_GPOOL), _g64(T)
+    mark = _i32(T, A_MARK)
     npg = g64[prev, 1]
     poff = g64[prev, 0]
     ncg = g64[col, 1]
@@ -483,8 +761,7 @@ def _effective(T, col, prev):
         m0 = mark[spool[off]]
         whole = m0 >= 0
         for t in range(n):
-            mt = mark[spool[off + t]]
-            if mt != m0:
+            if mark[spool[off + t]] != m0:
                 whole = False
         if whole:
             inside[ci] = m0
@@ -509,21 +786,27 @@ def _effective(T, col, prev):
             mark[spool[s64[s, 0] + t]] = -1
     out_ids = np.sort(ids[:n_ids])
     out = _intern_colset(T, out_ids, n_ids)
-    cache[key] = out
+    _map_put(T, A_EFFECT, key, out)
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _planner_of(T, s):
     """The planner of group ``s`` (made on first use)."""
-    s64, p32, p64, cnt = T[S64], T[P32], T[P64], T[CNT]
-    p = s64[s, 2]
+    p = _s64(T)[s, 2]
     if p >= 0:
         return p
+    return _make_planner(T, s)
+
+
+@numba.njit(cache=True)
+def _make_planner(T, s):
+    s64, p32, cnt = _s64(T), _p32(T), _i64(T, A_CNT)
     p = cnt[K_PLANNERS]
     if p >= p32.shape[0]:
         cnt[K_STATUS] = OVERFLOW
-        return -1
+        cnt[K_OVERFLOW] = POOL_GROUPS
+        return np.int64(-1)
     cnt[K_PLANNERS] = p + 1
     ids = np.empty(1, dtype=np.int32)
     ids[0] = s
@@ -531,20 +814,20 @@ def _planner_of(T, s):
     p32[p, Q_K] = s64[s, 1]
     p32[p, Q_FULL] = _intern_colset(T, ids, 1)
     p32[p, Q_UPD] = 0
-    p64[p] = -1
     s64[s, 2] = p
     return p
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _agents(T, p):
-    s = T[P32][p, Q_GROUP]
-    off = T[S64][s, 0]
-    return T[SPOOL][off : off + T[S64][s, 1]]
+    s = _p32(T)[p, Q_GROUP]
+    s64 = _s64(T)
+    off = s64[s, 0]
+    return _i32(T, A_SPOOL)[off : off + s64[s, 1]]
 
 
-# ------------------------------------------------------------------ nodes
-@numba.njit(cache=True)
+# ------------------------------------------------------------------ nodes and open lists
+@numba.njit(cache=True, inline="always")
 def _reset(n32, n64, x, upd):
     n32[x, F_G] = INF
     n32[x, F_PREV] = 0
@@ -558,13 +841,13 @@ def _reset(n32, n64, x, upd):
 def _get_node(T, p, r, key, n):
     """The node of planner ``p`` with OD index ``r`` and key ``key[:n]`` (``n = k + r``), reset
     for the planner's current search; made on first sight. -1 on overflow."""
-    n32, n64, nhash, cpool, htab, cnt = T[N32], T[N64], T[NHASH], T[CPOOL], T[HTAB], T[CNT]
-    upd = T[P32][p, Q_UPD]
+    n32, n64, cpool, htab, cnt = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_HTAB), _i64(T, A_CNT)
+    upd = _p32(T)[p, Q_UPD]
     h = _hash_ints(p * 64 + r, key, n)
-    slot = np.int64(h & np.uint64(htab.shape[0] - 1))
+    slot = h & (htab.shape[0] - 1)
     x = htab[slot]
     while x >= 0:
-        if nhash[x] == h and n32[x, F_PLANNER] == p and n32[x, F_R] == r:
+        if n64[x, L_HASH] == h and n32[x, F_PLANNER] == p and n32[x, F_R] == r:
             off = n64[x, L_OFF]
             same = True
             for t in range(n):
@@ -578,19 +861,24 @@ def _get_node(T, p, r, key, n):
         x = n64[x, L_HNEXT]
     x = cnt[K_NODES]
     off = cnt[K_CPOOL]
-    if x >= n32.shape[0] or off + n > cpool.shape[0]:
+    if x >= n32.shape[0]:
         cnt[K_STATUS] = OVERFLOW
-        return -1
+        cnt[K_OVERFLOW] = POOL_NODES
+        return np.int64(-1)
+    if off + n > cpool.shape[0]:
+        cnt[K_STATUS] = OVERFLOW
+        cnt[K_OVERFLOW] = POOL_KEYS
+        return np.int64(-1)
     cnt[K_NODES] = x + 1
     cnt[K_CPOOL] = off + n
     for t in range(n):
         cpool[off + t] = key[t]
     ag = _agents(T, p)
-    dist = T[DIST]
-    hw = T[NBR].shape[0]
+    dist = _dist(T)
+    hw = _hw(T)
     hsum = 0
     for j in range(ag.shape[0]):
-        hsum += _hval(dist, ag[j], key[j], hw)
+        hsum += _hv(dist, ag[j], key[j], hw)
     n32[x, F_PLANNER] = p
     n32[x, F_R] = r
     n32[x, F_H] = hsum
@@ -599,47 +887,108 @@ def _get_node(T, p, r, key, n):
     n64[x, L_OFF] = off
     n64[x, L_FWD] = -1
     n64[x, L_HNEXT] = htab[slot]
-    nhash[x] = h
+    n64[x, L_HASH] = h
     htab[slot] = x
     _reset(n32, n64, x, upd)
     return x
 
 
+@numba.njit(cache=True, inline="always")
+def _heap_less(hkey, hval, i, j):
+    if hkey[i] != hkey[j]:
+        return hkey[i] < hkey[j]
+    if hval[i, 0] != hval[j, 0]:
+        return hval[i, 0] < hval[j, 0]
+    return hval[i, 1] < hval[j, 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _heap_swap(hkey, hval, i, j):
+    tk = hkey[i]
+    hkey[i] = hkey[j]
+    hkey[j] = tk
+    for c in range(3):
+        tv = hval[i, c]
+        hval[i, c] = hval[j, c]
+        hval[j, c] = tv
+
+
 @numba.njit(cache=True)
-def _goal_node(T, p):
-    p64 = T[P64]
-    if p64[p] >= 0:
-        x = p64[p]
-        n32 = T[N32]
-        if n32[x, F_UPD] != T[P32][p, Q_UPD]:
-            _reset(n32, T[N64], x, T[P32][p, Q_UPD])
+def _push(T, d, x):
+    """Open node ``x`` in frame ``d``'s heap: key ``g + ε·h``, ties to the smaller ``h``, then to
+    the newer node."""
+    n32, cnt, fr = _n32(T), _i64(T, A_CNT), _fr(T)
+    hkey, hval = _f64(T, A_HKEY), _hval(T)
+    base = fr[d, R_HBASE]
+    size = fr[d, R_HSIZE]
+    i = base + size
+    if i >= hkey.shape[0]:
+        cnt[K_STATUS] = OVERFLOW
+        cnt[K_OVERFLOW] = POOL_NODES
+        return
+    g = n32[x, F_G]
+    h = n32[x, F_H]
+    seq = cnt[K_SEQ]
+    cnt[K_SEQ] = seq + 1
+    hkey[i] = g + _f64(T, A_PF)[0] * h
+    hval[i, 0] = h
+    hval[i, 1] = -seq
+    hval[i, 2] = x
+    fr[d, R_HSIZE] = size + 1
+    while i > base:
+        parent = base + (i - base - 1) // 2
+        if not _heap_less(hkey, hval, i, parent):
+            break
+        _heap_swap(hkey, hval, i, parent)
+        i = parent
+
+
+@numba.njit(cache=True)
+def _pop(T, d):
+    """The best node of frame ``d``'s heap, removed (-1 if the heap is empty)."""
+    fr = _fr(T)
+    hkey, hval = _f64(T, A_HKEY), _hval(T)
+    base = fr[d, R_HBASE]
+    size = fr[d, R_HSIZE]
+    if size == 0:
+        return np.int64(-1)
+    x = hval[base, 2]
+    size -= 1
+    fr[d, R_HSIZE] = size
+    if size == 0:
         return x
-    ag = _agents(T, p)
-    hw = T[NBR].shape[0]
-    goal = T[GOAL]
-    vanish = T[PI][4]
-    key = np.empty(ag.shape[0], dtype=np.int32)
-    for j in range(ag.shape[0]):
-        key[j] = 2 * hw if vanish else hw + goal[ag[j]]
-    x = _get_node(T, p, 0, key, ag.shape[0])
-    if x >= 0:
-        T[N64][x, L_FWD] = x
-        p64[p] = x
+    last = base + size
+    hkey[base] = hkey[last]
+    for c in range(3):
+        hval[base, c] = hval[last, c]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= size:
+            break
+        if child + 1 < size and _heap_less(hkey, hval, base + child + 1, base + child):
+            child += 1
+        if not _heap_less(hkey, hval, base + child, base + i):
+            break
+        _heap_swap(hkey, hval, base + i, base + child)
+        i = child
     return x
 
 
-@numba.njit(cache=True)
-def _add_bp(T, child, parent):
-    """Record ``parent`` as a way into ``child`` (once), for back-propagation."""
-    n64, edge, cnt = T[N64], T[EDGE], T[CNT]
-    e = n64[child, L_BP]
-    while e >= 0:
-        if edge[e, 0] == parent:
-            return
-        e = edge[e, 1]
+@numba.njit(cache=True, inline="always")
+def _add_bp(n64, edge, cnt, child, parent, again):
+    """Record ``parent`` as a way into ``child``, for back-propagation. Only a parent expanded
+    ``again`` in this search can have recorded it already (the lists are cleared per search)."""
+    if again:
+        e = n64[child, L_BP]
+        while e >= 0:
+            if edge[e, 0] == parent:
+                return
+            e = edge[e, 1]
     e = cnt[K_EDGES]
     if e >= edge.shape[0]:
         cnt[K_STATUS] = OVERFLOW
+        cnt[K_OVERFLOW] = POOL_EDGES
         return
     cnt[K_EDGES] = e + 1
     edge[e, 0] = parent
@@ -648,25 +997,21 @@ def _add_bp(T, child, parent):
 
 
 @numba.njit(cache=True)
-def _push(T, heap, x):
-    n32, cnt = T[N32], T[CNT]
-    g = n32[x, F_G]
-    h = n32[x, F_H]
-    seq = cnt[K_SEQ]
-    cnt[K_SEQ] = seq + 1
-    heapq.heappush(heap, (g + T[PF][0] * h, np.int64(h), -seq, np.int64(x)))
-
-
-@numba.njit(cache=True)
-def _back_prop(T, x, col, heap):
+def _back_prop(T, d, x, col):
     """Add ``col`` to node ``x``'s collision set and, where that changes a set, to the sets of
     all its predecessors (transitively), reopening every node whose set grew."""
-    if col == 0:
+    n32 = _n32(T)
+    if col == 0 or _merge(T, np.int64(n32[x, F_COL]), col) == n32[x, F_COL]:
         return
-    n32, n64, edge = T[N32], T[N64], T[EDGE]
-    stack = [(np.int64(x), np.int64(col))]
-    while len(stack) > 0:
-        y, c = stack.pop()
+    n64, edge, cnt, stack = _n64(T), _edge(T), _i64(T, A_CNT), _bps(T)
+    stack[0, 0] = x
+    stack[0, 1] = col
+    top = 1
+    while top > 0:
+        top -= 1
+        y = stack[top, 0]
+        c = stack[top, 1]
+        cnt[K_BACKPROP] += 1
         old = np.int64(n32[y, F_COL])
         new = _merge(T, old, c)
         if new == old:
@@ -674,18 +1019,24 @@ def _back_prop(T, x, col, heap):
         n32[y, F_COL] = new
         if not n32[y, F_FLAGS] & OPEN:
             n32[y, F_FLAGS] |= OPEN
-            _push(T, heap, y)
+            _push(T, d, y)
         e = n64[y, L_BP]
         while e >= 0:
-            stack.append((edge[e, 0], new))
+            if top >= stack.shape[0]:
+                cnt[K_STATUS] = OVERFLOW
+                cnt[K_OVERFLOW] = POOL_EDGES
+                return
+            stack[top, 0] = edge[e, 0]
+            stack[top, 1] = new
+            top += 1
             e = edge[e, 1]
 
 
-@numba.njit(cache=True)
-def _relax(T, x, child, cost, inherit, heap):
+@numba.njit(cache=True, inline="always")
+def _relax(T, d, x, child, cost, inherit, again):
     """Offer ``child`` the path through ``x`` at ``cost``; returns the child's collision set."""
-    n32, n64 = T[N32], T[N64]
-    _add_bp(T, child, x)
+    n32, n64 = _n32(T), _n64(T)
+    _add_bp(n64, _edge(T), _i64(T, A_CNT), child, x, again)
     ccol = np.int64(n32[child, F_COL])
     if n32[child, F_FLAGS] & CLOSED or cost >= n32[child, F_G]:
         return ccol
@@ -694,89 +1045,95 @@ def _relax(T, x, child, cost, inherit, heap):
     if inherit:
         n32[child, F_COL] = _merge(T, ccol, np.int64(n32[x, F_COL]))
     n32[child, F_FLAGS] |= OPEN
-    _push(T, heap, child)
+    _push(T, d, child)
     return ccol
 
 
-@numba.njit(cache=True)
-def _branching(T, p, x):
-    """``(k,)`` bool: the agents of planner ``p`` that branch at node ``x`` (every agent at the
-    base of the recursion, the agents of the collision set in plain M*)."""
-    k = T[P32][p, Q_K]
-    out = np.zeros(k, dtype=np.bool_)
-    if T[PI][0]:
-        out[:] = True
+# ------------------------------------------------------------------ expansions
+@numba.njit(cache=True, inline="always")
+def _branching(T, p, x, out):
+    """Fill ``out[:k]`` (1/0) with the agents of planner ``p`` that branch at node ``x`` (every
+    agent at the base of the recursion, the agents of the collision set in plain M*)."""
+    k = _p32(T)[p, Q_K]
+    if _i64(T, A_PI)[0]:
+        out[:k] = 1
         return out
+    out[:k] = 0
     # Plain M* has a single planner over agents 0..M-1, so local index = global id.
-    col = T[N32][x, F_COL]
-    g64, gpool, s64, spool = T[G64], T[GPOOL], T[S64], T[SPOOL]
+    col = _n32(T)[x, F_COL]
+    g64, gpool, s64, spool = _g64(T), _i32(T, A_GPOOL), _s64(T), _i32(T, A_SPOOL)
     for gi in range(g64[col, 1]):
         s = gpool[g64[col, 0] + gi]
         for t in range(s64[s, 1]):
-            out[spool[s64[s, 0] + t]] = True
+            out[spool[s64[s, 0] + t]] = 1
     return out
 
 
 @numba.njit(cache=True)
-def _expand_od(T, p, x, heap):
+def _expand_od(T, d, p, x, again):
     """Operator decomposition: the next agent of the joint step takes each of its moves (or its
     policy step if it does not branch); the agents after it that do not branch follow their
     policies in the same node. Returns the collision set met."""
-    nbr, dist, goal, n32, n64, cpool = T[NBR], T[DIST], T[GOAL], T[N32], T[N64], T[CPOOL]
+    nbr, dist, goal = _nbr(T), _dist(T), _i32(T, A_GOAL)
+    n32, n64, cpool = _n32(T), _n64(T), _i32(T, A_CPOOL)
+    pi = _i64(T, A_PI)
+    model = pi[4]
+    pmax = pi[5]
+    m = pi[3]
     hw = nbr.shape[0]
-    vanish = T[PI][4]
     ag = _agents(T, p)
     k = ag.shape[0]
     r = n32[x, F_R]
     off = n64[x, L_OFF]
-    branch = _branching(T, p, x)
-    key = np.empty(2 * k, dtype=np.int32)
+    scr = _i32(T, A_SCR)
+    key = scr[: 2 * k]
+    branch = _branching(T, p, x, scr[2 * m : 3 * m])
+    opts = scr[3 * m : 3 * m + 8]
     for t in range(k + r):
         key[t] = cpool[off + t]
     g0 = n32[x, F_G]
     col_acc = np.int64(0)
-    opts = np.empty(6, dtype=np.int32)
     u = key[r]
+    gr = goal[ag[r]]
     if branch[r]:
-        nopt = _options(nbr, goal, ag[r], u, opts, vanish)
+        nopt = _options(nbr, goal, ag[r], u, opts, model, pmax)
     else:
-        opts[0] = _policy(nbr, dist, goal, ag[r], u, vanish)
+        opts[0] = _policy(nbr, dist, goal, ag[r], u, model, pmax)
         nopt = 1
     for oi in range(nopt):
         v = opts[oi]
         hit = False
         for a in range(r):
-            if _collide(key[k + a], key[a], u, v, hw):
+            if _collide(key[k + a], key[a], goal[ag[a]], u, v, gr, hw):
                 col_acc = _merge(T, col_acc, _pair(T, ag[a], ag[r]))
                 hit = True
         if hit:
             continue
         key[r] = v
         key[k + r] = u
-        cost = g0 + _cost(u, v, hw, vanish)
+        cost = g0 + _cost(u, v, gr, hw, model)
         j = r + 1
         ok = True
         while j < k and not branch[j]:
             uu = key[j]
-            vv = _policy(nbr, dist, goal, ag[j], uu, vanish)
+            gj = goal[ag[j]]
+            vv = _policy(nbr, dist, goal, ag[j], uu, model, pmax)
             for a in range(j):
-                if _collide(key[k + a], key[a], uu, vv, hw):
+                if _collide(key[k + a], key[a], goal[ag[a]], uu, vv, gj, hw):
                     col_acc = _merge(T, col_acc, _pair(T, ag[a], ag[j]))
                     ok = False
             if not ok:
                 break
             key[j] = vv
             key[k + j] = uu
-            cost += _cost(uu, vv, hw, vanish)
+            cost += _cost(uu, vv, gj, hw, model)
             j += 1
         if ok:
-            if j == k:
-                child = _get_node(T, p, 0, key, k)
-            else:
-                child = _get_node(T, p, j, key, k + j)
+            rj = 0 if j == k else j
+            child = _get_node(T, p, rj, key, k + rj)
             if child < 0:
                 return col_acc
-            col_acc = _merge(T, col_acc, _relax(T, x, child, cost, j < k, heap))
+            col_acc = _merge(T, col_acc, _relax(T, d, x, child, cost, j < k, again))
         # Restore the not-yet-moved part of the key for the next option.
         for t in range(r, min(j + 1, k)):
             key[t] = cpool[off + t]
@@ -784,25 +1141,28 @@ def _expand_od(T, p, x, heap):
 
 
 @numba.njit(cache=True)
-def _expand_joint(T, p, x, heap):
+def _expand_joint(T, d, p, x, again):
     """Plain joint expansion (no operator decomposition): every combination of the branching
     agents' moves, the others on their policies, enumerated depth first with incremental
     conflict checks. Returns the collision set met."""
-    nbr, dist, goal, n32, n64, cpool = T[NBR], T[DIST], T[GOAL], T[N32], T[N64], T[CPOOL]
+    nbr, dist, goal = _nbr(T), _dist(T), _i32(T, A_GOAL)
+    n32, n64, cpool = _n32(T), _n64(T), _i32(T, A_CPOOL)
+    pi = _i64(T, A_PI)
+    model = pi[4]
+    pmax = pi[5]
     hw = nbr.shape[0]
-    vanish = T[PI][4]
     ag = _agents(T, p)
     k = ag.shape[0]
     off = n64[x, L_OFF]
-    branch = _branching(T, p, x)
+    branch = _branching(T, p, x, _i32(T, A_SCR)[2 * pi[3] :])
     cur = cpool[off : off + k]
     opts = np.empty((k, 6), dtype=np.int32)
     nopt = np.empty(k, dtype=np.int64)
     for j in range(k):
         if branch[j]:
-            nopt[j] = _options(nbr, goal, ag[j], cur[j], opts[j], vanish)
+            nopt[j] = _options(nbr, goal, ag[j], cur[j], opts[j], model, pmax)
         else:
-            opts[j, 0] = _policy(nbr, dist, goal, ag[j], cur[j], vanish)
+            opts[j, 0] = _policy(nbr, dist, goal, ag[j], cur[j], model, pmax)
             nopt[j] = 1
     key = np.empty(k, dtype=np.int32)
     choice = np.full(k, -1, dtype=np.int64)
@@ -818,7 +1178,7 @@ def _expand_joint(T, p, x, heap):
         v = opts[j, choice[j]]
         hit = False
         for a in range(j):
-            if _collide(cur[a], key[a], cur[j], v, hw):
+            if _collide(cur[a], key[a], goal[ag[a]], cur[j], v, goal[ag[j]], hw):
                 col_acc = _merge(T, col_acc, _pair(T, ag[a], ag[j]))
                 hit = True
         if hit:
@@ -829,50 +1189,129 @@ def _expand_joint(T, p, x, heap):
             continue
         cost = g0
         for t in range(k):
-            cost += _cost(cur[t], key[t], hw, vanish)
+            cost += _cost(cur[t], key[t], goal[ag[t]], hw, model)
         child = _get_node(T, p, 0, key, k)
         if child < 0:
             return col_acc
-        col_acc = _merge(T, col_acc, _relax(T, x, child, cost, False, heap))
+        col_acc = _merge(T, col_acc, _relax(T, d, x, child, cost, False, again))
     return col_acc
 
 
 @numba.njit(cache=True)
 def _joint_conflicts(T, ag, cur, new):
     """The collision set of the joint move ``cur -> new`` (vertex and swap conflicts)."""
-    occ, cnt = T[OCC], T[CNT]
-    hw = T[NBR].shape[0]
+    occ, cnt, goal = _occ(T), _i64(T, A_CNT), _i32(T, A_GOAL)
+    hw = _hw(T)
     k = ag.shape[0]
     stamp = cnt[K_STAMP] + 1
     cnt[K_STAMP] = stamp
     col = np.int64(0)
     for j in range(k):
-        c = _cell(new[j], hw)
+        c = _cell(new[j], hw, goal[ag[j]])
         if c >= 0:
             if occ[c, 0] == stamp:
                 col = _merge(T, col, _pair(T, ag[occ[c, 1]], ag[j]))
             else:
                 occ[c, 0] = stamp
                 occ[c, 1] = j
-        b = _cell(cur[j], hw)
+        b = _cell(cur[j], hw, goal[ag[j]])
         if b >= 0:
             occ[b, 2] = stamp
             occ[b, 3] = j
     for j in range(k):
-        c = _cell(new[j], hw)
-        b = _cell(cur[j], hw)
+        c = _cell(new[j], hw, goal[ag[j]])
+        b = _cell(cur[j], hw, goal[ag[j]])
         if c >= 0 and b >= 0 and c != b and occ[c, 2] == stamp:
             o = occ[c, 3]
-            if _cell(new[o], hw) == b and o > j:
+            if _cell(new[o], hw, goal[ag[o]]) == b and o > j:
                 col = _merge(T, col, _pair(T, ag[o], ag[j]))
     return col
+
+
+@numba.njit(cache=True)
+def _expand_rm(T, d, p, x, again):
+    """rM*'s expansion of a standard node whose collision set does not cover the planner: one
+    successor. Agents outside the set follow their policies; each group of the set follows its
+    sub-planner's optimal joint path.
+
+    Returns ``(status, col, sub_planner, sub_node)``: :data:`NEED` with the sub-planner and node
+    to search first when a group's path is not known yet (the expansion is then redone), else
+    :data:`OK` and the collision set met.
+    """
+    nbr, dist, goal = _nbr(T), _dist(T), _i32(T, A_GOAL)
+    n32, n64, cpool, cnt, p32 = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_CNT), _p32(T)
+    pi = _i64(T, A_PI)
+    model = pi[4]
+    pmax = pi[5]
+    m = pi[3]
+    hw = nbr.shape[0]
+    ag = _agents(T, p)
+    k = ag.shape[0]
+    col = np.int64(n32[x, F_COL])
+    eff = col
+    if pi[2]:
+        e2 = _effective(T, col, np.int64(n32[x, F_PREV]))
+        if e2 != p32[p, Q_FULL]:
+            eff = e2
+    off = n64[x, L_OFF]
+    cur = cpool[off : off + k]
+    scr = _i32(T, A_SCR)
+    new = scr[3 * m + 8 : 4 * m + 8]
+    loc = scr[4 * m + 8 : 5 * m + 8]
+    sub_key = scr[5 * m + 8 : 6 * m + 8]
+    for j in range(k):
+        new[j] = _policy(nbr, dist, goal, ag[j], cur[j], model, pmax)
+    g64, gpool, s64, spool = _g64(T), _i32(T, A_GPOOL), _s64(T), _i32(T, A_SPOOL)
+    goff = g64[eff, 0]
+    for gi in range(g64[eff, 1]):
+        s = gpool[goff + gi]
+        soff = s64[s, 0]
+        kg = s64[s, 1]
+        # Both agent lists are sorted: map the group's agents to local indices.
+        j = 0
+        for t in range(kg):
+            a = spool[soff + t]
+            while ag[j] != a:
+                j += 1
+            loc[t] = j
+            sub_key[t] = cur[j]
+        sp = _planner_of(T, s)
+        if sp < 0 or cnt[K_STATUS] != OK:
+            return OVERFLOW, np.int64(0), np.int64(-1), np.int64(-1)
+        sn = _get_node(T, sp, 0, sub_key, kg)
+        if sn < 0:
+            return OVERFLOW, np.int64(0), np.int64(-1), np.int64(-1)
+        if n64[sn, L_FWD] < 0:
+            if n32[sn, F_FLAGS] & DEAD:
+                return OK, np.int64(0), np.int64(-1), np.int64(-1)  # no successor
+            return NEED, np.int64(0), sp, sn
+        y = n64[sn, L_FWD]
+        while n32[y, F_R] != 0:
+            y = n64[y, L_FWD]
+        if y != sn:  # at a goal node the group rests (its policy steps, already in new)
+            yoff = n64[y, L_OFF]
+            for t in range(kg):
+                new[loc[t]] = cpool[yoff + t]
+    col_acc = _joint_conflicts(T, ag, cur, new)
+    if col_acc == 0:
+        child = _get_node(T, p, 0, new, k)
+        if child < 0:
+            return OVERFLOW, np.int64(0), np.int64(-1), np.int64(-1)
+        cost = n32[x, F_G]
+        for j in range(k):
+            cost += _cost(cur[j], new[j], goal[ag[j]], hw, model)
+        before = n32[child, F_G]
+        col_acc = _relax(T, d, x, child, cost, False, again)
+        if n32[child, F_G] < before:
+            n32[child, F_PREV] = eff
+    return OK, col_acc, np.int64(-1), np.int64(-1)
 
 
 @numba.njit(cache=True)
 def _backtrack(T, x):
     """Set forward pointers from the search's start to ``x`` (which leads to the goal) and raise
     each node's heuristic to its now-known cost to go."""
-    n32, n64 = T[N32], T[N64]
+    n32, n64 = _n32(T), _n64(T)
     prev = np.int64(-1)
     cur = np.int64(x)
     while True:
@@ -886,152 +1325,140 @@ def _backtrack(T, x):
         cur = back
 
 
+# ------------------------------------------------------------------ search
 @numba.njit(cache=True)
-def find_path(T, p, init):
-    """Search planner ``p``'s graph from node ``init`` to its goal (or to any node already on a
-    solved path). Sets forward pointers along the solution. Returns a status."""
-    n32, n64, p32, cnt, cpool = T[N32], T[N64], T[P32], T[CNT], T[CPOOL]
-    nbr, dist, goal = T[NBR], T[DIST], T[GOAL]
-    recursive = T[PI][0]
-    use_od = T[PI][1]
-    memory = T[PI][2]
-    vanish = T[PI][4]
-    deadline = T[PF][1]
-    hw = nbr.shape[0]
+def _start(T, d, p, init):
+    """Open search frame ``d``: planner ``p`` from node ``init``, its heap above frame d-1's."""
+    fr, p32, n32, n64, cnt = _fr(T), _p32(T), _n32(T), _n64(T), _i64(T, A_CNT)
     cnt[K_SEARCHES] += 1
     p32[p, Q_UPD] += 1
-    upd = p32[p, Q_UPD]
-    if _goal_node(T, p) < 0:
-        return OVERFLOW
-    _reset(n32, n64, init, upd)
+    fr[d, R_PLANNER] = p
+    fr[d, R_INIT] = init
+    fr[d, R_HBASE] = 0 if d == 0 else fr[d - 1, R_HBASE] + fr[d - 1, R_HSIZE]
+    fr[d, R_HSIZE] = 0
+    fr[d, R_PENDING] = -1
+    _reset(n32, n64, init, p32[p, Q_UPD])
     n32[init, F_G] = 0
     n64[init, L_BACK] = init
     n32[init, F_FLAGS] |= OPEN
-    heap = [(0.0, np.int64(0), np.int64(0), np.int64(init))]
-    heap.pop()
-    _push(T, heap, init)
+    _push(T, d, init)
+
+
+@numba.njit(cache=True)
+def _run(T, d):
+    """Run frame ``d`` until it finds a solution (:data:`OK`), exhausts its graph
+    (:data:`NO_SOLUTION`), needs a sub-search (:data:`NEED`, with the sub-planner and node), or
+    stops (:data:`TIMEOUT`, :data:`OVERFLOW`). Returns ``(status, sub_planner, sub_node)``."""
+    fr, p32, n32, n64, cnt = _fr(T), _p32(T), _n32(T), _n64(T), _i64(T, A_CNT)
+    cpool, goal = _i32(T, A_CPOOL), _i32(T, A_GOAL)
+    pi = _i64(T, A_PI)
+    recursive = pi[0]
+    use_od = pi[1]
+    model = pi[4]
+    deadline = _f64(T, A_PF)[1]
+    hw = _hw(T)
+    p = fr[d, R_PLANNER]
     ag = _agents(T, p)
     k = ag.shape[0]
     full = p32[p, Q_FULL]
-    while len(heap) > 0:
+    no = np.int64(-1)
+    x = fr[d, R_PENDING]
+    if x >= 0:
+        # Redo the expansion that waited for a sub-search.
+        status, col_acc, sp, sn = _expand_rm(T, d, p, x, fr[d, R_AGAIN] != 0)
+        if status != OK:
+            return status, sp, sn
+        fr[d, R_PENDING] = -1
+        _back_prop(T, d, x, col_acc)
+        if cnt[K_STATUS] != OK:
+            return cnt[K_STATUS], no, no
+    while True:
         cnt[K_POPS] += 1
         if (cnt[K_POPS] & 255) == 0 and _now() > deadline:
-            return TIMEOUT
-        x = heapq.heappop(heap)[3]
+            return TIMEOUT, no, no
+        x = _pop(T, d)
+        if x < 0:
+            return NO_SOLUTION, no, no
         fl = n32[x, F_FLAGS]
         if not fl & OPEN:
             continue
+        again = (fl & CLOSED) != 0
         n32[x, F_FLAGS] = (fl & ~OPEN) | CLOSED
+        if n64[x, L_FWD] < 0 and n32[x, F_R] == 0:
+            off = n64[x, L_OFF]
+            done = True
+            for j in range(k):
+                if not _at_goal(cpool[off + j], goal[ag[j]], hw, model):
+                    done = False
+                    break
+            if done:
+                n64[x, L_FWD] = x
         if n64[x, L_FWD] >= 0:
             _backtrack(T, x)
-            return OK
+            return OK, no, no
         cnt[K_EXPANDED] += 1
         col = np.int64(n32[x, F_COL])
         if not recursive or n32[x, F_R] > 0 or col == full:
             if use_od:
-                col_acc = _expand_od(T, p, x, heap)
+                col_acc = _expand_od(T, d, p, x, again)
             else:
-                col_acc = _expand_joint(T, p, x, heap)
+                col_acc = _expand_joint(T, d, p, x, again)
         else:
-            # rM*: one successor. Agents outside the collision set follow their policies; each
-            # group of the set follows its sub-planner's optimal joint path.
-            eff = col
-            if memory:
-                e2 = _effective(T, col, np.int64(n32[x, F_PREV]))
-                if e2 != full:
-                    eff = e2
-                if cnt[K_STATUS] != OK:
-                    return cnt[K_STATUS]
-            off = n64[x, L_OFF]
-            cur = cpool[off : off + k]
-            new = np.empty(k, dtype=np.int32)
-            for j in range(k):
-                new[j] = _policy(nbr, dist, goal, ag[j], cur[j], vanish)
-            g64, gpool, s64, spool = T[G64], T[GPOOL], T[S64], T[SPOOL]
-            ngroups = g64[eff, 1]
-            goff = g64[eff, 0]
-            loc = np.empty(k, dtype=np.int64)
-            sub_key = np.empty(k, dtype=np.int32)
-            blocked = False
-            for gi in range(ngroups):
-                s = gpool[goff + gi]
-                soff = s64[s, 0]
-                kg = s64[s, 1]
-                # Both agent lists are sorted: map the group's agents to local indices.
-                j = 0
-                for t in range(kg):
-                    a = spool[soff + t]
-                    while ag[j] != a:
-                        j += 1
-                    loc[t] = j
-                    sub_key[t] = cur[j]
-                sp = _planner_of(T, s)
-                if sp < 0 or cnt[K_STATUS] != OK:
-                    return OVERFLOW
-                sn = _get_node(T, sp, 0, sub_key, kg)
-                if sn < 0:
-                    return OVERFLOW
-                if n64[sn, L_FWD] < 0:
-                    if n32[sn, F_FLAGS] & DEAD:
-                        blocked = True
-                        break
-                    status = find_path(T, sp, sn)
-                    if status == NO_SOLUTION:
-                        n32[sn, F_FLAGS] |= DEAD
-                        blocked = True
-                        break
-                    if status != OK:
-                        return status
-                y = n64[sn, L_FWD]
-                while n32[y, F_R] != 0:
-                    y = n64[y, L_FWD]
-                yoff = n64[y, L_OFF]
-                for t in range(kg):
-                    new[loc[t]] = cpool[yoff + t]
-            col_acc = np.int64(0)
-            if not blocked:
-                col_acc = _joint_conflicts(T, ag, cur, new)
-                if col_acc == 0:
-                    child = _get_node(T, p, 0, new, k)
-                    if child < 0:
-                        return OVERFLOW
-                    cost = n32[x, F_G]
-                    for j in range(k):
-                        cost += _cost(cur[j], new[j], hw, vanish)
-                    before = n32[child, F_G]
-                    col_acc = _relax(T, x, child, cost, False, heap)
-                    if n32[child, F_G] < before:
-                        n32[child, F_PREV] = eff
-        _back_prop(T, x, col_acc, heap)
+            status, col_acc, sp, sn = _expand_rm(T, d, p, x, again)
+            if status == NEED:
+                fr[d, R_PENDING] = x
+                fr[d, R_AGAIN] = again
+                return NEED, sp, sn
+            if status != OK:
+                return status, no, no
+        _back_prop(T, d, x, col_acc)
         if cnt[K_STATUS] != OK:
-            return cnt[K_STATUS]
-    return NO_SOLUTION
+            return cnt[K_STATUS], no, no
 
 
 @numba.njit(cache=True)
-def solve(T, starts):
-    """Plan for all agents from ``starts`` (``(M,)`` int32 cells). Returns ``(status, init)``."""
+def search(T, starts):
+    """Plan for all agents from ``starts`` (``(M,)`` int32 vertices).
+
+    Returns ``(status, init)``: on :data:`OK` the joint path runs from node ``init`` along the
+    forward pointers (see :func:`extract`).
+    """
     m = starts.shape[0]
+    cnt, n32 = _i64(T, A_CNT), _n32(T)
     # Collision set 0 is the empty set.
     _intern_colset(T, np.empty(0, dtype=np.int32), 0)
-    agents = np.arange(m).astype(np.int32)
-    g = _intern_group(T, agents, m)
+    g = _intern_group(T, np.arange(m).astype(np.int32), m)
     p = _planner_of(T, g)
     if p < 0:
-        return OVERFLOW, -1
+        return OVERFLOW, np.int64(-1)
     init = _get_node(T, p, 0, starts, m)
     if init < 0:
-        return OVERFLOW, -1
-    status = find_path(T, p, init)
-    if status == OK and T[CNT][K_STATUS] != OK:
-        status = T[CNT][K_STATUS]
-    return status, init
+        return OVERFLOW, np.int64(-1)
+    d = 0
+    _start(T, 0, p, init)
+    while True:
+        status, sp, sn = _run(T, d)
+        if status == OK and cnt[K_STATUS] != OK:
+            status = cnt[K_STATUS]
+        if status == NEED:
+            d += 1
+            _start(T, d, sp, sn)
+            continue
+        if status != OK and status != NO_SOLUTION:
+            return status, init
+        if d == 0:
+            return status, init
+        if status == NO_SOLUTION:
+            n32[_fr(T)[d, R_INIT], F_FLAGS] |= DEAD
+        d -= 1
 
 
 @numba.njit(cache=True)
-def extract(T, init, m):
-    """``(L, M)`` int32 vertices of the joint path from ``init`` along the forward pointers."""
-    n32, n64, cpool = T[N32], T[N64], T[CPOOL]
+def extract(T, init):
+    """``(path, cost)``: the ``(L, M)`` int32 vertices of the solved joint path from ``init``
+    along the forward pointers, and its cost."""
+    n32, n64, cpool = _n32(T), _n64(T), _i32(T, A_CPOOL)
+    m = _i64(T, A_PI)[3]
     count = 1
     x = init
     while n64[x, L_FWD] != x:
@@ -1050,4 +1477,4 @@ def extract(T, init, m):
         if n64[x, L_FWD] == x:
             break
         x = n64[x, L_FWD]
-    return out
+    return out, np.int64(n32[init, F_H])

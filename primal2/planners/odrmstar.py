@@ -13,15 +13,17 @@ lifelong tests, ε = 10 one-shot, 60 s per call). Subdimensional expansion (Wagn
   then follows (sub-planner solutions are cached and reused from every node on them); a planner
   branches itself only when its set covers all its agents;
 - operator decomposition (OD, Standley 2010): within a joint step one agent moves at a time,
-  through intermediate nodes, so a node has at most 6 children instead of 6^k;
+  through intermediate nodes, so a node has at most 5 children instead of 5^k;
 - the open list is ordered by ``g + ε·h`` (``h``: the sum of the agents' distances), ties to the
   deeper node; ε = 1 is optimal for the sum of costs and ε > 1 stays within ε of the optimum;
 - vertex conflicts and swaps are forbidden; following into a cell vacated in the same step is
   allowed.
 
 Costs (see :mod:`primal2.planners._mstar`): in ``classic`` mode the true sum of costs, 1 per move
-or wait until an agent's last arrival (a wait on the goal is free only if the agent never leaves
-it again; the original od_mstar3 counted every wait on the goal as free). In ``lifelong`` and
+or wait until an agent's last arrival. An agent resting on its goal is *parked*: its waits there
+are free unless it leaves the goal again, and then they are charged, so a parked agent can still
+step aside for another one (the original od_mstar3 counted every wait on the goal as free;
+``costs="free_wait"`` of :func:`solve` reproduces that, for comparisons). In ``lifelong`` and
 ``oneshot`` modes an agent finishes on arrival and then leaves the world, which is exactly what
 the executed part of a lifelong plan needs (the driver replans at the first arrival) and is the
 paper's one-shot variant; several agents may then share a goal.
@@ -51,6 +53,8 @@ if TYPE_CHECKING:
 
 #: Nodes of the first attempt; a search that runs out grows its arrays 4x and starts again.
 INITIAL_NODES = 1 << 14
+#: The cost models of :func:`solve`.
+COST_MODELS = {"classic": _mstar.CLASSIC, "vanish": _mstar.VANISH, "free_wait": _mstar.FREE_WAIT}
 
 
 def check_settings(inflation: float, time_limit: float | None, prefix: str = "planner.") -> None:
@@ -71,7 +75,7 @@ def solve(
     recursive: bool = True,
     operator_decomposition: bool = True,
     col_set_memory: bool = True,
-    vanish: bool = False,
+    costs: str = "classic",
     max_nodes: int = 1 << 24,
     initial_nodes: int = INITIAL_NODES,
     stats: dict | None = None,
@@ -81,14 +85,16 @@ def solve(
     Args:
         grid: the world.
         starts: ``(M, 2)`` distinct free cells ``(row, col)``.
-        goals: ``(M, 2)`` free goal cells (distinct unless ``vanish``).
+        goals: ``(M, 2)`` free goal cells (distinct unless ``costs="vanish"``).
         inflation: ε >= 1; the solution costs at most ε times the optimum.
         deadline: a ``time.perf_counter()`` value; None for no limit.
         recursive: rM* (else plain M*, all colliding agents in one set).
         operator_decomposition: one agent at a time inside a joint step.
         col_set_memory: groups stay coupled along their sub-planner's cached path.
-        vanish: an agent leaves the world once it reaches its goal (one-shot and lifelong), else
-            it stays there (classic MAPF).
+        costs: the cost model (:mod:`primal2.planners._mstar`): ``classic`` (agents stay on their
+            goals; the true sum of costs), ``vanish`` (an agent leaves the world once it reaches
+            its goal: one-shot and lifelong) or ``free_wait`` (classic, but every wait on the goal
+            is free, as in the original od_mstar3: a lower bound of the sum of costs).
         max_nodes: search nodes (all planners together) before giving up as out of time.
         initial_nodes: the capacity of the first attempt.
         stats: if given, filled with ``expanded``, ``nodes``, ``planners``, ``searches``,
@@ -96,7 +102,7 @@ def solve(
 
     Returns:
         ``(T + 1, M, 2)`` int64 joint paths; ``paths[0]`` are the starts and every agent stands on
-        its goal at ``T`` (in ``vanish`` mode an agent holds its goal after arriving).
+        its goal at ``T`` (with ``vanish`` costs an agent holds its goal after arriving).
 
     Raises:
         SolverTimeout: past the deadline, or ``max_nodes`` would be exceeded.
@@ -104,6 +110,10 @@ def solve(
             exhausted.
     """
     check_settings(inflation, None, prefix="")
+    if costs not in COST_MODELS:
+        raise ValueError(f"costs={costs!r}: expected one of {', '.join(COST_MODELS)}")
+    model = COST_MODELS[costs]
+    vanish = model == _mstar.VANISH
     starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     m = starts.shape[0]
@@ -134,50 +144,58 @@ def solve(
     start_codes = s_flat.astype(np.int32)
     if vanish:
         start_codes = np.where(s_flat == g_flat, hw + s_flat, s_flat).astype(np.int32)
-    nbr = grid.neighbors.astype(np.int32)
+    nbr = np.ascontiguousarray(grid.neighbors, dtype=np.int32)
+    # Waits a parked agent may make before it stays for good: this keeps the search space
+    # finite, so that an unsolvable instance ends in NoSolution.
+    pmax = min(grid.num_free, (1 << 31) // hw - 3)
     t_end = math.inf if deadline is None else float(deadline)
-    capacity = max(16, min(int(initial_nodes), int(max_nodes)))
+    fparams = np.array([inflation, t_end], dtype=np.float64)
+    iparams = np.array(
+        [recursive, operator_decomposition, col_set_memory, m, model, pmax], dtype=np.int64
+    )
+    nodes = max(16, min(int(initial_nodes), int(max_nodes)))
+    caps = np.array([nodes, nodes * (m + 4), 8 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
     attempts = 0
     while True:
         attempts += 1
-        state = _mstar.make_state(
-            nbr,
-            dist,
-            g_flat.astype(np.int32),
-            float(inflation),
-            t_end,
-            recursive,
-            operator_decomposition,
-            col_set_memory,
-            vanish,
-            capacity,
-        )
-        status, init = _mstar.solve(state, start_codes)
+        state, arrays = _mstar.allocate(nbr, dist, g_flat.astype(np.int32), fparams, iparams, caps)
+        status, init = _mstar.search(state, start_codes)
+        cnt = arrays[_mstar.A_CNT]
         if status != _mstar.OVERFLOW:
             break
-        if capacity >= max_nodes:
-            raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
+        pool = int(cnt[_mstar.K_OVERFLOW])
+        if pool == _mstar.POOL_NODES:
+            if caps[pool] >= max_nodes:
+                raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
+            # Keys and edges grow with the nodes.
+            grow = min(4.0, max_nodes / caps[pool])
+            for q in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):
+                caps[q] = int(caps[q] * grow)
+        else:
+            caps[pool] *= 4
         if time.perf_counter() > t_end:
             raise SolverTimeout("ODrM* ran past its deadline")
-        capacity = min(4 * capacity, int(max_nodes))
-    cnt = state[_mstar.CNT]
     if stats is not None:
         stats.update(
             expanded=int(cnt[_mstar.K_EXPANDED]),
             nodes=int(cnt[_mstar.K_NODES]),
+            edges=int(cnt[_mstar.K_EDGES]),
+            back_propagated=int(cnt[_mstar.K_BACKPROP]),
             planners=int(cnt[_mstar.K_PLANNERS]),
             searches=int(cnt[_mstar.K_SEARCHES]),
             attempts=attempts,
-            capacity=capacity,
+            capacity=int(caps[_mstar.POOL_NODES]),
         )
     if status == _mstar.TIMEOUT:
         raise SolverTimeout("ODrM* ran past its deadline")
     if status == _mstar.NO_SOLUTION:
         raise NoSolution("ODrM* exhausted the search space: the instance has no solution")
-    codes = _mstar.extract(state, init, m).astype(np.int64)
+    codes, cost = _mstar.extract(state, init)
+    del arrays  # the state addresses these arrays: they live until here
     if stats is not None:
-        stats["cost"] = int(state[_mstar.N32][init, _mstar.F_H])
-    cells = np.where(codes < hw, codes, np.where(codes < 2 * hw, codes - hw, g_flat[None, :]))
+        stats["cost"] = int(cost)
+    codes = codes.astype(np.int64)
+    cells = np.where((codes >= 0) & (codes < hw), codes, g_flat[None, :])
     # Steps in which agents only finish move nobody: drop those at the end.
     keep = cells.shape[0]
     while keep > 1 and (cells[keep - 1] == cells[keep - 2]).all():
@@ -212,7 +230,7 @@ class ODrMStarPlanner(OneShotPlanner):
 
     def reset(self, env: Environment) -> None:
         super().reset(env)
-        self._vanish = env.mode != Mode.classic
+        self._costs = "classic" if env.mode == Mode.classic else "vanish"
         warm_up()
 
     def solve(
@@ -228,7 +246,7 @@ class ODrMStarPlanner(OneShotPlanner):
             recursive=self.recursive,
             operator_decomposition=self.operator_decomposition,
             col_set_memory=self.col_set_memory,
-            vanish=self._vanish,
+            costs=self._costs,
             max_nodes=self.max_nodes,
             initial_nodes=self._capacity,
             stats=self.stats,
@@ -267,16 +285,5 @@ def warm_up() -> None:
     from primal2.world.grid import Grid
 
     grid = Grid.from_strings(["....", ".@..", "...."])
-    for recursive in (True, False):
-        for od in (True, False):
-            for vanish in (False, True):
-                solve(
-                    grid,
-                    [(0, 0), (0, 3), (2, 0)],
-                    [(0, 3), (0, 0), (2, 3)],
-                    2.0,
-                    recursive=recursive,
-                    operator_decomposition=od,
-                    vanish=vanish,
-                )
+    solve(grid, [(0, 0), (0, 3), (2, 0)], [(0, 3), (0, 0), (2, 3)], 2.0)
     _WARM = True
