@@ -346,8 +346,8 @@ class ODrMStarConfig(PlannerConfig):
     """one agent moves at a time inside a joint step (false: all moves of the colliding agents at once)"""
     col_set_memory: bool = True
     """agents coupled at a node stay coupled along their sub-planner's cached path"""
-    max_nodes: int = 16777216
-    """search nodes per call (about 150 bytes each) before the call gives up as timed out"""
+    max_nodes: int = 8388608
+    """search nodes per call (about 250 bytes each) before the call gives up as timed out"""
 
 
 @dataclass

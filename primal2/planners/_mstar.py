@@ -51,7 +51,8 @@ import time
 
 import numba
 import numpy as np
-from numba.core import types
+from llvmlite import ir
+from numba.core import cgutils, types
 from numba.core.extending import intrinsic
 
 OK = 0
@@ -73,7 +74,7 @@ FREE_WAIT = 2
 A_NBR = 0  # (HW, 5) int32: the cell each action leads to, -1 if blocked (column 0 = stay)
 A_DIST = 1  # (M, HW) int32: each agent's BFS distance to its goal, INF if unreachable
 A_GOAL = 2  # (M,) int32: goal cells
-A_PF = 3  # (2,) float64: inflation, deadline (time.perf_counter seconds)
+A_PF = 3  # (2,) float64: inflation, time budget in seconds (then the deadline on _clock)
 A_PI = 4  # (6,) int64: recursive, operator decomposition, collision-set memory, M, model, pmax
 A_N32 = 5  # (NC, 8) int32 node fields, see F_*
 A_N64 = 6  # (NC, 6) int64 node fields, see L_*
@@ -134,6 +135,7 @@ R_HBASE = 2  # the frame's heap occupies HKEY[hbase : hbase + hsize]
 R_HSIZE = 3
 R_PENDING = 4  # a node whose rM* expansion waits for a sub-search, -1 none
 R_AGAIN = 5  # whether that expansion is a re-expansion
+R_EDGES = 6  # edges in use when the frame started: a finished sub-search's edges are freed
 # counters
 K_NODES = 0
 K_CPOOL = 1
@@ -178,7 +180,7 @@ def allocate(
         dist: ``(M, H*W)`` int32 distances of each agent to its goal (:data:`INF` unreachable).
         goal: ``(M,)`` int32 goal cells.
         fparams: ``(2,)`` float64: the inflation ε >= 1 of the open-list key ``g + ε·h``, and the
-            deadline (a ``time.perf_counter()`` value).
+            time budget in seconds (may be ``inf``).
         iparams: ``(6,)`` int64: recursive, operator decomposition, collision-set memory, M, the
             cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`) and ``pmax``.
         caps: ``(5,)`` int64 capacities of the pools (see ``POOL_*``).
@@ -219,8 +221,8 @@ def allocate(
     arrays[A_MARK] = np.full(m, -1, dtype=np.int32)
     arrays[A_OCC] = np.zeros((hw, 4), dtype=np.int64)
     arrays[A_SCR] = np.empty(6 * m + 8, dtype=np.int32)
-    arrays[A_HKEY] = np.empty(4 * nc, dtype=np.float64)
-    arrays[A_HVAL] = np.empty((4 * nc, 3), dtype=np.int64)
+    arrays[A_HKEY] = np.empty(2 * nc, dtype=np.float64)
+    arrays[A_HVAL] = np.empty((2 * nc, 3), dtype=np.int64)
     arrays[A_BPS] = np.empty((2 * ec, 2), dtype=np.int64)
     arrays[A_FR] = np.zeros((m + 2, 8), dtype=np.int64)
     state: list[int] = []
@@ -229,11 +231,29 @@ def allocate(
     return tuple(state), arrays
 
 
-@numba.njit(cache=True)
-def _now() -> float:
-    with numba.objmode(t="float64"):
-        t = time.perf_counter()
-    return t
+#: The clock of the deadline check (the one behind ``time.perf_counter`` on Linux).
+_CLOCK_ID = getattr(time, "CLOCK_MONOTONIC", 1)
+
+
+@intrinsic
+def _clock(typingctx):
+    """Seconds on the monotonic clock, from ``clock_gettime`` (a vDSO call of ~40 ns; numba's
+    object mode would take the GIL and unpickle a function at every call)."""
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        ts_type = ir.LiteralStructType([i64, i64])
+        fnty = ir.FunctionType(ir.IntType(32), [ir.IntType(32), ts_type.as_pointer()])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        ts = cgutils.alloca_once(builder, ts_type)
+        builder.call(fn, [ir.Constant(ir.IntType(32), _CLOCK_ID), ts])
+        sec = builder.sitofp(builder.load(cgutils.gep_inbounds(builder, ts, 0, 0)), ir.DoubleType())
+        nsec = builder.sitofp(
+            builder.load(cgutils.gep_inbounds(builder, ts, 0, 1)), ir.DoubleType()
+        )
+        return builder.fadd(sec, builder.fmul(nsec, ir.Constant(ir.DoubleType(), 1e-9)))
+
+    return types.float64(), codegen
 
 
 # ------------------------------------------------------------------ array views
@@ -1337,6 +1357,7 @@ def _start(T, d, p, init):
     fr[d, R_HBASE] = 0 if d == 0 else fr[d - 1, R_HBASE] + fr[d - 1, R_HSIZE]
     fr[d, R_HSIZE] = 0
     fr[d, R_PENDING] = -1
+    fr[d, R_EDGES] = cnt[K_EDGES]
     _reset(n32, n64, init, p32[p, Q_UPD])
     n32[init, F_G] = 0
     n64[init, L_BACK] = init
@@ -1374,7 +1395,7 @@ def _run(T, d):
             return cnt[K_STATUS], no, no
     while True:
         cnt[K_POPS] += 1
-        if (cnt[K_POPS] & 255) == 0 and _now() > deadline:
+        if (cnt[K_POPS] & 255) == 0 and _clock() > deadline:
             return TIMEOUT, no, no
         x = _pop(T, d)
         if x < 0:
@@ -1425,6 +1446,8 @@ def search(T, starts):
     """
     m = starts.shape[0]
     cnt, n32 = _i64(T, A_CNT), _n32(T)
+    pf = _f64(T, A_PF)
+    pf[1] = _clock() + pf[1]
     # Collision set 0 is the empty set.
     _intern_colset(T, np.empty(0, dtype=np.int32), 0)
     g = _intern_group(T, np.arange(m).astype(np.int32), m)
@@ -1448,8 +1471,12 @@ def search(T, starts):
             return status, init
         if d == 0:
             return status, init
+        fr = _fr(T)
         if status == NO_SOLUTION:
-            n32[_fr(T)[d, R_INIT], F_FLAGS] |= DEAD
+            n32[fr[d, R_INIT], F_FLAGS] |= DEAD
+        # Back-propagation lists live for one search (they are cleared when a node is reset), and
+        # searches nest: the finished one's edges are free again.
+        cnt[K_EDGES] = fr[d, R_EDGES]
         d -= 1
 
 

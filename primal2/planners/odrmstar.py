@@ -51,7 +51,7 @@ if TYPE_CHECKING:
     from primal2.env.environment import Environment
     from primal2.world.grid import Grid
 
-#: Nodes of the first attempt; a search that runs out grows its arrays 4x and starts again.
+#: Nodes of the first attempt; a search that runs out grows its arrays 8x and starts again.
 INITIAL_NODES = 1 << 14
 #: The cost models of :func:`solve`.
 COST_MODELS = {"classic": _mstar.CLASSIC, "vanish": _mstar.VANISH, "free_wait": _mstar.FREE_WAIT}
@@ -76,7 +76,7 @@ def solve(
     operator_decomposition: bool = True,
     col_set_memory: bool = True,
     costs: str = "classic",
-    max_nodes: int = 1 << 24,
+    max_nodes: int = 1 << 23,
     initial_nodes: int = INITIAL_NODES,
     stats: dict | None = None,
 ) -> np.ndarray:
@@ -149,7 +149,7 @@ def solve(
     # finite, so that an unsolvable instance ends in NoSolution.
     pmax = min(grid.num_free, (1 << 31) // hw - 3)
     t_end = math.inf if deadline is None else float(deadline)
-    fparams = np.array([inflation, t_end], dtype=np.float64)
+    fparams = np.array([inflation, 0.0], dtype=np.float64)
     iparams = np.array(
         [recursive, operator_decomposition, col_set_memory, m, model, pmax], dtype=np.int64
     )
@@ -158,6 +158,7 @@ def solve(
     attempts = 0
     while True:
         attempts += 1
+        fparams[1] = t_end - time.perf_counter()
         state, arrays = _mstar.allocate(nbr, dist, g_flat.astype(np.int32), fparams, iparams, caps)
         status, init = _mstar.search(state, start_codes)
         cnt = arrays[_mstar.A_CNT]
@@ -168,7 +169,7 @@ def solve(
             if caps[pool] >= max_nodes:
                 raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
             # Keys and edges grow with the nodes.
-            grow = min(4.0, max_nodes / caps[pool])
+            grow = min(8.0, max_nodes / caps[pool])
             for q in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):
                 caps[q] = int(caps[q] * grow)
         else:
@@ -222,7 +223,7 @@ class ODrMStarPlanner(OneShotPlanner):
         self.recursive = bool(_get(cfg, "recursive", True))
         self.operator_decomposition = bool(_get(cfg, "operator_decomposition", True))
         self.col_set_memory = bool(_get(cfg, "col_set_memory", True))
-        self.max_nodes = int(_get(cfg, "max_nodes", 1 << 24))
+        self.max_nodes = int(_get(cfg, "max_nodes", 1 << 23))
         if self.max_nodes < 16:
             raise ConfigError(f"planner.max_nodes={self.max_nodes} must be >= 16")
         self.stats: dict = {}

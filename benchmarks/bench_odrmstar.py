@@ -1,0 +1,187 @@
+"""ODrM* solve times on the original's benchmark: 8 agents in 20- and 40-size mazes.
+
+Instances: ``generate_maze(size, 0.3, 10, seed=i)`` (23x23 and 43x43 cells) with starts and goals
+from ``place_agents(grid, 8, seed=i)``, i = 0..19; classic one-shot MAPF (agents stay on their
+goals). For each ε and size: the median and max time of a ``solve()`` call (distance fields
+included) and the number solved within the time limit; an unsolved instance counts at the limit.
+Times are CPU seconds of this process (``time.process_time``; the machine is shared, so wall
+times are noisier; they are printed too).
+
+Two objectives: ``classic``, the true sum of costs (ours, the default: waits on the goal are free
+only if the agent stays), and ``free_wait``, the original od_mstar3's cost (every wait on the goal
+is free), on which the anchors below were measured.
+
+The ablation runs the same instances with M* variants, without operator decomposition, without
+recursion, and without both, each against full ODrM* in the same process.
+
+Anchors (the original od_mstar3, same kind of instances, 60 s): ε = 2, C++ 7 ms median / 33 ms
+max and Python 13 ms / 0.64 s, both 20/20 (medians 5.5 / 18 ms at sizes 20 / 40); ε = 1, the C++
+solves 15/20 and 18/20 (sizes 20 / 40), the Python 12/20 and 16/20.
+
+    python benchmarks/bench_odrmstar.py                  # ε = 2 and 1, 60 s limit, ablation
+    python benchmarks/bench_odrmstar.py --time-limit 5   # shorter limit
+    python benchmarks/bench_odrmstar.py --quick          # 5 instances, 2 s limits
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from primal2.env.goals import place_agents
+from primal2.planners.driver import NoSolution, SolverTimeout
+from primal2.planners.odrmstar import solve, warm_up
+from primal2.world.maze import generate_maze
+
+#: The original's figures, per (ε, size): {implementation: (median s, max s, solved of 20)}.
+ANCHORS = {
+    (2.0, 20): {"C++": (0.0055, None, 20)},
+    (2.0, 40): {"C++": (0.018, None, 20)},
+    (2.0, None): {"C++": (0.007, 0.033, 40), "Python": (0.013, 0.64, 40)},
+    (1.0, 20): {"C++": (None, None, 15), "Python": (None, None, 12)},
+    (1.0, 40): {"C++": (None, None, 18), "Python": (None, None, 16)},
+}
+
+VARIANTS = {
+    "ODrM*": {},
+    "rM* (no OD)": {"operator_decomposition": False},
+    "ODM* (no recursion)": {"recursive": False},
+    "M* (neither)": {"recursive": False, "operator_decomposition": False},
+}
+
+
+def instances(size: int, count: int, agents: int = 8) -> list:
+    out = []
+    for seed in range(count):
+        grid = generate_maze(size, 0.3, 10, seed=seed)
+        starts, goals = place_agents(grid, agents, seed)
+        out.append((grid, starts, goals))
+    return out
+
+
+def run(cases: list, inflation: float, time_limit: float, **variant) -> dict:
+    """Solve every case: CPU and wall times (the limit where unsolved), solved count, costs."""
+    cpu, wall, costs, solved = [], [], [], 0
+    for grid, starts, goals in cases:
+        stats: dict = {}
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            solve(grid, starts, goals, inflation, t0 + time_limit, stats=stats, **variant)
+            solved += 1
+            costs.append(stats["cost"])
+            cpu.append(time.process_time() - c0)
+            wall.append(time.perf_counter() - t0)
+        except (SolverTimeout, NoSolution):
+            cpu.append(time_limit)
+            wall.append(time_limit)
+            costs.append(None)
+    return {"cpu": np.array(cpu), "wall": np.array(wall), "solved": solved, "costs": costs}
+
+
+def ms(s: float | None) -> str:
+    return "-" if s is None else f"{s * 1e3:.1f} ms"
+
+
+def anchor_note(key: tuple, med: float, mx: float) -> str:
+    notes = []
+    for name, (a_med, a_max, a_solved) in ANCHORS.get(key, {}).items():
+        text = f"{name} {ms(a_med)} / {ms(a_max)} / {a_solved}"
+        ratios = []
+        if a_med:
+            ratios.append(f"median x{a_med / med:.1f}")
+        if a_max:
+            ratios.append(f"max x{a_max / mx:.1f}")
+        if ratios:
+            text += " (" + ", ".join(ratios) + " faster)"
+        notes.append(text)
+    return "; ".join(notes)
+
+
+def table(cases: dict, eps_list: list, limit: float, costs: str) -> None:
+    n = len(next(iter(cases.values())))
+    print(f"\nODrM*, costs={costs}, time limit {limit:g} s, {n} instances per size")
+    print(
+        f"{'eps':>4} {'size':>5} {'median cpu':>11} {'max cpu':>11} {'median wall':>12} "
+        f"{'max wall':>11} {'solved':>7}   anchors: median / max / solved"
+    )
+    for eps in eps_list:
+        pooled = []
+        for size, cs in cases.items():
+            r = run(cs, eps, limit, costs=costs)
+            pooled.append(r)
+            med, mx = float(np.median(r["cpu"])), float(r["cpu"].max())
+            note = anchor_note((eps, size), med, mx) if costs == "free_wait" else ""
+            print(
+                f"{eps:4g} {size:5d} {ms(med):>11} {ms(mx):>11} {ms(float(np.median(r['wall']))):>12} "
+                f"{ms(float(r['wall'].max())):>11} {r['solved']:3d}/{len(r['cpu'])}   {note}"
+            )
+        if len(pooled) > 1:
+            cpu = np.concatenate([r["cpu"] for r in pooled])
+            wall = np.concatenate([r["wall"] for r in pooled])
+            solved = sum(r["solved"] for r in pooled)
+            med, mx = float(np.median(cpu)), float(cpu.max())
+            note = anchor_note((eps, None), med, mx) if costs == "free_wait" else ""
+            print(
+                f"{eps:4g} {'all':>5} {ms(med):>11} {ms(mx):>11} {ms(float(np.median(wall))):>12} "
+                f"{ms(float(wall.max())):>11} {solved:3d}/{len(cpu)}   {note}"
+            )
+
+
+def ablation(cases: dict, eps: float, limit: float, costs: str) -> None:
+    print(
+        f"\nablation, costs={costs}, eps={eps:g}, time limit {limit:g} s "
+        "(ratio: median over instances of variant CPU time / ODrM* CPU time; SoC: total cost / ODrM*'s)"
+    )
+    print(
+        f"{'variant':<22} {'size':>5} {'median cpu':>11} {'max cpu':>11} {'solved':>7} {'ratio':>7} {'SoC':>6}"
+    )
+    for size, cs in cases.items():
+        base = None
+        for name, variant in VARIANTS.items():
+            r = run(cs, eps, limit, costs=costs, **variant)
+            if base is None:
+                base = r
+            ratio = float(np.median(r["cpu"] / base["cpu"]))
+            both = [
+                (a, b)
+                for a, b in zip(r["costs"], base["costs"], strict=True)
+                if a is not None and b is not None
+            ]
+            soc = sum(a for a, _ in both) / max(sum(b for _, b in both), 1)
+            print(
+                f"{name:<22} {size:5d} {ms(float(np.median(r['cpu']))):>11} "
+                f"{ms(float(r['cpu'].max())):>11} {r['solved']:3d}/{len(r['cpu'])} "
+                f"{ratio:7.2f} {soc:6.3f}"
+            )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per instance")
+    ap.add_argument("--instances", type=int, default=20)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 40])
+    ap.add_argument("--eps", type=float, nargs="+", default=[2.0, 1.0])
+    ap.add_argument("--costs", nargs="+", default=["classic", "free_wait"])
+    ap.add_argument("--ablation-eps", type=float, default=2.0)
+    ap.add_argument("--ablation-time-limit", type=float, default=10.0)
+    ap.add_argument("--ablation-costs", default="free_wait")
+    ap.add_argument("--no-ablation", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="5 instances, 2 s limits")
+    args = ap.parse_args()
+    if args.quick:
+        args.instances = 5
+        args.time_limit = min(args.time_limit, 2.0)
+        args.ablation_time_limit = min(args.ablation_time_limit, 2.0)
+    warm_up()
+    cases = {size: instances(size, args.instances) for size in args.sizes}
+    print("8 agents, maze density 0.3, corridor length 10, classic one-shot MAPF")
+    for costs in args.costs:
+        table(cases, args.eps, args.time_limit, costs)
+    if not args.no_ablation:
+        ablation(cases, args.ablation_eps, args.ablation_time_limit, args.ablation_costs)
+
+
+if __name__ == "__main__":
+    main()
