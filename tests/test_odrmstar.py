@@ -1,0 +1,268 @@
+"""ODrM* (primal2.planners.odrmstar): optimal at ε = 1 against a brute-force joint A*, within ε
+of it above, valid plans, time limits, unsolvable instances, and runs in every env mode."""
+
+from __future__ import annotations
+
+import functools
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers.joint_astar import joint_astar, plan_violations, true_soc
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from omegaconf import OmegaConf
+
+from primal2.config import ODrMStarConfig
+from primal2.env.environment import Environment
+from primal2.env.goals import place_agents
+from primal2.errors import ConfigError
+from primal2.eval.episode import run_episode
+from primal2.planners.base import make_planner
+from primal2.planners.driver import NoSolution, SolverTimeout
+from primal2.planners.odrmstar import solve, warm_up
+from primal2.world.grid import Grid
+from primal2.world.maze import generate_maze
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Worlds where agents must give way: a corridor with a side pocket, a doorway between two
+#: rooms, a ring, a T junction, and an open room with pillars.
+WORLDS = {
+    "pocket": ["@@@@@@@@", "@......@", "@@@.@@@@", "@@@@@@@@"],
+    "doorway": ["...@...", "...@...", ".......", "...@...", "...@..."],
+    "ring": [".....", ".@@@.", "....."],
+    "tee": ["@@.@@", ".....", "@@.@@", "@@.@@"],
+    "pillars": [".....", ".@.@.", ".....", ".@.@.", "....."],
+}
+
+VARIANTS = {
+    "ODrM*": {},
+    "rM*": {"operator_decomposition": False},
+    "ODM*": {"recursive": False},
+    "M*": {"recursive": False, "operator_decomposition": False},
+    "no memory": {"col_set_memory": False},
+}
+
+
+@functools.lru_cache(maxsize=4)
+def solvable_instances(count: int, seed: int) -> list:
+    """``count`` random solvable 2-3 agent instances on the worlds above, with their optimum."""
+    rng = np.random.default_rng(seed)
+    out = []
+    trial = 0
+    while len(out) < count:
+        name = list(WORLDS)[trial % len(WORLDS)]
+        grid = Grid.from_strings(WORLDS[name], name=name)
+        free = grid.unflat(grid.free_flat)
+        m = 2 + trial % 2
+        trial += 1
+        pick = rng.choice(len(free), 2 * m, replace=False)
+        starts, goals = free[pick[:m]], free[pick[m:]]
+        opt, _ = joint_astar(grid, starts, goals)
+        if opt is not None:
+            out.append((grid, starts, goals, opt))
+    return out
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled():
+    warm_up()
+
+
+# ------------------------------------------------------------------------------ the oracle
+def test_oracle_on_hand_solved_instances():
+    pocket = WORLDS["pocket"]
+    # Head on in a corridor: one agent ducks into the pocket (2 extra moves), the other waits 1.
+    soc, paths = joint_astar(pocket, [(1, 1), (1, 5)], [(1, 5), (1, 1)])
+    assert soc == 4 + 6 + 1 and true_soc(paths, [(1, 5), (1, 1)]) == soc
+    assert plan_violations(pocket, paths, [(1, 1), (1, 5)], [(1, 5), (1, 1)]) == []
+    # An agent resting on its goal must step aside and come back: its waits there count (3, not
+    # the 2 moves a free wait on the goal would charge).
+    soc, paths = joint_astar(pocket, [(1, 3), (1, 1)], [(1, 3), (1, 5)])
+    assert soc == 3 + 4
+    # Without the pocket no one can pass.
+    assert joint_astar(["@@@@@@@", "@.....@", "@@@@@@@"], [(1, 1), (1, 5)], [(1, 5), (1, 1)]) == (
+        None,
+        None,
+    )
+
+
+# ------------------------------------------------------------------------------ optimality
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_eps1_matches_the_brute_force_optimum(variant):
+    for grid, starts, goals, opt in solvable_instances(40, seed=1):
+        paths = solve(grid, starts, goals, 1.0, stats=(stats := {}), **VARIANTS[variant])
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert true_soc(paths, goals) == opt == stats["cost"], (grid.name, starts, goals)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_eps1_matches_the_brute_force_on_random_grids(data):
+    h = data.draw(st.integers(3, 5))
+    w = data.draw(st.integers(3, 5))
+    blocked = data.draw(st.lists(st.booleans(), min_size=h * w, max_size=h * w))
+    obstacles = np.array(blocked).reshape(h, w) & (np.arange(h * w).reshape(h, w) % 3 == 0)
+    grid = Grid(obstacles)
+    free = grid.unflat(grid.free_flat)
+    m = data.draw(st.integers(2, 3))
+    if len(free) < 2 * m:
+        return
+    pick = data.draw(st.permutations(range(len(free))))[: 2 * m]
+    starts, goals = free[list(pick[:m])], free[list(pick[m:])]
+    opt, _ = joint_astar(grid, starts, goals)
+    if opt is None:
+        return
+    paths = solve(grid, starts, goals, 1.0)
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == opt
+
+
+@pytest.mark.parametrize("eps", [2.0, 3.0])
+@pytest.mark.parametrize("variant", ["ODrM*", "M*"])
+def test_inflated_plans_are_valid_and_within_eps(eps, variant):
+    for grid, starts, goals, opt in solvable_instances(40, seed=2):
+        paths = solve(grid, starts, goals, eps, **VARIANTS[variant])
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert opt <= true_soc(paths, goals) <= eps * opt
+
+
+def test_free_wait_costs_count_no_wait_on_the_goal():
+    pocket = Grid.from_strings(WORLDS["pocket"])
+    starts, goals = np.array([(1, 3), (1, 1)]), np.array([(1, 3), (1, 5)])
+    solve(pocket, starts, goals, 1.0, costs="free_wait", stats=(stats := {}))
+    assert stats["cost"] == 2 + 4  # the resting agent pays only its two moves
+    solve(pocket, starts, goals, 1.0, stats=(stats := {}))
+    assert stats["cost"] == 3 + 4
+
+
+def test_vanish_costs_let_agents_share_a_goal_and_leave():
+    # Both agents head for the far end of a dead-end corridor; the first to arrive leaves the
+    # world, so the second can follow it in.
+    grid = Grid.from_strings(["@@@@@@", "@....@", "@@@@@@"])
+    starts, goals = np.array([(1, 2), (1, 1)]), np.array([(1, 4), (1, 4)])
+    with pytest.raises(NoSolution):
+        solve(grid, starts, goals, 1.0)
+    paths = solve(grid, starts, goals, 1.0, costs="vanish", stats=(stats := {}))
+    assert stats["cost"] == 2 + 3
+    assert (paths[-1] == goals).all()
+
+
+def test_solutions_are_deterministic():
+    grid = generate_maze(20, 0.3, 10, seed=5)
+    starts, goals = place_agents(grid, 8, 5)
+    a = solve(grid, starts, goals, 2.0)
+    b = solve(grid, starts, goals, 2.0)
+    assert np.array_equal(a, b)
+
+
+# ------------------------------------------------------------------------------ failure modes
+def test_unreachable_goal_is_no_solution_at_once():
+    grid = Grid.from_strings(["..@..", "..@..", "..@.."])
+    t0 = time.perf_counter()
+    with pytest.raises(NoSolution, match="unreachable"):
+        solve(grid, [(0, 0), (2, 4)], [(0, 4), (2, 3)], 1.0, time.perf_counter() + 30)
+    assert time.perf_counter() - t0 < 1.0
+
+
+def test_jointly_unsolvable_instance_is_no_solution():
+    # Two agents must swap ends of a corridor with no room to pass: the space is exhausted.
+    grid = Grid.from_strings(["@@@@@@@", "@.....@", "@@@@@@@"])
+    with pytest.raises(NoSolution, match="no solution"):
+        solve(grid, [(1, 1), (1, 5)], [(1, 5), (1, 1)], 1.0, time.perf_counter() + 30)
+    with pytest.raises(NoSolution, match="share a goal"):
+        solve(grid, [(1, 1), (1, 5)], [(1, 3), (1, 3)], 1.0)
+
+
+def test_time_limit_is_honoured_within_ten_percent():
+    # 8 agents in a 23x23 maze: optimal (ε = 1) ODrM* needs far more than 0.5 s here.
+    grid = generate_maze(20, 0.3, 10, seed=12)
+    starts, goals = place_agents(grid, 8, 12)
+    for limit in (0.5, 1.0):
+        t0 = time.perf_counter()
+        with pytest.raises(SolverTimeout):
+            solve(grid, starts, goals, 1.0, t0 + limit)
+        assert limit <= time.perf_counter() - t0 <= 1.1 * limit
+
+
+def test_settings_errors_name_the_key():
+    with pytest.raises(ConfigError, match=r"planner\.inflation=0\.5"):
+        make_planner(OmegaConf.structured(ODrMStarConfig(inflation=0.5)))
+    with pytest.raises(ConfigError, match=r"planner\.time_limit=0"):
+        make_planner(OmegaConf.structured(ODrMStarConfig(time_limit=0.0)))
+    with pytest.raises(ConfigError, match=r"planner\.time_limit=-1"):
+        make_planner(OmegaConf.structured(ODrMStarConfig(time_limit=-1.0)))
+    with pytest.raises(ConfigError, match="inflation"):
+        solve(Grid.from_strings(["..."]), [(0, 0)], [(0, 2)], 0.9)
+
+
+# ------------------------------------------------------------------------------ as a planner
+def planner(**kw):
+    return make_planner(OmegaConf.structured(ODrMStarConfig(**kw)))
+
+
+def test_classic_plan_executes_without_collisions():
+    for seed in range(3):
+        grid = generate_maze(20, 0.3, 10, seed=seed)
+        env = Environment(grid, 8, mode="classic", max_steps=256, seed=seed)
+        p = planner(inflation=1.5)
+        res = run_episode(env, p, track_valid=False)
+        m = res.metrics
+        assert m["success"] and m["collisions"] == 0
+        assert p.replans == 1  # classic MAPF: one plan, executed to its end
+        assert not res.timed_out and not res.failed
+        # The env's sum of costs is the plan's (the solver's cost, with ε = 1.5 bounded).
+        assert m["sum_of_costs"] == p.stats["cost"]
+
+
+def test_oneshot_and_lifelong_rollouts_run_without_collisions():
+    grid = generate_maze(20, 0.3, 10, seed=3)
+    env = Environment(grid, 8, mode="oneshot", max_steps=256, seed=3)
+    res = run_episode(env, planner(inflation=2.0))
+    assert res.metrics["success"] and res.metrics["collisions"] == 0
+    env = Environment(grid, 8, mode="lifelong", max_steps=48, seed=3)
+    p = planner(inflation=3.0)
+    res = run_episode(env, p)
+    assert res.metrics["steps"] == 48 and res.metrics["collisions"] == 0
+    assert res.metrics["goals_reached"] > 0 and p.replans >= 2
+
+
+def test_planner_time_limit_ends_the_episode_as_timed_out():
+    grid = generate_maze(20, 0.3, 10, seed=12)
+    starts, goals = place_agents(grid, 8, 12)
+    env = Environment(grid, 8, mode="classic", max_steps=64, starts=starts, goals=goals)
+    res = run_episode(env, planner(inflation=1.0, time_limit=0.3))
+    assert res.timed_out and res.metrics["steps"] == 0
+
+
+def test_cli_lifelong_rollout(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "primal2",
+            "task=rollout",
+            "planner=odrmstar",
+            "env=maze",
+            "env.num_agents=8",
+            "env.size=20",
+            "env.max_steps=32",
+            "record.rerun=false",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["planner"] == "odrmstar" and summary["mode"] == "lifelong"
+    assert summary["steps"] == 32 and summary["collisions"] == 0
+    assert summary["goals_reached"] > 0 and not summary["timed_out"]
+    assert Path(summary["episode"]).exists()
