@@ -345,7 +345,7 @@ class ODrMStarConfig(PlannerConfig):
     operator_decomposition: bool = True
     """one agent moves at a time inside a joint step (false: all moves of the colliding agents at once)"""
     col_set_memory: bool = True
-    """agents coupled at a node stay coupled along their sub-planner's cached path"""
+    """agents coupled at a node stay coupled along their sub-planner's cached path (used at ε > 1)"""
     max_nodes: int = 8388608
     """search nodes per call (about 250 bytes each) before the call gives up as timed out"""
 

@@ -41,8 +41,10 @@ Two choices keep numba fast and its disk cache sound:
   and an rM* expansion that needs a sub-planner's answer suspends its frame, runs the
   sub-search in the next frame, and is then redone (its sub-planner queries now hit the cache).
 
-Statuses: :data:`OK`, :data:`NO_SOLUTION`, :data:`TIMEOUT`, :data:`OVERFLOW` (a pool ran out; the
-counters name it, and the caller grows it and runs again).
+Statuses: :data:`OK`, :data:`NO_SOLUTION`, :data:`TIMEOUT`, :data:`GROW` (the node pools are
+nearly full: the search stopped between two expansions, and :func:`grow` then :func:`resume`
+carry on with larger ones) and :data:`OVERFLOW` (another pool ran out mid-expansion; the counters
+name it, and the caller grows it and starts again).
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ NO_SOLUTION = 1
 TIMEOUT = 2
 OVERFLOW = 3
 NEED = 4  # an rM* expansion waits for a sub-planner's search (internal)
+GROW = 5  # the node pools are nearly full: grow them (see grow) and resume the search
 
 #: g-value of a node not reached in the current search.
 INF = 1 << 30
@@ -82,7 +85,7 @@ A_CPOOL = 7  # (KC,) int32 node keys (vertices, then the movers' origins)
 A_HTAB = 8  # (HC,) int64 hash buckets of the node table, -1 empty
 A_EDGE = 9  # (EC, 2) int64 back-propagation lists: (predecessor node, next edge)
 A_CNT = 10  # (32,) int64 counters, see K_*
-A_P32 = 11  # (GC, 4) int32 planner fields, see Q_*
+A_P32 = 11  # (GC, 6) int32 planner fields, see Q_*
 A_SPOOL = 12  # (SP,) int32 sorted agent ids of the interned groups
 A_S64 = 13  # (GC, 4) int64 group fields: pool offset, size, planner (-1 none), next in hash chain
 A_GPOOL = 14  # (GP,) int32 sorted group ids of the interned collision sets
@@ -101,7 +104,8 @@ A_HKEY = 25  # (HK,) float64 open-list keys, a stack of binary heaps (one per se
 A_HVAL = 26  # (HK, 3) int64 open-list entries: (h, -sequence, node)
 A_BPS = 27  # (BC, 2) int64 back-propagation stack
 A_FR = 28  # (M + 2, 8) int64 search frames, see R_*
-NUM_SLOTS = 29
+A_EXP = 29  # (XC,) int64 the nodes each search frame expanded, a stack (for the h update)
+NUM_SLOTS = 30
 
 # node int32 fields
 F_PLANNER = 0
@@ -128,6 +132,8 @@ Q_GROUP = 0
 Q_K = 1
 Q_FULL = 2  # the collision set {all agents of the planner}
 Q_UPD = 3
+Q_SEARCHES = 4  # searches run (statistics)
+Q_EXPANDED = 5  # expansions (statistics)
 # search frame fields
 R_PLANNER = 0
 R_INIT = 1
@@ -136,6 +142,7 @@ R_HSIZE = 3
 R_PENDING = 4  # a node whose rM* expansion waits for a sub-search, -1 none
 R_AGAIN = 5  # whether that expansion is a re-expansion
 R_EDGES = 6  # edges in use when the frame started: a finished sub-search's edges are freed
+R_EXP = 7  # the frame's expanded nodes are EXP[fr[d, R_EXP] : K_EXP]
 # counters
 K_NODES = 0
 K_CPOOL = 1
@@ -153,6 +160,9 @@ K_EXPANDED = 12
 K_SEARCHES = 13
 K_OVERFLOW = 14  # the pool that ran out, see POOL_*
 K_BACKPROP = 15  # nodes visited by back-propagation
+K_EXP = 29  # entries in EXP
+K_DEPTH = 30  # the search frame in progress
+K_INIT = 31  # the top search's start node
 K_MAPS = 16  # K_MAPS + slot - A_SMAP: entries in each hash map
 #: pools (indices of the capacities given to :func:`allocate`)
 POOL_NODES = 0
@@ -207,7 +217,7 @@ def allocate(
     arrays[A_HTAB] = np.full(pow2(2 * nc), -1, dtype=np.int64)
     arrays[A_EDGE] = np.empty((ec, 2), dtype=np.int64)
     arrays[A_CNT] = np.zeros(32, dtype=np.int64)
-    arrays[A_P32] = np.empty((gc, 4), dtype=np.int32)
+    arrays[A_P32] = np.empty((gc, 6), dtype=np.int32)
     arrays[A_SPOOL] = np.empty(gc * min(m, 8) + m, dtype=np.int32)
     arrays[A_S64] = np.empty((gc, 4), dtype=np.int64)
     arrays[A_GPOOL] = np.empty(4 * cc, dtype=np.int32)
@@ -223,8 +233,9 @@ def allocate(
     arrays[A_SCR] = np.empty(6 * m + 8, dtype=np.int32)
     arrays[A_HKEY] = np.empty(2 * nc, dtype=np.float64)
     arrays[A_HVAL] = np.empty((2 * nc, 3), dtype=np.int64)
-    arrays[A_BPS] = np.empty((2 * ec, 2), dtype=np.int64)
+    arrays[A_BPS] = np.empty((ec, 2), dtype=np.int64)
     arrays[A_FR] = np.zeros((m + 2, 8), dtype=np.int64)
+    arrays[A_EXP] = np.empty(2 * nc, dtype=np.int64)
     state: list[int] = []
     for a in arrays:
         state += [a.ctypes.data, a.shape[0]]
@@ -344,7 +355,7 @@ def _edge(T):
 
 @numba.njit(cache=True, inline="always")
 def _p32(T):
-    return _i32x(T, A_P32, 4)
+    return _i32x(T, A_P32, 6)
 
 
 @numba.njit(cache=True, inline="always")
@@ -834,6 +845,8 @@ def _make_planner(T, s):
     p32[p, Q_K] = s64[s, 1]
     p32[p, Q_FULL] = _intern_colset(T, ids, 1)
     p32[p, Q_UPD] = 0
+    p32[p, Q_SEARCHES] = 0
+    p32[p, Q_EXPANDED] = 0
     s64[s, 2] = p
     return p
 
@@ -1058,7 +1071,12 @@ def _relax(T, d, x, child, cost, inherit, again):
     n32, n64 = _n32(T), _n64(T)
     _add_bp(n64, _edge(T), _i64(T, A_CNT), child, x, again)
     ccol = np.int64(n32[child, F_COL])
-    if n32[child, F_FLAGS] & CLOSED or cost >= n32[child, F_G]:
+    if cost >= n32[child, F_G]:
+        return ccol
+    # Closed nodes are not reopened for a cheaper path under an inflated heuristic (the ε bound
+    # holds without), but are at ε = 1, where heuristics raised by earlier searches
+    # (see _raise_heuristics) may be inconsistent.
+    if n32[child, F_FLAGS] & CLOSED and _f64(T, A_PF)[0] != 1.0:
         return ccol
     n32[child, F_G] = cost
     n64[child, L_BACK] = x
@@ -1351,6 +1369,7 @@ def _start(T, d, p, init):
     """Open search frame ``d``: planner ``p`` from node ``init``, its heap above frame d-1's."""
     fr, p32, n32, n64, cnt = _fr(T), _p32(T), _n32(T), _n64(T), _i64(T, A_CNT)
     cnt[K_SEARCHES] += 1
+    p32[p, Q_SEARCHES] += 1
     p32[p, Q_UPD] += 1
     fr[d, R_PLANNER] = p
     fr[d, R_INIT] = init
@@ -1358,6 +1377,7 @@ def _start(T, d, p, init):
     fr[d, R_HSIZE] = 0
     fr[d, R_PENDING] = -1
     fr[d, R_EDGES] = cnt[K_EDGES]
+    fr[d, R_EXP] = cnt[K_EXP]
     _reset(n32, n64, init, p32[p, Q_UPD])
     n32[init, F_G] = 0
     n64[init, L_BACK] = init
@@ -1365,11 +1385,27 @@ def _start(T, d, p, init):
     _push(T, d, init)
 
 
+@numba.njit(cache=True, inline="always")
+def _crowded(T, d, room):
+    """Whether the node pools might run out in the next expansion (of at most ``room`` children
+    of at most ``room`` key entries each)."""
+    cnt, fr = _i64(T, A_CNT), _fr(T)
+    heap = fr[d, R_HBASE] + fr[d, R_HSIZE]
+    return (
+        cnt[K_NODES] + room > T[2 * A_N32 + 1]
+        or cnt[K_CPOOL] + room * room > T[2 * A_CPOOL + 1]
+        or cnt[K_EDGES] + room > T[2 * A_EDGE + 1]
+        or heap + cnt[K_NODES] + room > T[2 * A_HKEY + 1]
+        or cnt[K_EXP] + 1 > T[2 * A_EXP + 1]
+    )
+
+
 @numba.njit(cache=True)
 def _run(T, d):
     """Run frame ``d`` until it finds a solution (:data:`OK`), exhausts its graph
     (:data:`NO_SOLUTION`), needs a sub-search (:data:`NEED`, with the sub-planner and node), or
-    stops (:data:`TIMEOUT`, :data:`OVERFLOW`). Returns ``(status, sub_planner, sub_node)``."""
+    stops (:data:`TIMEOUT`, :data:`GROW`, :data:`OVERFLOW`). Returns ``(status, sub_planner,
+    sub_node)``."""
     fr, p32, n32, n64, cnt = _fr(T), _p32(T), _n32(T), _n64(T), _i64(T, A_CNT)
     cpool, goal = _i32(T, A_CPOOL), _i32(T, A_GOAL)
     pi = _i64(T, A_PI)
@@ -1383,6 +1419,11 @@ def _run(T, d):
     k = ag.shape[0]
     full = p32[p, Q_FULL]
     no = np.int64(-1)
+    # The most one OD or rM* expansion can add (back-propagation pushes at most one heap entry
+    # per node).
+    room = 8 + 2 * pi[3]
+    if _crowded(T, d, room):
+        return GROW, no, no
     x = fr[d, R_PENDING]
     if x >= 0:
         # Redo the expansion that waited for a sub-search.
@@ -1397,6 +1438,8 @@ def _run(T, d):
         cnt[K_POPS] += 1
         if (cnt[K_POPS] & 255) == 0 and _clock() > deadline:
             return TIMEOUT, no, no
+        if _crowded(T, d, room):
+            return GROW, no, no
         x = _pop(T, d)
         if x < 0:
             return NO_SOLUTION, no, no
@@ -1418,6 +1461,9 @@ def _run(T, d):
             _backtrack(T, x)
             return OK, no, no
         cnt[K_EXPANDED] += 1
+        p32[p, Q_EXPANDED] += 1
+        _i64(T, A_EXP)[cnt[K_EXP]] = x
+        cnt[K_EXP] += 1
         col = np.int64(n32[x, F_COL])
         if not recursive or n32[x, F_R] > 0 or col == full:
             if use_od:
@@ -1442,10 +1488,11 @@ def search(T, starts):
     """Plan for all agents from ``starts`` (``(M,)`` int32 vertices).
 
     Returns ``(status, init)``: on :data:`OK` the joint path runs from node ``init`` along the
-    forward pointers (see :func:`extract`).
+    forward pointers (see :func:`extract`); on :data:`GROW` call :func:`grow`, then
+    :func:`resume`.
     """
     m = starts.shape[0]
-    cnt, n32 = _i64(T, A_CNT), _n32(T)
+    cnt = _i64(T, A_CNT)
     pf = _f64(T, A_PF)
     pf[1] = _clock() + pf[1]
     # Collision set 0 is the empty set.
@@ -1457,9 +1504,25 @@ def search(T, starts):
     init = _get_node(T, p, 0, starts, m)
     if init < 0:
         return OVERFLOW, np.int64(-1)
-    d = 0
+    cnt[K_INIT] = init
+    cnt[K_DEPTH] = 0
     _start(T, 0, p, init)
+    return _frames(T), init
+
+
+@numba.njit(cache=True)
+def resume(T):
+    """Carry on a search that stopped with :data:`GROW`; returns ``(status, init)``."""
+    return _frames(T), _i64(T, A_CNT)[K_INIT]
+
+
+@numba.njit(cache=True)
+def _frames(T):
+    """Run the stack of search frames from frame ``K_DEPTH`` until the top search ends."""
+    cnt, n32 = _i64(T, A_CNT), _n32(T)
+    d = cnt[K_DEPTH]
     while True:
+        cnt[K_DEPTH] = d
         status, sp, sn = _run(T, d)
         if status == OK and cnt[K_STATUS] != OK:
             status = cnt[K_STATUS]
@@ -1468,16 +1531,76 @@ def search(T, starts):
             _start(T, d, sp, sn)
             continue
         if status != OK and status != NO_SOLUTION:
-            return status, init
+            return status
         if d == 0:
-            return status, init
+            return status
         fr = _fr(T)
         if status == NO_SOLUTION:
             n32[fr[d, R_INIT], F_FLAGS] |= DEAD
+        elif _f64(T, A_PF)[0] == 1.0:
+            _raise_heuristics(T, d)
         # Back-propagation lists live for one search (they are cleared when a node is reset), and
-        # searches nest: the finished one's edges are free again.
+        # searches nest: the finished one's edges (and its list of expanded nodes) are free again.
         cnt[K_EDGES] = fr[d, R_EDGES]
+        cnt[K_EXP] = fr[d, R_EXP]
         d -= 1
+
+
+@numba.njit(cache=True)
+def _raise_heuristics(T, d):
+    """Adaptive A* (Koenig & Likhachev 2005): after an optimal (ε = 1) search of frame ``d``
+    found the cost ``C`` from its start, every node ``n`` it expanded has a cost to go of at
+    least ``C - g(n)`` (a path via ``n`` cheaper than ``C`` would contradict optimality). A
+    sub-planner answers many queries toward the same goal from different starts, and the raised
+    heuristics keep the later searches from re-expanding what the earlier ones proved."""
+    fr, n32, exp = _fr(T), _n32(T), _i64(T, A_EXP)
+    c = n32[fr[d, R_INIT], F_H]  # the start's exact cost to go, set by _backtrack
+    for t in range(fr[d, R_EXP], _i64(T, A_CNT)[K_EXP]):
+        x = exp[t]
+        bound = c - n32[x, F_G]
+        if bound > n32[x, F_H]:
+            n32[x, F_H] = bound
+
+
+@numba.njit(cache=True)
+def rehash(T):
+    """Rebuild the node hash table (after :func:`grow` gave it a new size)."""
+    n64, htab = _n64(T), _i64(T, A_HTAB)
+    mask = htab.shape[0] - 1
+    htab[:] = -1
+    for x in range(_i64(T, A_CNT)[K_NODES]):
+        slot = n64[x, L_HASH] & mask
+        n64[x, L_HNEXT] = htab[slot]
+        htab[slot] = x
+
+
+def grow(arrays: list[np.ndarray], caps: np.ndarray) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """Larger node pools (``caps``, the other pools unchanged) holding the search of
+    ``arrays``; returns the new ``(T, arrays)`` (resume with :func:`resume`)."""
+    old = arrays
+    state, new = allocate(old[A_NBR], old[A_DIST], old[A_GOAL], old[A_PF], old[A_PI], caps)
+    cnt = old[A_CNT]
+    fr = old[A_FR]
+    d = int(cnt[K_DEPTH])
+    heap = int(fr[d, R_HBASE] + fr[d, R_HSIZE])
+    used = {
+        A_N32: int(cnt[K_NODES]),
+        A_N64: int(cnt[K_NODES]),
+        A_CPOOL: int(cnt[K_CPOOL]),
+        A_EDGE: int(cnt[K_EDGES]),
+        A_HKEY: heap,
+        A_HVAL: heap,
+        A_EXP: int(cnt[K_EXP]),
+    }
+    for slot in range(NUM_SLOTS):
+        if slot in (A_NBR, A_DIST, A_GOAL, A_PF, A_PI, A_HTAB, A_BPS):
+            continue
+        if slot in used:
+            new[slot][: used[slot]] = old[slot][: used[slot]]
+        else:
+            new[slot][...] = old[slot]
+    rehash(state)
+    return state, new
 
 
 @numba.njit(cache=True)

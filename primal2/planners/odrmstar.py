@@ -51,7 +51,7 @@ if TYPE_CHECKING:
     from primal2.env.environment import Environment
     from primal2.world.grid import Grid
 
-#: Nodes of the first attempt; a search that runs out grows its arrays 8x and starts again.
+#: Nodes of the first attempt; a search that fills them grows its arrays 4x and carries on.
 INITIAL_NODES = 1 << 14
 #: The cost models of :func:`solve`.
 COST_MODELS = {"classic": _mstar.CLASSIC, "vanish": _mstar.VANISH, "free_wait": _mstar.FREE_WAIT}
@@ -90,15 +90,18 @@ def solve(
         deadline: a ``time.perf_counter()`` value; None for no limit.
         recursive: rM* (else plain M*, all colliding agents in one set).
         operator_decomposition: one agent at a time inside a joint step.
-        col_set_memory: groups stay coupled along their sub-planner's cached path.
+        col_set_memory: groups stay coupled along their sub-planner's cached path (ε > 1 only:
+            it makes a node's successor depend on the path that reached it, which can cost
+            optimality).
         costs: the cost model (:mod:`primal2.planners._mstar`): ``classic`` (agents stay on their
             goals; the true sum of costs), ``vanish`` (an agent leaves the world once it reaches
             its goal: one-shot and lifelong) or ``free_wait`` (classic, but every wait on the goal
             is free, as in the original od_mstar3: a lower bound of the sum of costs).
         max_nodes: search nodes (all planners together) before giving up as out of time.
         initial_nodes: the capacity of the first attempt.
-        stats: if given, filled with ``expanded``, ``nodes``, ``planners``, ``searches``,
-            ``attempts`` and ``cost`` (the solution's sum of costs).
+        stats: if given, filled with search statistics (``expanded``, ``nodes``, ``planners``,
+            ``searches``, ``per_planner``: agents, searches and expansions of each planner) and
+            ``cost``, the solution's cost.
 
     Returns:
         ``(T + 1, M, 2)`` int64 joint paths; ``paths[0]`` are the starts and every agent stands on
@@ -150,28 +153,33 @@ def solve(
     pmax = min(grid.num_free, (1 << 31) // hw - 3)
     t_end = math.inf if deadline is None else float(deadline)
     fparams = np.array([inflation, 0.0], dtype=np.float64)
-    iparams = np.array(
-        [recursive, operator_decomposition, col_set_memory, m, model, pmax], dtype=np.int64
-    )
+    # The memory makes a node's successor depend on the path that reached it, which can cost
+    # optimality: it serves inflated searches only.
+    memory = col_set_memory and inflation > 1
+    iparams = np.array([recursive, operator_decomposition, memory, m, model, pmax], dtype=np.int64)
     nodes = max(16, min(int(initial_nodes), int(max_nodes)))
-    caps = np.array([nodes, nodes * (m + 4), 8 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
-    attempts = 0
+    caps = np.array([nodes, nodes * (m + 4), 2 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
+    attempts = grown = 0
     while True:
         attempts += 1
         fparams[1] = t_end - time.perf_counter()
         state, arrays = _mstar.allocate(nbr, dist, g_flat.astype(np.int32), fparams, iparams, caps)
         status, init = _mstar.search(state, start_codes)
+        while status == _mstar.GROW:
+            # Larger node pools, same search: it carries on where it stopped.
+            if time.perf_counter() > t_end:
+                raise SolverTimeout("ODrM* ran past its deadline")
+            _grow_node_pools(caps, max_nodes)
+            grown += 1
+            state, arrays = _mstar.grow(arrays, caps)
+            status, init = _mstar.resume(state)
         cnt = arrays[_mstar.A_CNT]
         if status != _mstar.OVERFLOW:
             break
+        # A pool ran out in the middle of an expansion: start again with it larger.
         pool = int(cnt[_mstar.K_OVERFLOW])
-        if pool == _mstar.POOL_NODES:
-            if caps[pool] >= max_nodes:
-                raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
-            # Keys and edges grow with the nodes.
-            grow = min(8.0, max_nodes / caps[pool])
-            for q in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):
-                caps[q] = int(caps[q] * grow)
+        if pool in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):
+            _grow_node_pools(caps, max_nodes)
         else:
             caps[pool] *= 4
         if time.perf_counter() > t_end:
@@ -185,7 +193,10 @@ def solve(
             planners=int(cnt[_mstar.K_PLANNERS]),
             searches=int(cnt[_mstar.K_SEARCHES]),
             attempts=attempts,
+            grown=grown,
             capacity=int(caps[_mstar.POOL_NODES]),
+            # Per planner: (agents, searches, expansions), the top planner first.
+            per_planner=arrays[_mstar.A_P32][: cnt[_mstar.K_PLANNERS], [1, 4, 5]].tolist(),
         )
     if status == _mstar.TIMEOUT:
         raise SolverTimeout("ODrM* ran past its deadline")
@@ -202,6 +213,16 @@ def solve(
     while keep > 1 and (cells[keep - 1] == cells[keep - 2]).all():
         keep -= 1
     return grid.unflat(cells[:keep])
+
+
+def _grow_node_pools(caps: np.ndarray, max_nodes: int) -> None:
+    """Grow the node pools of ``caps`` 4x (keys and edges with the nodes), up to ``max_nodes``."""
+    nodes = int(caps[_mstar.POOL_NODES])
+    if nodes >= max_nodes:
+        raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
+    factor = min(4.0, max_nodes / nodes)
+    for q in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):
+        caps[q] = int(caps[q] * factor)
 
 
 @register_planner("odrmstar")
@@ -286,5 +307,6 @@ def warm_up() -> None:
     from primal2.world.grid import Grid
 
     grid = Grid.from_strings(["....", ".@..", "...."])
-    solve(grid, [(0, 0), (0, 3), (2, 0)], [(0, 3), (0, 0), (2, 3)], 2.0)
+    # A tiny first capacity also runs the growth path (grow, rehash, resume).
+    solve(grid, [(0, 0), (0, 3), (2, 0)], [(0, 3), (0, 0), (2, 3)], 2.0, initial_nodes=16)
     _WARM = True
