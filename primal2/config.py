@@ -200,7 +200,8 @@ class LearnerConfig:
     imitation from a recorded dataset (bc). See primal2.learn."""
 
     name: str = "a3c"
-    """a3c (RL workers + imitation workers on Ray) or bc (behaviour cloning from `dataset`)"""
+    """a3c (RL + imitation workers on Ray), bc (behaviour cloning from `dataset`) or dagger
+    (the policy acts, the expert= planner labels, on Ray)"""
     max_episodes: int = 35000
     """stop after this many episodes (a3c: RL + IL episodes; bc: dataset episodes consumed)"""
     max_minutes: Optional[float] = None
@@ -214,7 +215,13 @@ class LearnerConfig:
     seed: int = 0
     """episode i's world is drawn from (seed, i)"""
     num_agents: int = 8
-    """agents per training environment"""
+    """agents per training environment (the paper: 8)"""
+    team_range: list[int] = field(default_factory=list)
+    """[min, max] team size drawn log-uniformly per episode instead of num_agents (empty: off)"""
+    warehouse_fraction: float = 0.0
+    """fraction of the training episodes played on the warehouse instead of a maze"""
+    max_fill: float = 0.2
+    """teams are cut to this fraction of the world's free cells"""
     mode: Mode = Mode.lifelong
     """env mode of the training episodes"""
     size_range: list[int] = field(default_factory=lambda: [10, 70])
@@ -254,6 +261,16 @@ class LearnerConfig:
     """bc: fraction of the dataset's episodes held out to measure accuracy"""
     cache_mb: int = 4096
     """bc: memory for rendered observations (float16); beyond it they are rendered per batch"""
+    dagger_buffer: int = 2048
+    """dagger: labelled agent sequences kept (the oldest go first)"""
+    dagger_beta: float = 0.0
+    """dagger: probability that an agent takes the expert's action instead of the policy's"""
+    dagger_decay: float = 0.999
+    """dagger: dagger_beta is multiplied by this per collected episode"""
+    dagger_steps: int = 8
+    """dagger: behaviour-cloning steps per poll of the collectors (per episode without Ray)"""
+    dagger_workers: int = 1
+    """dagger: Ray workers collecting episodes while the learner trains"""
     log_every: int = 10
     """episodes between metric records"""
     tensorboard: bool = True

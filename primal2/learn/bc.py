@@ -40,7 +40,9 @@ def open_datasets(sources: Any) -> DatasetReader:
     """One reader over the episodes of one or several dataset folders (``learner.dataset`` is a
     path or a list of paths)."""
     if not sources:
-        raise ConfigError("learner.dataset=PATH (or [PATH, ...]) is required: folders made by task=record")
+        raise ConfigError(
+            "learner.dataset=PATH (or [PATH, ...]) is required: folders made by task=record"
+        )
     paths = [sources] if isinstance(sources, str) else list(sources)
     readers = [DatasetReader(p) for p in paths]
     files = [f for r in readers for f in r.files]
@@ -130,6 +132,47 @@ def evaluate_sequences(net, seqs: _Sequences, batch: int = 64) -> dict:
     return {"accuracy": hits / max(total, 1), "valid_rate": valid_hits / max(total, 1)}
 
 
+def mean_stats(rows: list[dict]) -> dict:
+    """Per-key means of a list of stats dicts."""
+    return {k: float(np.mean([r[k] for r in rows if k in r])) for k in rows[0]} if rows else {}
+
+
+def bc_step(
+    net,
+    opt,
+    seqs: _Sequences,
+    usable: np.ndarray,
+    lengths: np.ndarray,
+    length: int,
+    rng: np.random.Generator,
+    learner: Any,
+) -> dict:
+    """One behaviour-cloning step on ``batch_size`` random windows of ``length`` steps of the
+    ``usable`` sequences (``lengths`` active steps each); returns its stats."""
+    idx = rng.choice(usable, size=int(learner.batch_size))
+    start = rng.integers(0, np.maximum(lengths[idx] - length, 0) + 1)
+    maps, goal, actions, valid, mask = _batch(seqs, idx, start, length)
+    out = net.unroll(maps, goal)
+    logits = out.logits[mask]
+    loss = imitation_loss(logits, actions[mask])
+    stats = {"imitation_loss": float(loss.detach())}
+    if learner.bc_valid:
+        lv = valid_loss(logits, valid[mask])
+        loss = loss + learner.loss.valid_coef * lv
+        stats["valid_loss"] = float(lv.detach())
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    stats["grad_norm"] = float(
+        torch.nn.utils.clip_grad_norm_(net.parameters(), learner.loss.grad_clip)
+    )
+    opt.step()
+    with torch.no_grad():
+        best = logits.argmax(dim=-1)
+        stats["accuracy"] = float((best == actions[mask]).float().mean())
+        stats["valid_rate"] = float(valid[mask].gather(-1, best.unsqueeze(-1)).float().mean())
+    return stats
+
+
 def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSession:
     """Behaviour cloning until the budget is spent (see the module docstring)."""
     learner = cfg.learner
@@ -149,39 +192,12 @@ def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSessi
     window: list[dict] = []
     try:
         while not session.out_of_budget():
-            idx = rng.choice(usable, size=int(learner.batch_size))
-            start = rng.integers(0, np.maximum(lengths[idx] - length, 0) + 1)
-            maps, goal, actions, valid, mask = _batch(train, idx, start, length)
-            out = net.unroll(maps, goal)
-            logits = out.logits[mask]
-            loss = imitation_loss(logits, actions[mask])
-            stats = {"imitation_loss": float(loss.detach())}
-            if learner.bc_valid:
-                lv = valid_loss(logits, valid[mask])
-                loss = loss + learner.loss.valid_coef * lv
-                stats["valid_loss"] = float(lv.detach())
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            stats["grad_norm"] = float(
-                torch.nn.utils.clip_grad_norm_(net.parameters(), learner.loss.grad_clip)
-            )
-            opt.step()
-            with torch.no_grad():
-                best = logits.argmax(dim=-1)
-                stats["accuracy"] = float((best == actions[mask]).float().mean())
-                stats["valid_rate"] = float(
-                    valid[mask].gather(-1, best.unsqueeze(-1)).float().mean()
-                )
-            window.append(stats)
+            window.append(bc_step(net, opt, train, usable, lengths, length, rng, learner))
             session.episode += 1
             if progress is not None:
                 progress.update(1)
             if session.episode % max(int(learner.log_every), 1) == 0:
-                session.metrics.log(
-                    session.episode,
-                    "bc",
-                    {k: float(np.mean([w[k] for w in window])) for k in window[0]},
-                )
+                session.metrics.log(session.episode, "bc", mean_stats(window))
                 window = []
             if session.episode % max(int(learner.checkpoint_every), 1) == 0:
                 if val is not None:

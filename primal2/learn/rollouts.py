@@ -219,7 +219,9 @@ def imitation_from_states(
         valid[t, cols] = r.valid[sel]
         actions[t, cols] = r.action[sel]
         mask[t, cols] = True
-    return ImitationEpisode(maps, goal, actions, valid, mask, stats={"episode_length": float(t_steps)})
+    return ImitationEpisode(
+        maps, goal, actions, valid, mask, stats={"episode_length": float(t_steps)}
+    )
 
 
 def collect_imitation_episode(

@@ -25,10 +25,13 @@ def run(cfg: Any) -> dict:
         from primal2.learn.a3c import train_a3c as train
 
         session = TrainingSession(cfg, out)
-    elif learner.name == "bc":
+    elif learner.name in ("bc", "dagger"):
         import torch
 
-        from primal2.learn.bc import train_bc as train
+        if learner.name == "bc":
+            from primal2.learn.bc import train_bc as train
+        else:
+            from primal2.learn.dagger import train_dagger as train
 
         session = TrainingSession(
             cfg,
@@ -36,7 +39,7 @@ def run(cfg: Any) -> dict:
             optimizer_factory=lambda net: torch.optim.NAdam(net.parameters(), lr=learner.bc_lr),
         )
     else:
-        raise ConfigError(f"learner.name={learner.name!r}: expected a3c or bc")
+        raise ConfigError(f"learner.name={learner.name!r}: expected a3c, bc or dagger")
     start = session.episode
     progress = None
     if cfg.task.progress:
