@@ -260,7 +260,8 @@ class LearnerConfig:
     val_fraction: float = 0.05
     """bc: fraction of the dataset's episodes held out to measure accuracy"""
     cache_mb: int = 4096
-    """bc: memory for rendered observations (float16); beyond it they are rendered per batch"""
+    """bc, dagger: memory for the rendered demonstrations (float16 maps); a dataset that needs
+    more stops with an error naming this key"""
     dagger_buffer: int = 2048
     """dagger: labelled agent sequences kept (the oldest go first)"""
     dagger_beta: float = 0.0
@@ -374,7 +375,9 @@ class PolicyPlannerConfig(PlannerConfig):
 
     name: str = "primal2"
     checkpoint: Optional[str] = None
-    """path of the .pt checkpoint to run (required); its observation config must match observation="""
+    """the .pt checkpoint to run: a path, or a shipped model's name (``lifelong``, ``oneshot``;
+    see primal2.models); planner=primal2 defaults to lifelong. Its observation config must
+    match observation="""
     greedy: bool = True
     """take each agent's most probable action (else sample from the policy)"""
     mask_invalid: bool = True

@@ -75,22 +75,39 @@ def _to_sequences(episodes: list[ImitationEpisode]) -> _Sequences:
     return out
 
 
-def load_sequences(cfg: Any, progress: bool = False) -> tuple[_Sequences, _Sequences | None, dict]:
-    """Render a dataset into training and validation sequences (split by episode)."""
+def _bucket_bytes(ep: ImitationEpisode) -> int:
+    return int(ep.maps.nbytes + ep.goal_vector.nbytes + ep.actions.nbytes + ep.valid.nbytes)
+
+
+def load_sequences(
+    cfg: Any, progress: bool = False
+) -> tuple[list[_Sequences], list[_Sequences], dict]:
+    """Render a dataset into training and validation sequences (split by episode).
+
+    Episodes are grouped by their length, one :class:`_Sequences` per length, so that short
+    episodes are not padded to the longest. At most ``learner.agents_per_episode`` agents of an
+    episode are kept (drawn at random), and the rendered data must fit ``learner.cache_mb``.
+
+    Raises:
+        ConfigError: the rendered observations would exceed ``learner.cache_mb``.
+    """
     learner = cfg.learner
     reader = open_datasets(learner.dataset)
     rng = np.random.default_rng([learner.seed, 99])
     order = rng.permutation(len(reader))
     n_val = round(len(reader) * float(learner.val_fraction))
     n_val = min(n_val, len(reader) - 1)
-    val_idx, train_idx = set(order[:n_val].tolist()), order[n_val:]
+    val_idx = set(order[:n_val].tolist())
     it = range(len(reader))
     if progress:
         from tqdm import tqdm
 
         it = tqdm(it, desc="rendering demonstrations", unit="ep", leave=False)
-    train, val = [], []
+    train: dict[int, list[ImitationEpisode]] = {}
+    val: dict[int, list[ImitationEpisode]] = {}
     steps = 0
+    used = 0
+    budget = int(learner.cache_mb) * 2**20
     cap = int(learner.agents_per_episode)
     for i in it:
         states = reader.states(i)
@@ -98,11 +115,40 @@ def load_sequences(cfg: Any, progress: bool = False) -> tuple[_Sequences, _Seque
         if cap and states.num_agents > cap:
             agents = np.sort(rng.choice(states.num_agents, size=cap, replace=False))
         ep = imitation_from_states(states, cfg.observation, cfg.conventions, agents)
+        used += _bucket_bytes(ep)
+        if used > budget:
+            raise ConfigError(
+                f"learner.cache_mb={learner.cache_mb}: the rendered demonstrations of "
+                f"learner.dataset pass it at episode {i + 1} of {len(reader)} "
+                f"({reader.files[i]}); raise learner.cache_mb or lower "
+                f"learner.agents_per_episode={cap}"
+            )
         steps += int(ep.mask.sum())
-        (val if i in val_idx else train).append(ep)
-    del train_idx
-    info = {"episodes": len(reader), "agent_steps": steps, "val_episodes": len(val)}
-    return _to_sequences(train), (_to_sequences(val) if val else None), info
+        (val if i in val_idx else train).setdefault(ep.actions.shape[0], []).append(ep)
+    info = {
+        "episodes": len(reader),
+        "agent_steps": steps,
+        "val_episodes": len(val_idx),
+        "megabytes": used / 2**20,
+    }
+
+    def build(groups: dict[int, list[ImitationEpisode]]) -> list[_Sequences]:
+        out = []
+        for t in sorted(groups):
+            out.append(_to_sequences(groups[t]))
+            groups[t].clear()  # free the episodes as their bucket is built
+        return out
+
+    return build(train), build(val), info
+
+
+def windows(sources: list[_Sequences]) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Per source: its sequences' active lengths ``(S,)`` and the usable ones (at least one
+    active step); and the sources' sampling weights ``(K,)``, proportional to their active steps."""
+    lengths = [s.mask.sum(axis=1) for s in sources]
+    usable = [np.flatnonzero(n > 0) for n in lengths]
+    weight = np.array([float(n.sum()) for n in lengths], dtype=np.float64)
+    return lengths, usable, weight
 
 
 def _batch(seqs: _Sequences, idx: np.ndarray, start: np.ndarray, length: int):
@@ -117,18 +163,20 @@ def _batch(seqs: _Sequences, idx: np.ndarray, start: np.ndarray, length: int):
 
 
 @torch.inference_mode()
-def evaluate_sequences(net, seqs: _Sequences, batch: int = 64) -> dict:
+def evaluate_sequences(net, sources: _Sequences | list[_Sequences], batch: int = 64) -> dict:
     """Accuracy against the expert and valid rate of the argmax action, on whole sequences."""
     hits = total = valid_hits = 0
-    t_len = seqs.actions.shape[1]
-    for k in range(0, seqs.actions.shape[0], batch):
-        idx = np.arange(k, min(k + batch, seqs.actions.shape[0]))
-        maps, goal, actions, valid, mask = _batch(seqs, idx, np.zeros(idx.size, np.int64), t_len)
-        out = net.unroll(maps, goal)
-        best = out.logits.argmax(dim=-1)
-        hits += int(((best == actions) & mask).sum())
-        valid_hits += int((valid.gather(-1, best.unsqueeze(-1)).squeeze(-1) & mask).sum())
-        total += int(mask.sum())
+    for seqs in [sources] if isinstance(sources, _Sequences) else sources:
+        t_len = seqs.actions.shape[1]
+        for k in range(0, seqs.actions.shape[0], batch):
+            idx = np.arange(k, min(k + batch, seqs.actions.shape[0]))
+            start = np.zeros(idx.size, np.int64)
+            maps, goal, actions, valid, mask = _batch(seqs, idx, start, t_len)
+            out = net.unroll(maps, goal)
+            best = out.logits.argmax(dim=-1)
+            hits += int(((best == actions) & mask).sum())
+            valid_hits += int((valid.gather(-1, best.unsqueeze(-1)).squeeze(-1) & mask).sum())
+            total += int(mask.sum())
     return {"accuracy": hits / max(total, 1), "valid_rate": valid_hits / max(total, 1)}
 
 
@@ -179,11 +227,11 @@ def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSessi
     torch.set_num_threads(max(int(learner.threads), 1))
     train, val, info = load_sequences(cfg, progress=progress is not None)
     session.metrics.log(session.episode, "data", {k: float(v) for k, v in info.items()})
-    t_len = train.actions.shape[1]
-    length = min(int(learner.seq_len), t_len)
-    # Windows that hold at least one active step.
-    lengths = train.mask.sum(axis=1)
-    usable = np.flatnonzero(lengths > 0)
+    # Windows that hold at least one active step; each step draws one source (episode length)
+    # in proportion to its active steps.
+    lengths, usable, weight = windows(train)
+    if weight.sum() == 0:
+        raise ConfigError(f"learner.dataset={learner.dataset}: no active agent steps to imitate")
     rng = np.random.default_rng([learner.seed, session.episode])
     net, opt = session.net, session.optimizer
     for group in opt.param_groups:
@@ -192,7 +240,9 @@ def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSessi
     window: list[dict] = []
     try:
         while not session.out_of_budget():
-            window.append(bc_step(net, opt, train, usable, lengths, length, rng, learner))
+            j = int(rng.choice(len(train), p=weight / weight.sum()))
+            length = min(int(learner.seq_len), train[j].actions.shape[1])
+            window.append(bc_step(net, opt, train[j], usable[j], lengths[j], length, rng, learner))
             session.episode += 1
             if progress is not None:
                 progress.update(1)
@@ -200,16 +250,16 @@ def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSessi
                 session.metrics.log(session.episode, "bc", mean_stats(window))
                 window = []
             if session.episode % max(int(learner.checkpoint_every), 1) == 0:
-                if val is not None:
+                if val:
                     session.metrics.log(session.episode, "bc_val", evaluate_sequences(net, val))
                 session.checkpoint("latest")
     finally:
         session.restore_signal_handlers()
-    if val is not None:
+    if val:
         final = evaluate_sequences(net, val)
         session.metrics.log(session.episode, "bc_val", final)
         session.extra["val"] = final
     session.extra["train"] = (
-        evaluate_sequences(net, train) if train.actions.shape[0] <= 4096 else {}
+        evaluate_sequences(net, train) if sum(t.actions.shape[0] for t in train) <= 4096 else {}
     )
     return session

@@ -24,7 +24,14 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from primal2.errors import ConfigError
-from primal2.learn.bc import _Sequences, _to_sequences, bc_step, load_sequences, mean_stats
+from primal2.learn.bc import (
+    _Sequences,
+    _to_sequences,
+    bc_step,
+    load_sequences,
+    mean_stats,
+    windows,
+)
 from primal2.learn.randomization import training_env
 from primal2.learn.rollouts import ImitationEpisode
 from primal2.learn.session import TrainingSession
@@ -145,7 +152,7 @@ def train_dagger(cfg: Any, session: TrainingSession, progress=None) -> TrainingS
     learner = cfg.learner
     torch.set_num_threads(max(int(learner.threads), 1))
     buffer = _Ring(int(learner.dagger_buffer), int(learner.rl_steps))
-    seed: _Sequences | None = None
+    seed: list[_Sequences] = []
     if learner.dataset:
         seed, _, info = load_sequences(cfg)
         session.metrics.log(session.episode, "data", {k: float(v) for k, v in info.items()})
@@ -181,19 +188,13 @@ def train_dagger(cfg: Any, session: TrainingSession, progress=None) -> TrainingS
 
     def train(k: int) -> None:
         # Each step draws from the recorded seed data or the collected buffer, in proportion
-        # to their numbers of sequences.
-        sources = []
-        if seed is not None:
-            sources.append(seed)
+        # to their active agent steps.
+        sources = list(seed)
         if len(buffer):
             sources.append(buffer.seqs)
         if not sources:
             return
-        lengths = [s.mask.sum(axis=1) for s in sources]
-        if len(buffer):
-            lengths[-1][len(buffer) :] = 0
-        usable = [np.flatnonzero(n > 0) for n in lengths]
-        weight = np.array([u.size for u in usable], dtype=np.float64)
+        lengths, usable, weight = windows(sources)
         if weight.sum() == 0:
             return
         for _ in range(k):

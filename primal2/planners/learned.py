@@ -20,10 +20,12 @@ departs least from the preferences of the agents in priority order. This breaks 
 the deadlocks the paper names as future work, at the cost of a centralized conflict check (the
 policy stays decentralized; the shield only resolves collisions).
 
-The network and its observation config come from ``planner.checkpoint`` (required until a
-trained model ships): the env's ``observation=`` must be the checkpoint's, or the rollout stops
-with a :class:`primal2.errors.CheckpointError` naming the key. ``planner=primal`` selects the
-4-map ``primal1`` observation for that reason.
+The network and its observation config come from ``planner.checkpoint``: a path, or the name of
+a model that ships with the package (:mod:`primal2.models`; ``planner=primal2`` runs the
+``lifelong`` one by default, ``planner=primal2_oneshot`` the ``oneshot`` one). The env's
+``observation=`` must be the checkpoint's, or the rollout stops with a
+:class:`primal2.errors.CheckpointError` naming the key. ``planner=primal`` selects the 4-map
+``primal1`` observation for that reason, and needs a checkpoint trained on it.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 import torch
 
 from primal2.errors import ConfigError
+from primal2.models import resolve_checkpoint
 from primal2.planners.base import Planner, register_planner
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.policy.losses import sample_actions
@@ -58,7 +61,7 @@ class LearnedPlanner(Planner):
             raise ConfigError(
                 f"planner={self.name} needs a trained policy: pass planner.checkpoint=PATH.pt"
             )
-        self.checkpoint = load_checkpoint(path)
+        self.checkpoint = load_checkpoint(resolve_checkpoint(str(path)))
         self.net = InferenceNet(self.checkpoint.build_net())
         self.greedy = bool(getattr(cfg, "greedy", True))
         self.mask_invalid = bool(getattr(cfg, "mask_invalid", True))
