@@ -1,4 +1,4 @@
-"""Batched inference of the PRIMAL2 network: ms per team step, FLOP/s and the share of fp32 peak.
+"""Batched PRIMAL2 inference and decentralized planning steps: ms, FLOP/s, share of fp32 peak.
 
 For each network width (the paper's 128-channel / 512 net, a 64-channel / 512 one and the
 CPU-sized default 32 / 256), one team step of ``--agents`` agents (default 2048) on the 11-map
@@ -16,11 +16,32 @@ matrices, measured in this process. Every figure is the median of ``--reps`` tim
 a warm-up, the variants interleaved so that they share the machine's noise; the ratios are
 against ``eager`` of the same net.
 
-With ``--planner``, also one ``planner=primal2`` step (default net) of that many agents on the
-warehouse, split into the env's observation, its valid-action masks and the network's part.
+With ``--planner`` (or ``--planner-only``, which skips the table above), also full decentralized
+planning steps, ``planner=primal2`` on the lifelong warehouse (``warehouse-10-20-10-2-1``) with
+``--agents`` agents, for the paper-size and the shipped (default) net, each from a checkpoint
+of random weights written to a temporary folder (the time does not depend on the weights). One
+step is split into the parts that ``planner=primal2`` runs (a check first asserts that they
+choose the actions ``planner.act`` chooses):
+
+- ``observe``: ``env.observe()``, the maps and goal vectors (with the blocking map, which the
+  masks reuse);
+- ``masks``: ``env.valid_actions()``, the valid-action masks under the conventions;
+- ``forward``: the batched :class:`InferenceNet` pass, carrying every agent's LSTM state;
+- ``choice``: the masked greedy action choice;
+- ``env``: ``env.step(actions)``;
+
+then ``total``, the median of the per-step sums, and ``e2e``, an untouched
+``env.step(planner.act(env))`` timed in the same turns as a check of the split. The network's
+GFLOP per step, its achieved GFLOP/s and share of the matmul peak above are for ``forward``.
+Each total is set against the goals, <= 1.0 s per step at 2048 agents with the paper-size net
+and <= 0.3 s with the shipped one, and against the ~3 s per step that the paper reports.
+
+``--clock cpu`` times the process's CPU time instead of wall time: robust to other load on a
+shared machine, but it sums the threads, so with ``--threads`` > 1 it exceeds the wall time of
+the multithreaded parts (use ``--threads 1`` to compare).
 
     python benchmarks/bench_inference.py [--agents 2048] [--threads 2] [--reps 7] [--quick]
-                                         [--planner] [--clock wall|cpu]
+                                         [--planner | --planner-only] [--clock wall|cpu]
 """
 
 from __future__ import annotations
@@ -32,9 +53,16 @@ import time
 import warnings
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from primal2.policy.net import InferenceNet, NetSpec, Primal2Net
+from primal2.config import ObservationConfig, PolicyConfig, PolicyPlannerConfig
+from primal2.env.environment import Environment
+from primal2.planners.base import make_planner
+from primal2.policy.checkpoint import save_checkpoint
+from primal2.policy.losses import sample_actions
+from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net
+from primal2.world.warehouse import generate_warehouse
 
 NETS = {
     "paper 128ch/512": NetSpec(in_channels=11, conv_channels=128, hidden=512, goal_fc=12),
@@ -127,40 +155,134 @@ def time_interleaved(fns: dict, reps: int) -> dict[str, float]:
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-def planner_step(agents: int, reps: int, tmp: Path) -> dict[str, float]:
-    """Median seconds of ``planner=primal2`` (default net) per step on the warehouse, split into
-    the observation, the valid-action masks and the rest (forward pass and action choice)."""
-    from primal2.config import ObservationConfig, PolicyConfig, PolicyPlannerConfig
-    from primal2.env.environment import Environment
-    from primal2.planners.base import make_planner
-    from primal2.policy.checkpoint import save_checkpoint
-    from primal2.policy.net import make_net
-    from primal2.world.warehouse import generate_warehouse
+#: The nets of the planning steps: (policy config, goal in seconds per step at 2048 agents).
+PLANNER_NETS = {
+    "paper 128ch/512": (
+        PolicyConfig(name="primal2_paper", conv_channels=128, hidden=512, goal_fc=12),
+        1.0,
+    ),
+    "default 32ch/256": (PolicyConfig(), 0.3),
+}
+#: The paper's reported time per step at 2048 agents (seconds).
+PAPER_STEP_S = 3.0
+#: The parts of one planning step, in the order they run.
+PARTS = ("observe", "masks", "forward", "choice", "env_step")
 
-    obs, pol = ObservationConfig(), PolicyConfig()
-    path = save_checkpoint(
-        tmp / "default.pt", make_net(pol, obs), None, 0, {"observation": obs, "policy": pol}
-    )
-    env = Environment(generate_warehouse(), agents, max_steps=reps + 2, seed=0)
-    planner = make_planner(PolicyPlannerConfig(checkpoint=str(path)))
-    env.reset()
-    env.warm_up()
-    planner.reset(env)
-    env.step(planner.act(env, 60.0))
-    parts: dict[str, list[float]] = {"observe": [], "valid_actions": [], "act": []}
-    for _ in range(reps):
+
+class PlanningRun:
+    """One ``planner=primal2`` rollout (lifelong, on the warehouse) with a random-weight
+    checkpoint of ``policy``'s shape, steppable in timed parts or end to end."""
+
+    def __init__(self, policy: PolicyConfig, agents: int, threads: int, tmp: Path):
+        obs = ObservationConfig()
+        torch.manual_seed(0)
+        net = make_net(policy, obs)
+        self.spec = net.spec
+        path = save_checkpoint(
+            tmp / f"{policy.name}.pt", net, None, 0, {"observation": obs, "policy": policy}
+        )
+        self.env = Environment(
+            generate_warehouse(), agents, mode="lifelong", max_steps=10**6, seed=0
+        )
+        self.planner = make_planner(PolicyPlannerConfig(checkpoint=str(path), threads=threads))
+        self.env.reset()
+        self.env.warm_up()
+        self.planner.reset(self.env)
+        self.end_to_end()
+        # The timed parts run exactly what planner.act runs: same actions from the same state.
+        state = self.planner.state
+        ref = self.planner.act(self.env, 60.0)
+        self.planner.state = state
+        _, actions = self.timed_step()
+        if not np.array_equal(actions, ref):
+            raise AssertionError("the timed parts chose other actions than planner.act")
+
+    def timed_step(self) -> tuple[dict[str, float], np.ndarray]:
+        """One step in parts (seconds of each, as in :data:`PARTS`) and the actions taken."""
+        env, planner = self.env, self.planner
+        idx = np.flatnonzero(env.state.active)
+        actions = np.zeros(env.num_agents, dtype=np.int64)
         t0 = CLOCK()
-        env.observe()
+        obs = env.observe()  # renders the blocking map too, which the masks then reuse
         t1 = CLOCK()
-        env.valid_actions()
+        valid = torch.from_numpy(env.valid_actions()[idx])
         t2 = CLOCK()
-        actions = planner.act(env, 60.0)  # observes and masks again, then infers
-        t3 = CLOCK()
+        with torch.inference_mode():
+            logits = planner._forward(env, obs, idx)
+            t3 = CLOCK()
+            chosen = sample_actions(
+                logits, valid, greedy=planner.greedy, generator=planner.generator
+            )
+        actions[idx] = chosen.numpy()
+        t4 = CLOCK()
         env.step(actions)
-        parts["observe"].append(t1 - t0)
-        parts["valid_actions"].append(t2 - t1)
-        parts["act"].append(t3 - t2)
-    return {k: statistics.median(v) for k, v in parts.items()}
+        t5 = CLOCK()
+        times = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
+        return dict(zip(PARTS, times, strict=True)), actions
+
+    def end_to_end(self) -> float:
+        """Seconds of one untouched ``env.step(planner.act(env))``."""
+        t0 = CLOCK()
+        self.env.step(self.planner.act(self.env, 60.0))
+        return CLOCK() - t0
+
+
+def planning_steps(agents: int, reps: int, threads: int, tmp: Path) -> dict[str, dict]:
+    """Median seconds of each part of a decentralized planning step, and of an untouched
+    ``env.step(planner.act(env))``, for each of :data:`PLANNER_NETS`; the nets take turns."""
+    runs = {
+        name: PlanningRun(policy, agents, threads, tmp)
+        for name, (policy, _) in PLANNER_NETS.items()
+    }
+    parts = {name: {k: [] for k in (*PARTS, "end_to_end")} for name in runs}
+    for _ in range(reps):
+        for name, run in runs.items():
+            sec, _ = run.timed_step()
+            for k, v in sec.items():
+                parts[name][k].append(v)
+            parts[name]["end_to_end"].append(run.end_to_end())
+    out = {}
+    for name, run in runs.items():
+        med = {k: statistics.median(v) for k, v in parts[name].items()}
+        med["total"] = statistics.median(
+            map(sum, zip(*(parts[name][k] for k in PARTS), strict=True))
+        )
+        out[name] = {"spec": run.spec, "agents": int(run.env.state.active.sum()), **med}
+    return out
+
+
+def print_planning(res: dict[str, dict], peak: float) -> None:
+    """The table of :func:`planning_steps` and each total against its goal and the paper."""
+    head = (
+        f"{'net':<18} {'observe':>8} {'masks':>6} {'forward':>8} {'choice':>7} {'env':>6} "
+        f"{'total':>7} {'e2e':>7} {'GFLOP':>6} {'GFLOP/s':>8} {'peak':>6}"
+    )
+    print(head)
+    print("-" * len(head))
+    for name, r in res.items():
+        gflop = 2 * r["spec"].multiply_adds() * r["agents"] / 1e9
+        rate = gflop / r["forward"]
+        ms = " ".join(
+            f"{r[k] * 1e3:{w}.1f}"
+            for k, w in zip((*PARTS, "total", "end_to_end"), WIDTHS, strict=True)
+        )
+        print(f"{name:<18} {ms} {gflop:6.1f} {rate:8.1f} {rate / peak:6.1%}")
+    print()
+    if any(r["agents"] != 2048 for r in res.values()):
+        print("(the goals and the paper's figure are for 2048 agents)")
+    for name, r in res.items():
+        goal = PLANNER_NETS[name][1]
+        verdict = "met" if r["total"] <= goal else "MISSED"
+        print(
+            f"{name}: {r['total']:.3f} s/step, goal <= {goal:.1f} s {verdict} "
+            f"({r['total'] / goal:.0%} of it); the paper's ~{PAPER_STEP_S:.0f} s / this = "
+            f"{PAPER_STEP_S / r['total']:.1f}x"
+        )
+    print()
+
+
+#: Column widths of the ms figures of :func:`print_planning` (parts, total, end to end).
+WIDTHS = (8, 6, 8, 7, 6, 7, 7)
 
 
 def main() -> None:
@@ -168,9 +290,16 @@ def main() -> None:
     ap.add_argument("--agents", type=int, default=2048)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reps", type=int, default=7)
-    ap.add_argument("--quick", action="store_true", help="the default net only, 3 reps")
     ap.add_argument(
-        "--planner", action="store_true", help="also time planner=primal2 steps on the warehouse"
+        "--quick", action="store_true", help="3 reps; the default net only in the variant table"
+    )
+    ap.add_argument(
+        "--planner",
+        action="store_true",
+        help="also time full decentralized planning steps (both nets) on the warehouse",
+    )
+    ap.add_argument(
+        "--planner-only", action="store_true", help="the planning steps only, no variant table"
     )
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall")
     args = ap.parse_args()
@@ -185,28 +314,31 @@ def main() -> None:
         f"{args.clock} clock"
     )
     print(f"fp32 matmul peak (4096^3 torch.mm, median): {peak:.0f} GFLOP/s\n")
-    head = f"{'net':<18} {'variant':<14} {'ms/step':>9} {'GFLOP':>7} {'GFLOP/s':>8} {'peak':>6} {'x eager':>8}"
-    print(head)
-    print("-" * len(head))
-    for name, spec in nets.items():
-        gflop = 2 * spec.multiply_adds() * args.agents / 1e9
-        med = time_interleaved(variants(spec, args.agents), reps)
-        for k, sec in med.items():
-            rate = gflop / sec
-            print(
-                f"{name:<18} {k:<14} {sec * 1e3:9.1f} {gflop:7.1f} {rate:8.1f} "
-                f"{rate / peak:6.1%} {med['eager'] / sec:8.2f}"
-            )
-        print()
-    if args.planner:
-        with tempfile.TemporaryDirectory() as tmp:
-            part = planner_step(args.agents, reps, Path(tmp))
-        infer = part["act"] - part["observe"] - part["valid_actions"]
-        print(
-            f"planner=primal2 (default net) on warehouse-10-20-10-2-1, {args.agents} agents: "
-            f"{part['act'] * 1e3:.0f} ms/step = observe {part['observe'] * 1e3:.0f} + valid "
-            f"{part['valid_actions'] * 1e3:.0f} + forward and choice {infer * 1e3:.0f}"
+    if not args.planner_only:
+        head = (
+            f"{'net':<18} {'variant':<14} {'ms/step':>9} {'GFLOP':>7} {'GFLOP/s':>8} "
+            f"{'peak':>6} {'x eager':>8}"
         )
+        print(head)
+        print("-" * len(head))
+        for name, spec in nets.items():
+            gflop = 2 * spec.multiply_adds() * args.agents / 1e9
+            med = time_interleaved(variants(spec, args.agents), reps)
+            for k, sec in med.items():
+                rate = gflop / sec
+                print(
+                    f"{name:<18} {k:<14} {sec * 1e3:9.1f} {gflop:7.1f} {rate:8.1f} "
+                    f"{rate / peak:6.1%} {med['eager'] / sec:8.2f}"
+                )
+            print()
+    if args.planner or args.planner_only:
+        print(
+            f"Decentralized planning step, planner=primal2 on warehouse-10-20-10-2-1 (lifelong), "
+            f"{args.agents} agents, ms (median of {reps} steps):"
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            res = planning_steps(args.agents, reps, args.threads, Path(tmp))
+        print_planning(res, peak)
     print(f"fp32 matmul peak after the runs: {matmul_peak(reps):.0f} GFLOP/s")
 
 
