@@ -50,7 +50,19 @@ def unknown_option(argv: list[str], conf_dir: str | Path = CONF_DIR) -> str | No
     return None
 
 
+#: What ``python -m primal2`` runs with no overrides (only ``hydra.*`` keys or flags): the
+#: shipped PRIMAL2 model on the lifelong warehouse with a few hundred agents.
+MAIN_JOB = ["task=rollout", "env=warehouse", "env.num_agents=256", "planner=primal2"]
+
+
+def with_main_job(argv: list[str]) -> list[str]:
+    """``argv`` with :data:`MAIN_JOB` in front when it holds no config override of its own."""
+    own = [a for a in argv if "=" in a and not a.lstrip("+~").startswith("hydra")]
+    return argv if own else [*MAIN_JOB, *argv]
+
+
 def main() -> None:
+    sys.argv[1:] = with_main_job(sys.argv[1:])
     problem = unknown_option(sys.argv[1:])
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)

@@ -30,3 +30,31 @@ def test_cli_unknown_planner_is_one_line_exit_2():
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "nosuchplanner" in lines[0]
     assert "Traceback" not in out.stderr
+
+
+def test_no_overrides_is_the_main_job():
+    from primal2.__main__ import MAIN_JOB, with_main_job
+
+    assert with_main_job([]) == MAIN_JOB
+    assert with_main_job(["hydra.run.dir=out", "--cfg", "job"]) == [
+        *MAIN_JOB,
+        "hydra.run.dir=out",
+        "--cfg",
+        "job",
+    ]
+    # Any override of the user's own is the user's job, on the usual defaults.
+    assert with_main_job(["env.size=10"]) == ["env.size=10"]
+    assert with_main_job(["planner=pibt"]) == ["planner=pibt"]
+
+
+def test_the_main_job_composes_the_shipped_model_on_the_warehouse():
+    from hydra import compose, initialize
+
+    from primal2.__main__ import MAIN_JOB
+
+    with initialize(version_base="1.3", config_path="../conf"):
+        cfg = compose("config", overrides=MAIN_JOB)
+    assert cfg.task.name == "rollout" and cfg.env.kind == "warehouse"
+    assert cfg.env.mode == "lifelong" and 100 <= cfg.env.num_agents <= 1000
+    assert cfg.planner.name == "primal2" and cfg.planner.checkpoint == "lifelong"
+    assert cfg.record.mcap and cfg.record.rerun

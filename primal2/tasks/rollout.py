@@ -50,6 +50,36 @@ def summarize(cfg: Any, env, result, episode_path: Path | None) -> dict:
     return out
 
 
+def readable(summary: dict) -> str:
+    """The rollout summary for people: the world, the figures and where the files are."""
+    s = summary
+    lines = [
+        f"{s['planner']} on {s['map']} ({s['mode']}, {s['num_agents']} agents, seed {s['seed']})",
+        f"  steps {s['steps']}, goals reached {s['goals_reached']}, "
+        f"throughput {s['throughput']:.3f} goals/step",
+    ]
+    if s["mode"] != "lifelong":
+        lines.append(
+            f"  success {s['success']}, makespan {s['makespan']}, sum of costs {s['sum_of_costs']}"
+        )
+    extra = f", valid actions {s['valid_rate']:.2%}" if "valid_rate" in s else ""
+    lines.append(f"  collisions {s['collisions']}{extra}")
+    lines.append(
+        f"  planning {s['mean_step_seconds'] * 1e3:.1f} ms/step "
+        f"(max {s['max_step_seconds'] * 1e3:.1f})"
+        + (", timed out" if s["timed_out"] else "")
+        + (", failed" if s["failed"] else "")
+    )
+    if s["episode"] is not None:
+        lines.append(f"episode: {s['episode']}")
+    if s.get("rrd") is not None:
+        lines.append(f"rerun recording: {s['rrd']}")
+        lines.append(f"  open it with: rerun {s['rrd']}")
+    elif s["episode"] is not None:
+        lines.append(f"  replay it with: python -m primal2 task=replay path={s['episode']}")
+    return "\n".join(lines)
+
+
 def run(cfg: Any) -> dict:
     env = make_env(cfg)
     planner = make_planner(cfg.planner)
@@ -82,16 +112,7 @@ def run(cfg: Any) -> dict:
     summary = summarize(cfg, env, result, episode_path)
     summary["rrd"] = None if rrd_path is None else str(rrd_path)
     if not cfg.task.quiet:
-        print(
-            f"{summary['planner']} on {summary['map']} ({summary['mode']}, {summary['num_agents']} agents): "
-            f"{summary['steps']} steps, {summary['goals_reached']} goals, "
-            f"throughput {summary['throughput']:.3f}, success {summary['success']}, "
-            f"{summary['mean_step_seconds'] * 1e3:.1f} ms/step (max {summary['max_step_seconds'] * 1e3:.1f})"
-        )
-        if episode_path is not None:
-            print(f"episode: {episode_path}")
-        if rrd_path is not None:
-            print(f"rerun recording: {rrd_path} (view it with: rerun {rrd_path})")
+        print(readable(summary))
     print(json.dumps(summary))
     if result.interrupted:
         raise KeyboardInterrupt
