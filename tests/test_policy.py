@@ -10,7 +10,7 @@ from torch import nn
 import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.config import LossConfig, ObservationConfig, PolicyConfig
 from primal2.errors import CheckpointError, ConfigError
-from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
+from primal2.policy.checkpoint import load_checkpoint, save_checkpoint, strip_checkpoint
 from primal2.policy.losses import make_optimizer, valid_loss
 from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net, num_parameters
 
@@ -231,6 +231,19 @@ def test_checkpoint_round_trip(tmp_path):
         o.step()
     for p, q in zip(net.parameters(), net2.parameters(), strict=True):
         torch.testing.assert_close(p, q)
+
+
+def test_strip_keeps_the_network_and_drops_the_optimizer(tmp_path):
+    obs = ObservationConfig()
+    net, opt, (maps, goal) = trained(SMALL, obs)
+    cfg = {"observation": obs, "policy": SMALL}
+    full = save_checkpoint(tmp_path / "full.pt", net, opt, 7, cfg, {"valid_rate": 0.5})
+    small = strip_checkpoint(full, tmp_path / "small.pt", {"trained": "bc"})
+    ck = load_checkpoint(small, observation=obs, policy=SMALL)
+    assert ck.optimizer_state is None and ck.episode == 7
+    assert ck.extra == {"valid_rate": 0.5, "trained": "bc"}
+    assert small.stat().st_size < full.stat().st_size
+    torch.testing.assert_close(ck.build_net()(maps, goal).logits, net.eval()(maps, goal).logits)
 
 
 def test_checkpoint_overwrite_is_atomic_replace(tmp_path):

@@ -250,3 +250,23 @@ def load_checkpoint(
     )
     ckpt.check(observation, policy)
     return ckpt
+
+
+def strip_checkpoint(
+    src: str | os.PathLike, dst: str | os.PathLike, extra: dict | None = None
+) -> Path:
+    """Write ``src`` without its optimizer state to ``dst`` (about a third of the size): what a
+    shipped model needs to run. ``extra`` is merged into the saved extras (e.g. provenance).
+
+    Raises:
+        CheckpointError: ``src`` is not a readable checkpoint.
+    """
+    ckpt = load_checkpoint(src)
+    return save_checkpoint(
+        dst,
+        ckpt.build_net(),
+        None,
+        ckpt.episode,
+        ckpt.config,
+        {**ckpt.extra, **(extra or {})},
+    )

@@ -1,0 +1,181 @@
+"""The figures of the model card (primal2/models/README.md): lifelong throughput on the warehouse
+and on generated mazes, the valid rate, and one-shot success, beside the baselines.
+
+Every figure is a ``task=rollout`` episode composed from the project's configs, exactly as
+
+    python -m primal2 task=rollout record.mcap=false record.rerun=false OVERRIDES...
+
+would run it (one process here, so the network and the numba kernels load once). Each row of the
+output is one episode's summary JSON line plus the ``cell`` and ``label`` it belongs to; the
+table at the end gives per-cell means over the seeds.
+
+    python scripts/model_card_eval.py --out results.jsonl [--seeds 3] [--only warehouse,maze,oneshot]
+        [--lifelong PATH.pt] [--oneshot PATH.pt] [--primal1 PATH.pt] [--baselines]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parent.parent
+QUIET = ["task=rollout", "record.mcap=false", "record.rerun=false", "task.quiet=true"]
+MAZE = ["env=maze", "env.size=40", "env.density=0.3", "env.corridor_length=10"]
+
+
+def rollout(overrides: list[str]) -> dict:
+    from primal2.tasks import rollout as task
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
+        cfg = compose("config", overrides=[*QUIET, *overrides])
+    return task.run(cfg)
+
+
+def runs(args) -> list[tuple[str, str, list[str]]]:
+    """``(cell, label, overrides)`` of every episode."""
+    life = f"planner.checkpoint={args.lifelong}" if args.lifelong else "planner.checkpoint=lifelong"
+    one = f"planner.checkpoint={args.oneshot}" if args.oneshot else "planner.checkpoint=oneshot"
+    out = []
+    only = set(args.only.split(","))
+    for seed in range(args.seeds):
+        s = f"env.seed={seed}"
+        if "warehouse" in only:
+            for n in (128, 512):
+                wh = ["env=warehouse", f"env.num_agents={n}", "env.max_steps=256", s]
+                cell = f"warehouse n={n}"
+                out.append((cell, "primal2", [*wh, "planner=primal2", life]))
+                out.append(
+                    (
+                        cell,
+                        "primal2 unmasked",
+                        [*wh, "planner=primal2", life, "planner.mask_invalid=false"],
+                    )
+                )
+                out.append(
+                    (
+                        cell,
+                        "primal2 + shield",
+                        [*wh, "planner=primal2", life, "planner.shield=pibt"],
+                    )
+                )
+                if args.primal1:
+                    out.append(
+                        (
+                            cell,
+                            "primal1",
+                            [*wh, "planner=primal", f"planner.checkpoint={args.primal1}"],
+                        )
+                    )
+                if args.baselines:
+                    out.append((cell, "pibt", [*wh, "planner=pibt"]))
+        if "maze" in only:
+            for n in (8, 16, 32):
+                mz = [*MAZE, f"env.num_agents={n}", "env.max_steps=192", s]
+                cell = f"maze-40 n={n}"
+                out.append((cell, "primal2", [*mz, "planner=primal2", life]))
+                out.append(
+                    (
+                        cell,
+                        "primal2 + shield",
+                        [*mz, "planner=primal2", life, "planner.shield=pibt"],
+                    )
+                )
+                if args.baselines:
+                    out.append(
+                        (
+                            cell,
+                            "odrmstar eps=3",
+                            [
+                                *mz,
+                                "planner=odrmstar",
+                                "planner.inflation=3",
+                                "planner.time_limit=10",
+                            ],
+                        )
+                    )
+        if "oneshot" in only:
+            os_ = [*MAZE, "env.num_agents=64", "env.mode=oneshot", "env.max_steps=320", s]
+            cell = "oneshot maze-40 n=64"
+            out.append((cell, "primal2_oneshot", [*os_, "planner=primal2_oneshot", one]))
+            out.append(
+                (
+                    cell,
+                    "primal2_oneshot + shield",
+                    [*os_, "planner=primal2_oneshot", one, "planner.shield=pibt"],
+                )
+            )
+            if args.baselines:
+                out.append(
+                    (
+                        cell,
+                        "odrmstar eps=10",
+                        [*os_, "planner=odrmstar", "planner.inflation=10", "planner.time_limit=60"],
+                    )
+                )
+                out.append((cell, "cbsh", [*os_, "planner=cbsh", "planner.time_limit=60"]))
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    cells: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        cells.setdefault((r["cell"], r["label"]), []).append(r)
+    lines = [
+        "| cell | planner | episodes | throughput | success | valid rate | collisions | ms/step |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (cell, label), rs in cells.items():
+
+        def mean(key, rs=rs):
+            vals = [r[key] for r in rs if r.get(key) is not None]
+            return statistics.fmean(vals) if vals else None
+
+        ok = [r["success"] for r in rs if r["success"] is not None]
+        success = f"{sum(ok)}/{len(ok)}" if ok else "-"
+        valid = mean("valid_rate")
+        lines.append(
+            f"| {cell} | {label} | {len(rs)} | {mean('throughput'):.3f} | {success} | "
+            f"{'-' if valid is None else f'{valid:.4f}'} | {mean('collisions'):.0f} | "
+            f"{mean('mean_step_seconds') * 1e3:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, required=True, help="JSON lines, appended (resumable)")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--only", default="warehouse,maze,oneshot")
+    p.add_argument("--lifelong", help="checkpoint (default: the shipped lifelong model)")
+    p.add_argument("--oneshot", help="checkpoint (default: the shipped one-shot model)")
+    p.add_argument("--primal1", help="a checkpoint trained with +experiment=primal1")
+    p.add_argument("--baselines", action="store_true", help="also PIBT, ODrM*, CBSH-RCT")
+    args = p.parse_args()
+    done = set()
+    rows = []
+    if args.out.exists():
+        for line in args.out.read_text().splitlines():
+            r = json.loads(line)
+            rows.append(r)
+            done.add((r["cell"], r["label"], r["seed"]))
+    for cell, label, overrides in runs(args):
+        seed = int(next(o for o in overrides if o.startswith("env.seed=")).split("=")[1])
+        if (cell, label, seed) in done:
+            continue
+        r = {"cell": cell, "label": label, **rollout(overrides)}
+        rows.append(r)
+        with args.out.open("a") as f:
+            f.write(json.dumps(r) + "\n")
+        print(
+            f"{cell:<22} {label:<26} seed {seed}: throughput {r['throughput']:.3f}", file=sys.stderr
+        )
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
