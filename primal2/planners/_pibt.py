@@ -117,8 +117,18 @@ def pibt_step(
         stack[0] = root
         parent[0] = -1
         ncand[root] = _sorted_candidates(
-            root, cells[root], neighbors, table, slots[root], -1, occ_now, noise, allowed,
-            preference, cand, keys,
+            root,
+            cells[root],
+            neighbors,
+            table,
+            slots[root],
+            -1,
+            occ_now,
+            noise,
+            allowed,
+            preference,
+            cand,
+            keys,
         )
         pos[root] = 0
         depth = 1
