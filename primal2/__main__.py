@@ -50,15 +50,34 @@ def unknown_option(argv: list[str], conf_dir: str | Path = CONF_DIR) -> str | No
     return None
 
 
-#: What ``python -m primal2`` runs with no overrides (only ``hydra.*`` keys or flags): the
-#: shipped PRIMAL2 model on the lifelong warehouse with a few hundred agents.
+#: What ``python -m primal2`` runs by itself: the shipped PRIMAL2 model on the lifelong warehouse
+#: with a few hundred agents.
 MAIN_JOB = ["task=rollout", "env=warehouse", "env.num_agents=256", "planner=primal2"]
 
 
-def with_main_job(argv: list[str]) -> list[str]:
-    """``argv`` with :data:`MAIN_JOB` in front when it holds no config override of its own."""
-    own = [a for a in argv if "=" in a and not a.lstrip("+~").startswith("hydra")]
-    return argv if own else [*MAIN_JOB, *argv]
+def with_main_job(argv: list[str], conf_dir: str | Path = CONF_DIR) -> list[str]:
+    """``argv`` with :data:`MAIN_JOB` in front when it only adjusts the main job.
+
+    It does when it selects no config group option (``env=...``, ``task=...``, ``+experiment=...``)
+    and every ``env.KEY`` it sets is a key of the warehouse world; ``hydra.*`` keys, flags and
+    other keys (``planner.shield=pibt``, ``record.rerun=false``) apply to the main job. Any other
+    command line starts from the usual defaults (``env=maze``, ``planner=greedy``).
+    """
+    from dataclasses import fields
+
+    from primal2.config import WarehouseEnvConfig
+
+    groups = {p.name for p in Path(conf_dir).iterdir() if p.is_dir()}
+    warehouse_keys = {f.name for f in fields(WarehouseEnvConfig)}
+    for arg in argv:
+        if "=" not in arg or arg.startswith("-"):
+            continue
+        key = arg.split("=", 1)[0].lstrip("+~")
+        if key in groups or key.split("/")[0] in groups:
+            return argv
+        if key.startswith("env.") and key.split(".")[1] not in warehouse_keys:
+            return argv
+    return [*MAIN_JOB, *argv]
 
 
 def main() -> None:

@@ -36,15 +36,14 @@ def test_no_overrides_is_the_main_job():
     from primal2.__main__ import MAIN_JOB, with_main_job
 
     assert with_main_job([]) == MAIN_JOB
-    assert with_main_job(["hydra.run.dir=out", "--cfg", "job"]) == [
-        *MAIN_JOB,
-        "hydra.run.dir=out",
-        "--cfg",
-        "job",
-    ]
-    # Any override of the user's own is the user's job, on the usual defaults.
-    assert with_main_job(["env.size=10"]) == ["env.size=10"]
-    assert with_main_job(["planner=pibt"]) == ["planner=pibt"]
+    flags = ["hydra.run.dir=out", "--cfg", "job"]
+    assert with_main_job(flags) == [*MAIN_JOB, *flags]
+    # Keys that fit the main job adjust it.
+    tweaks = ["env.max_steps=8", "env.num_agents=512", "planner.shield=pibt", "record.rerun=false"]
+    assert with_main_job(tweaks) == [*MAIN_JOB, *tweaks]
+    # A group option, or a key of another world, is the user's own job on the usual defaults.
+    for argv in (["env.size=10"], ["planner=pibt"], ["task=evaluate"], ["+experiment=primal2"]):
+        assert with_main_job(argv) == argv
 
 
 def test_the_main_job_composes_the_shipped_model_on_the_warehouse():
