@@ -81,7 +81,8 @@ def apply_gradient(
     if len(grad) != len(params):
         raise ValueError(f"gradient has {len(grad)} tensors, the network {len(params)} parameters")
     for p, g in zip(params, grad, strict=True):
-        p.grad = torch.from_numpy(np.ascontiguousarray(g, dtype=np.float32)).reshape(p.shape)
+        # A copy: gradients from Ray's object store are read-only, and clipping scales in place.
+        p.grad = torch.from_numpy(np.array(g, dtype=np.float32)).reshape(p.shape)
     norm = clip_gradients(net, loss_cfg)
     optimizer.step()
     optimizer.zero_grad(set_to_none=True)
