@@ -22,7 +22,9 @@ from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
 from primal2.errors import ConfigError
 from primal2.eval.episode import run_episode
+from primal2.planners import low_level
 from primal2.planners.base import make_planner
+from primal2.planners.cbsh import CBSOptions, CBSSearch
 from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.odrmstar import solve, warm_up
 from primal2.world.grid import Grid
@@ -121,6 +123,80 @@ def test_eps1_matches_the_brute_force_on_random_grids(data):
     paths = solve(grid, starts, goals, 1.0)
     assert plan_violations(grid, paths, starts, goals) == []
     assert true_soc(paths, goals) == opt
+
+
+def cbsh_optimum(grid, starts, goals, costs):
+    """CBSH's optimal sum of costs (classic: agents stay on their goals; vanish: they leave)."""
+    low_level.warm_up()
+    stay = costs == "classic"
+    low = low_level.SpaceTimeAStar(grid)
+    search = CBSSearch(
+        low,
+        grid.flat(starts),
+        grid.flat(goals),
+        stay,
+        CBSOptions(),
+        deadline=time.perf_counter() + 30,
+    )
+    res = search.solve()
+    assert res.solved
+    return res.cost, res.stats.expanded
+
+
+@pytest.mark.parametrize("costs", ["vanish", "classic"])
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_eps1_optimum_on_a_reported_maze(variant, costs):
+    # A reported counterexample: ε = 1 ODrM* cost 91 with vanish costs, CBSH 90. Collision-set
+    # memory (asked for here: it is on by default) makes a node's successors depend on the path
+    # that reached it, which cuts optimal paths: it is ignored at ε = 1.
+    grid = generate_maze(10, 0.3, 5, seed=119)
+    starts, goals = place_agents(grid, 7, 19, corridor_rule=False)
+    kw = {"col_set_memory": True, **VARIANTS[variant]}
+    paths = solve(grid, starts, goals, 1.0, costs=costs, stats=(stats := {}), **kw)
+    assert stats["cost"] == 90
+    if costs == "classic":
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert true_soc(paths, goals) == 90
+
+
+def conflicted_mazes(count, size, agents, seed0, costs):
+    """Small mazes whose agents' shortest paths conflict (CBSH expands nodes), with CBSH's
+    optimum."""
+    for seed in range(seed0, seed0 + count):
+        grid = generate_maze(size, 0.3, 3, seed=seed)
+        starts, goals = place_agents(grid, agents, seed, corridor_rule=False)
+        opt, expanded = cbsh_optimum(grid, starts, goals, costs)
+        if expanded:
+            yield grid, starts, goals, opt
+
+
+@pytest.mark.parametrize("costs", ["vanish", "classic"])
+def test_eps1_matches_cbsh_on_small_mazes(costs):
+    # 4 agents in 9x9 mazes: vanish costs too (the brute-force oracle knows classic only).
+    checked = 0
+    for grid, starts, goals, opt in conflicted_mazes(40, 6, 4, 0, costs):
+        for variant in ("ODrM*", "rM*", "ODM*", "M*"):
+            solve(grid, starts, goals, 1.0, costs=costs, stats=(stats := {}), **VARIANTS[variant])
+            assert stats["cost"] == opt, (variant, starts.tolist(), goals.tolist())
+        checked += 1
+    assert checked >= 20
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("costs", ["vanish", "classic"])
+def test_eps1_matches_cbsh_on_larger_mazes(costs):
+    # 5-6 agents in 13x13 mazes; an instance ODrM* cannot solve in time is skipped.
+    solved = 0
+    for agents in (5, 6):
+        for grid, starts, goals, opt in conflicted_mazes(25, 10, agents, 100 * agents, costs):
+            try:
+                deadline = time.perf_counter() + 10
+                solve(grid, starts, goals, 1.0, deadline, costs=costs, stats=(stats := {}))
+            except SolverTimeout:
+                continue
+            assert stats["cost"] == opt, (starts.tolist(), goals.tolist())
+            solved += 1
+    assert solved >= 20
 
 
 @pytest.mark.parametrize("eps", [2.0, 3.0])
