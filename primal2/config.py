@@ -378,8 +378,9 @@ class PolicyPlannerConfig(PlannerConfig):
     """the .pt checkpoint to run: a path, or a shipped model's name (``lifelong``, ``oneshot``;
     see primal2.models); planner=primal2 defaults to lifelong. Its observation config must
     match observation="""
-    greedy: bool = True
-    """take each agent's most probable action (else sample from the policy)"""
+    greedy: bool = False
+    """take each agent's most probable action; false (default, as the original): sample from the
+    policy renormalised over the valid actions, seeded by planner.seed and env.seed"""
     mask_invalid: bool = True
     """choose among env.valid_actions() only (the policy renormalised over the valid actions)"""
     threads: int = 2

@@ -85,7 +85,7 @@ def test_unmasked_random_policy_takes_invalid_actions(ckpt, maze):
 def test_decentralized_each_agent_on_its_own_observation_and_state(ckpt, maze):
     """The batched team step equals every agent stepping its own network copy alone."""
     env = env_of(maze, n=6)
-    planner = make_planner(PolicyPlannerConfig(checkpoint=str(ckpt)))
+    planner = make_planner(PolicyPlannerConfig(checkpoint=str(ckpt), greedy=True))
     env.reset()
     planner.reset(env)
     alone = InferenceNet(planner.checkpoint.build_net())

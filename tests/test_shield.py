@@ -27,8 +27,12 @@ def ckpt(tmp_path_factory):
     return save_checkpoint(path, net, None, 0, {"observation": obs, "policy": SMALL})
 
 
-def planner(ckpt, shield):
-    return LearnedPlanner(PolicyPlannerConfig(checkpoint=str(ckpt), shield=shield, threads=1))
+def planner(ckpt, shield, greedy=True, seed=0):
+    return LearnedPlanner(
+        PolicyPlannerConfig(
+            checkpoint=str(ckpt), shield=shield, threads=1, greedy=greedy, seed=seed
+        )
+    )
 
 
 def test_unknown_shield_is_a_config_error(ckpt):
@@ -73,3 +77,20 @@ def test_the_unshielded_unmasked_policy_collides_where_the_shield_does_not(ckpt)
 
     assert collisions(None) > 0
     assert collisions("pibt") == 0
+
+
+def test_sampled_shield_is_seeded_and_collision_free(ckpt):
+    def run(seed):
+        env = Environment(generate_warehouse(), 128, max_steps=24, seed=4, corridor_placement=False)
+        actions = []
+        run_episode(
+            env,
+            planner(ckpt, "pibt", greedy=False, seed=seed),
+            on_step=lambda e, a, r: actions.append(a),
+        )
+        return env.stats.collisions, np.stack(actions[1:])
+
+    (c0, a0), (c1, a1), (c2, a2) = run(0), run(0), run(1)
+    assert c0 == c1 == c2 == 0
+    np.testing.assert_array_equal(a0, a1)
+    assert not np.array_equal(a0, a2)

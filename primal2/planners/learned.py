@@ -11,10 +11,12 @@ Per step, for the active agents:
 2. forward: logits ``(N, 5)`` and the new per-agent LSTM states ``(h, c)``, ``(N, hidden)``
    each (zero at the start of an episode; vanished one-shot agents keep theirs frozen);
 3. act: with ``planner.mask_invalid`` (default), the policy renormalised over
-   ``env.valid_actions()``; then the argmax (``planner.greedy``, default) or a sample.
+   ``env.valid_actions()``; then a sample (default, as the original) or, with
+   ``planner.greedy=true``, the argmax.
 
 With ``planner.shield=pibt`` (beyond the paper) the policy's action preferences rank PIBT's
-candidates: every agent takes its most probable action unless that collides, in which case
+candidates (with ``greedy=false``, a Gumbel-max draw of the ranking, so that the first candidate
+is a sample of the policy): every agent takes its first candidate unless that collides, in which case
 priority inheritance with backtracking (:mod:`primal2.planners.pibt`) finds the joint move that
 departs least from the preferences of the agents in priority order. This breaks the looping and
 the deadlocks the paper names as future work, at the cost of a centralized conflict check (the
@@ -63,7 +65,7 @@ class LearnedPlanner(Planner):
             )
         self.checkpoint = load_checkpoint(resolve_checkpoint(str(path)))
         self.net = InferenceNet(self.checkpoint.build_net())
-        self.greedy = bool(getattr(cfg, "greedy", True))
+        self.greedy = bool(getattr(cfg, "greedy", False))
         self.mask_invalid = bool(getattr(cfg, "mask_invalid", True))
         self.threads = int(getattr(cfg, "threads", 2))
         if self.threads < 1:
@@ -106,8 +108,14 @@ class LearnedPlanner(Planner):
         with torch.inference_mode():
             if self._pibt is not None:
                 logits = self._forward(env, obs, idx)
+                scores = torch.log_softmax(logits, dim=-1)
+                if not self.greedy:
+                    # Gumbel-max: the candidates in the order of a draw without replacement
+                    # from the policy (Plackett-Luce), so the first is a sample of it.
+                    u = torch.rand(scores.shape, generator=self.generator).clamp_(1e-12, 1.0)
+                    scores = scores - torch.log(-torch.log(u))
                 preference = np.zeros((n, 5))
-                preference[idx] = -torch.log_softmax(logits, dim=-1).numpy()
+                preference[idx] = -scores.numpy()
                 return self._pibt.act(env, budget, preference=preference)
             chosen = self._choose(env, obs, idx)
         actions[idx] = chosen.numpy()
