@@ -11,6 +11,7 @@ table at the end gives per-cell means over the seeds.
 
     python scripts/model_card_eval.py --out results.jsonl [--seeds 3] [--only warehouse,maze,oneshot]
         [--lifelong PATH.pt] [--oneshot PATH.pt] [--primal1 PATH.pt] [--baselines]
+        [--labels 'pibt,odrmstar eps=3']
 """
 
 from __future__ import annotations
@@ -26,6 +27,12 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parent.parent
 QUIET = ["task=rollout", "record.mcap=false", "record.rerun=false", "task.quiet=true"]
 MAZE = ["env=maze", "env.size=40", "env.density=0.3", "env.corridor_length=10"]
+# PRIMAL (v1) under its own rules (+experiment=primal1): no corridor conventions.
+PRIMAL1 = [
+    "planner=primal",
+    "conventions.corridor_blocking=false",
+    "conventions.no_reversing=false",
+]
 
 
 def rollout(overrides: list[str]) -> dict:
@@ -68,7 +75,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                         (
                             cell,
                             "primal1",
-                            [*wh, "planner=primal", f"planner.checkpoint={args.primal1}"],
+                            [*wh, *PRIMAL1, f"planner.checkpoint={args.primal1}"],
                         )
                     )
                 if args.baselines:
@@ -155,6 +162,7 @@ def main() -> None:
     p.add_argument("--oneshot", help="checkpoint (default: the shipped one-shot model)")
     p.add_argument("--primal1", help="a checkpoint trained with +experiment=primal1")
     p.add_argument("--baselines", action="store_true", help="also PIBT, ODrM*, CBSH-RCT")
+    p.add_argument("--labels", help="only the runs whose label is one of these (comma-separated)")
     args = p.parse_args()
     done = set()
     rows = []
@@ -164,6 +172,8 @@ def main() -> None:
             rows.append(r)
             done.add((r["cell"], r["label"], r["seed"]))
     for cell, label, overrides in runs(args):
+        if args.labels and label not in args.labels.split(","):
+            continue
         seed = int(next(o for o in overrides if o.startswith("env.seed=")).split("=")[1])
         if (cell, label, seed) in done:
             continue

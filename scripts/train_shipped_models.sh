@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Reproduces the models of primal2/models (see its README.md) on a 2-core CPU machine, about
+# 2.5 hours in all. Run from the repository root, in the project's environment. Every stage
+# resumes: rerun a stage's command with learner.resume=true (training) or as is (recording).
+set -euo pipefail
+export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1
+D=${DATASETS:-datasets}
+R=${RUNS:-outputs/shipped}
+
+# 1. Demonstrations (~3 min): ODrM* (eps=2) on the paper's randomized 8-agent mazes, and PIBT for
+#    larger teams on larger mazes.
+python -m primal2 task=record expert=odrmstar expert.inflation=2 expert.time_limit=5 \
+  dataset.root=$D dataset.name=odrmstar8 dataset.episodes=800 task.progress=false \
+  hydra.run.dir=$R/record_odrmstar8
+python -m primal2 task=record expert=pibt dataset.root=$D dataset.name=pibt_maze32 \
+  dataset.episodes=150 dataset.num_agents=32 'dataset.size_range=[30,70]' dataset.max_steps=256 \
+  dataset.seed=1 task.progress=false hydra.run.dir=$R/record_pibt_maze32
+python -m primal2 task=record expert=pibt dataset.root=$D dataset.name=pibt_maze128 \
+  dataset.episodes=100 dataset.num_agents=128 'dataset.size_range=[60,70]' \
+  'dataset.density_range=[0.2,0.5]' dataset.max_steps=256 dataset.seed=2 \
+  dataset.corridor_placement=false task.progress=false hydra.run.dir=$R/record_pibt_maze128
+
+# 2. Offline imitation (35 min): behaviour cloning with the valid loss on the three datasets.
+python -m primal2 task=train learner=bc \
+  "learner.dataset=[$D/odrmstar8,$D/pibt_maze32,$D/pibt_maze128]" \
+  learner.max_minutes=35 learner.threads=1 learner.agents_per_episode=16 learner.cache_mb=8000 \
+  task.progress=false hydra.run.dir=$R/bc
+
+# 3. DAgger (45 min): the policy acts on mazes and the warehouse with 16-512 agents, PIBT labels.
+python -m primal2 task=train learner=dagger expert=pibt \
+  learner.init=$R/bc/checkpoints/final.pt 'learner.team_range=[16,512]' \
+  learner.warehouse_fraction=0.6 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
+  learner.bc_lr=5e-4 learner.seed=1 learner.max_minutes=45 learner.threads=1 \
+  learner.dagger_steps=16 ray.enabled=false task.progress=false hydra.run.dir=$R/dagger
+
+# 4. RL fine-tuning (12 min): A3C with the valid loss, half of the episodes imitating live ODrM*
+#    (the paper's +experiment=primal2). Its final.pt is the lifelong model.
+python -m primal2 +experiment=primal2 learner.init=$R/dagger/checkpoints/final.pt \
+  learner.max_minutes=12 learner.threads=1 ray.num_cpus=2 task.progress=false \
+  hydra.run.dir=$R/a3c
+
+# 5. The one-shot model (15 + 6 min): DAgger in one-shot episodes (agents leave at their goals),
+#    8-128 agents on mazes, from the lifelong model; then A3C (+experiment=primal2_oneshot).
+python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
+  learner.init=$R/a3c/checkpoints/final.pt 'learner.team_range=[8,128]' \
+  learner.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
+  learner.bc_lr=5e-4 learner.seed=2 learner.max_minutes=15 learner.threads=1 \
+  ray.num_cpus=2 task.progress=false hydra.run.dir=$R/oneshot
+python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot/checkpoints/final.pt \
+  learner.max_minutes=6 learner.threads=1 ray.num_cpus=2 task.progress=false \
+  hydra.run.dir=$R/a3c_oneshot
+
+# 6. Strip the optimizer state into primal2/models (see its README.md for the model card).
+python - <<PY
+from primal2.policy.checkpoint import strip_checkpoint
+strip_checkpoint("$R/a3c/checkpoints/final.pt", "primal2/models/primal2_lifelong.pt")
+strip_checkpoint("$R/a3c_oneshot/checkpoints/final.pt", "primal2/models/primal2_oneshot.pt")
+PY
