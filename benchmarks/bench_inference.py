@@ -190,9 +190,10 @@ class PlanningRun:
         self.planner.reset(self.env)
         self.end_to_end()
         # The timed parts run exactly what planner.act runs: same actions from the same state.
-        state = self.planner.state
+        state, draws = self.planner.state, self.planner.generator.get_state()
         ref = self.planner.act(self.env, 60.0)
         self.planner.state = state
+        self.planner.generator.set_state(draws)
         _, actions = self.timed_step()
         if not np.array_equal(actions, ref):
             raise AssertionError("the timed parts chose other actions than planner.act")
