@@ -67,6 +67,8 @@ def with_main_job(argv: list[str], conf_dir: str | Path = CONF_DIR) -> list[str]
 
     from primal2.config import WarehouseEnvConfig
 
+    if "--shell-completion" in argv or "-sc" in argv:
+        return argv
     groups = {p.name for p in Path(conf_dir).iterdir() if p.is_dir()}
     warehouse_keys = {f.name for f in fields(WarehouseEnvConfig)}
     for arg in argv:
@@ -77,7 +79,10 @@ def with_main_job(argv: list[str], conf_dir: str | Path = CONF_DIR) -> list[str]
             return argv
         if key.startswith("env.") and key.split(".")[1] not in warehouse_keys:
             return argv
-    return [*MAIN_JOB, *argv]
+    # Beside the user's overrides, so that argparse sees one run of them (flags such as
+    # ``--cfg job`` may come before or after).
+    at = next((i for i, a in enumerate(argv) if "=" in a and not a.startswith("-")), len(argv))
+    return [*argv[:at], *MAIN_JOB, *argv[at:]]
 
 
 def main() -> None:

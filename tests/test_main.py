@@ -38,6 +38,11 @@ def test_no_overrides_is_the_main_job():
     assert with_main_job([]) == MAIN_JOB
     flags = ["hydra.run.dir=out", "--cfg", "job"]
     assert with_main_job(flags) == [*MAIN_JOB, *flags]
+    assert with_main_job(["--cfg", "job"]) == ["--cfg", "job", *MAIN_JOB]
+    late = ["--cfg", "job", "env.max_steps=8"]
+    assert with_main_job(late) == ["--cfg", "job", *MAIN_JOB, "env.max_steps=8"]
+    shell = ["--shell-completion", "install=bash"]
+    assert with_main_job(shell) == shell
     # Keys that fit the main job adjust it.
     tweaks = ["env.max_steps=8", "env.num_agents=512", "planner.shield=pibt", "record.rerun=false"]
     assert with_main_job(tweaks) == [*MAIN_JOB, *tweaks]
