@@ -211,7 +211,8 @@ class LearnerConfig:
     resume: bool = False
     """continue from checkpoints/latest.pt in the run dir (rerun with the same hydra.run.dir)"""
     init: Optional[str] = None
-    """start from the weights of this checkpoint (e.g. a bc model before RL fine-tuning)"""
+    """start from the weights of this checkpoint (e.g. a bc model before RL fine-tuning), a path or
+    a shipped model's name (lifelong, oneshot)"""
     seed: int = 0
     """episode i's world is drawn from (seed, i)"""
     num_agents: int = 8

@@ -58,7 +58,10 @@ class TrainingSession:
             elapsed = float(self.extra.get("elapsed", 0.0))
         else:
             if self.learner.init:
-                ck = load_checkpoint(self.learner.init, cfg.observation, cfg.policy)
+                from primal2.models import resolve_checkpoint
+
+                init = resolve_checkpoint(str(self.learner.init))
+                ck = load_checkpoint(init, cfg.observation, cfg.policy)
                 self.net.load_state_dict(ck.net_state)
             self.optimizer = make_opt(self.net)
         self.metrics = MetricsLog(
