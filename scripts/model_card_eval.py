@@ -45,86 +45,46 @@ def rollout(overrides: list[str]) -> dict:
 
 def runs(args) -> list[tuple[str, str, list[str]]]:
     """``(cell, label, overrides)`` of every episode."""
-    life = f"planner.checkpoint={args.lifelong}" if args.lifelong else "planner.checkpoint=lifelong"
-    one = f"planner.checkpoint={args.oneshot}" if args.oneshot else "planner.checkpoint=oneshot"
+    life = ["planner=primal2", f"planner.checkpoint={args.lifelong or 'lifelong'}"]
+    one = ["planner=primal2_oneshot", f"planner.checkpoint={args.oneshot or 'oneshot'}"]
+    shield = "planner.shield=pibt"
     out = []
     only = set(args.only.split(","))
+
+    def add(cell: str, label: str, world: list[str], *planner: str) -> None:
+        out.append((cell, label, [*world, *planner]))
+
     for seed in range(args.seeds):
         s = f"env.seed={seed}"
         if "warehouse" in only:
             for n in (128, 512):
                 wh = ["env=warehouse", f"env.num_agents={n}", "env.max_steps=256", s]
                 cell = f"warehouse n={n}"
-                out.append((cell, "primal2", [*wh, "planner=primal2", life]))
-                out.append(
-                    (
-                        cell,
-                        "primal2 unmasked",
-                        [*wh, "planner=primal2", life, "planner.mask_invalid=false"],
-                    )
-                )
-                out.append(
-                    (
-                        cell,
-                        "primal2 + shield",
-                        [*wh, "planner=primal2", life, "planner.shield=pibt"],
-                    )
-                )
+                add(cell, "primal2", wh, *life)
+                add(cell, "primal2 unmasked", wh, *life, "planner.mask_invalid=false")
+                add(cell, "primal2 + shield", wh, *life, shield)
                 if args.primal1:
-                    out.append(
-                        (
-                            cell,
-                            "primal1",
-                            [*wh, *PRIMAL1, f"planner.checkpoint={args.primal1}"],
-                        )
-                    )
+                    add(cell, "primal1", wh, *PRIMAL1, f"planner.checkpoint={args.primal1}")
                 if args.baselines:
-                    out.append((cell, "pibt", [*wh, "planner=pibt"]))
+                    add(cell, "pibt", wh, "planner=pibt")
         if "maze" in only:
             for n in (8, 16, 32):
                 mz = [*MAZE, f"env.num_agents={n}", "env.max_steps=192", s]
                 cell = f"maze-40 n={n}"
-                out.append((cell, "primal2", [*mz, "planner=primal2", life]))
-                out.append(
-                    (
-                        cell,
-                        "primal2 + shield",
-                        [*mz, "planner=primal2", life, "planner.shield=pibt"],
-                    )
-                )
+                add(cell, "primal2", mz, *life)
+                add(cell, "primal2 + shield", mz, *life, shield)
                 if args.baselines:
-                    out.append(
-                        (
-                            cell,
-                            "odrmstar eps=3",
-                            [
-                                *mz,
-                                "planner=odrmstar",
-                                "planner.inflation=3",
-                                "planner.time_limit=10",
-                            ],
-                        )
-                    )
+                    odrm = ["planner=odrmstar", "planner.inflation=3", "planner.time_limit=10"]
+                    add(cell, "odrmstar eps=3", mz, *odrm)
         if "oneshot" in only:
             os_ = [*MAZE, "env.num_agents=64", "env.mode=oneshot", "env.max_steps=320", s]
             cell = "oneshot maze-40 n=64"
-            out.append((cell, "primal2_oneshot", [*os_, "planner=primal2_oneshot", one]))
-            out.append(
-                (
-                    cell,
-                    "primal2_oneshot + shield",
-                    [*os_, "planner=primal2_oneshot", one, "planner.shield=pibt"],
-                )
-            )
+            add(cell, "primal2_oneshot", os_, *one)
+            add(cell, "primal2_oneshot + shield", os_, *one, shield)
             if args.baselines:
-                out.append(
-                    (
-                        cell,
-                        "odrmstar eps=10",
-                        [*os_, "planner=odrmstar", "planner.inflation=10", "planner.time_limit=60"],
-                    )
-                )
-                out.append((cell, "cbsh", [*os_, "planner=cbsh", "planner.time_limit=60"]))
+                odrm = ["planner=odrmstar", "planner.inflation=10", "planner.time_limit=60"]
+                add(cell, "odrmstar eps=10", os_, *odrm)
+                add(cell, "cbsh", os_, "planner=cbsh", "planner.time_limit=60")
     return out
 
 
