@@ -252,6 +252,11 @@ def planning_steps(agents: int, reps: int, threads: int, tmp: Path) -> dict[str,
     return out
 
 
+def team_gflop(spec: NetSpec, agents: int) -> float:
+    """GFLOP of one team forward step: 2 x the multiply-adds of every agent's step."""
+    return 2 * spec.multiply_adds() * agents / 1e9
+
+
 def print_planning(res: dict[str, dict], peak: float) -> None:
     """The table of :func:`planning_steps` and each total against its goal and the paper."""
     head = (
@@ -261,7 +266,7 @@ def print_planning(res: dict[str, dict], peak: float) -> None:
     print(head)
     print("-" * len(head))
     for name, r in res.items():
-        gflop = 2 * r["spec"].multiply_adds() * r["agents"] / 1e9
+        gflop = team_gflop(r["spec"], r["agents"])
         rate = gflop / r["forward"]
         ms = " ".join(
             f"{r[k] * 1e3:{w}.1f}"
@@ -323,7 +328,7 @@ def main() -> None:
         print(head)
         print("-" * len(head))
         for name, spec in nets.items():
-            gflop = 2 * spec.multiply_adds() * args.agents / 1e9
+            gflop = team_gflop(spec, args.agents)
             med = time_interleaved(variants(spec, args.agents), reps)
             for k, sec in med.items():
                 rate = gflop / sec
