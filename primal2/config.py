@@ -8,6 +8,7 @@ with the key's name.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -194,6 +195,14 @@ class LossConfig:
 # ------------------------------------------------------------------------------------- learner
 
 
+class InvalidLabels(str, Enum):
+    """What imitation does with an expert action that the conventions forbid."""
+
+    keep = "keep"
+    drop = "drop"
+    stay = "stay"
+
+
 @dataclass
 class LearnerConfig:
     """Training (the paper's Sec. V): Ray-distributed A3C with imitation (a3c), or offline
@@ -258,6 +267,10 @@ class LearnerConfig:
     """bc: NAdam learning rate"""
     bc_valid: bool = True
     """bc: also train the valid head (loss.valid_coef times the valid loss)"""
+    invalid_labels: InvalidLabels = InvalidLabels.keep
+    """imitation of expert actions that the conventions forbid (an expert such as PIBT that
+    moves into cells being vacated breaks them often): keep them, drop them from the imitation
+    loss, or imitate staying instead (the valid loss sees every step either way)"""
     val_fraction: float = 0.05
     """bc: fraction of the dataset's episodes held out to measure accuracy"""
     cache_mb: int = 4096
@@ -273,6 +286,9 @@ class LearnerConfig:
     """dagger: behaviour-cloning steps per poll of the collectors (per episode without Ray)"""
     dagger_workers: int = 1
     """dagger: Ray workers collecting episodes while the learner trains"""
+    dataset_fraction: Optional[float] = None
+    """dagger: fraction of the behaviour-cloning steps drawn from the recorded `dataset` rather
+    than the collected buffer (None: in proportion to their active agent steps)"""
     log_every: int = 10
     """episodes between metric records"""
     tensorboard: bool = True

@@ -109,6 +109,24 @@ class DaggerCollector:
         return ep, stats
 
 
+def mix(weight: np.ndarray, n_seed: int, has_buffer: bool, fraction: float | None) -> np.ndarray:
+    """Sampling weights ``(K,)`` of ``n_seed`` recorded sources followed (``has_buffer``) by the
+    collected buffer: ``weight``, proportional to active agent steps, when ``fraction`` is None;
+    otherwise the recorded sources share ``fraction`` of the draws (in proportion among them) and
+    the buffer the rest. Returns a copy; all-zero when nothing can be drawn."""
+    w = np.asarray(weight, dtype=np.float64).copy()
+    if fraction is None or not has_buffer or n_seed == 0:
+        return w
+    if not 0.0 <= fraction <= 1.0:
+        raise ConfigError(f"learner.dataset_fraction={fraction}: expected a value in [0, 1]")
+    seed_total = w[:n_seed].sum()
+    out = np.zeros_like(w)
+    if seed_total > 0:
+        out[:n_seed] = fraction * w[:n_seed] / seed_total
+    out[n_seed] = 1.0 - fraction if w[n_seed] > 0 else 0.0
+    return out
+
+
 class _Ring:
     """A ring buffer of labelled agent sequences of one length ``T`` (``capacity`` of them; the
     oldest go first), allocated on the first episode."""
@@ -188,13 +206,14 @@ def train_dagger(cfg: Any, session: TrainingSession, progress=None) -> TrainingS
 
     def train(k: int) -> None:
         # Each step draws from the recorded seed data or the collected buffer, in proportion
-        # to their active agent steps.
+        # to their active agent steps or by learner.dataset_fraction.
         sources = list(seed)
         if len(buffer):
             sources.append(buffer.seqs)
         if not sources:
             return
         lengths, usable, weight = windows(sources)
+        weight = mix(weight, len(seed), len(buffer) > 0, learner.dataset_fraction)
         if weight.sum() == 0:
             return
         for _ in range(k):

@@ -12,7 +12,13 @@ import numpy as np
 import torch
 
 from primal2.learn.rollouts import ImitationEpisode, Segment
-from primal2.policy.losses import a3c_loss, clip_gradients, imitation_loss, valid_loss
+from primal2.policy.losses import (
+    a3c_loss,
+    clip_gradients,
+    imitation_loss,
+    imitation_targets,
+    valid_loss,
+)
 from primal2.policy.net import Primal2Net
 
 Gradient = list[np.ndarray]
@@ -50,25 +56,33 @@ def segment_gradient(net: Primal2Net, seg: Segment, loss_cfg: Any) -> tuple[Grad
 
 
 def imitation_gradient(
-    net: Primal2Net, ep: ImitationEpisode, loss_cfg: Any, with_valid: bool = True
+    net: Primal2Net,
+    ep: ImitationEpisode,
+    loss_cfg: Any,
+    with_valid: bool = True,
+    invalid_labels: Any = "keep",
 ) -> tuple[Gradient, dict]:
     """The behaviour-cloning gradient of a team's expert episode (all agents unrolled together,
-    inactive steps left out), optionally with the valid loss."""
+    inactive steps left out), optionally with the valid loss; expert actions the conventions
+    forbid are treated by ``invalid_labels`` (:func:`primal2.policy.losses.imitation_targets`)."""
     net.zero_grad(set_to_none=True)
     out = net.unroll(torch.from_numpy(ep.maps), torch.from_numpy(ep.goal_vector))
     mask = torch.from_numpy(ep.mask)
     logits = out.logits[mask]
-    actions = torch.from_numpy(ep.actions)[mask]
-    bc = imitation_loss(logits, actions)
+    valid = torch.from_numpy(ep.valid)[mask]
+    actions, imitate = imitation_targets(torch.from_numpy(ep.actions)[mask], valid, invalid_labels)
+    logits_i, actions = logits[imitate], actions[imitate]
+    bc = imitation_loss(logits_i, actions) if actions.numel() else logits.sum() * 0
     total = bc
     stats = {"imitation_loss": float(bc.detach())}
     if with_valid:
-        lv = valid_loss(logits, torch.from_numpy(ep.valid)[mask])
+        lv = valid_loss(logits, valid)
         total = total + loss_cfg.valid_coef * lv
         stats["valid_loss"] = float(lv.detach())
     total.backward()
     with torch.no_grad():
-        stats["imitation_accuracy"] = float((logits.argmax(dim=-1) == actions).float().mean())
+        hits = (logits_i.argmax(dim=-1) == actions).float()
+        stats["imitation_accuracy"] = float(hits.mean()) if hits.numel() else 0.0
     return _collect(net), stats
 
 

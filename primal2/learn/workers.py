@@ -111,5 +111,7 @@ class TrainingWorker:
                 "gradients": [],
                 "stats": {"expert_timed_out": 1.0},
             }
-        g, stats = imitation_gradient(self.net, ep, loss_cfg, with_valid=learner.bc_valid)
+        g, stats = imitation_gradient(
+            self.net, ep, loss_cfg, learner.bc_valid, learner.invalid_labels
+        )
         return {"kind": IL, "episode": episode, "gradients": [g], "stats": {**ep.stats, **stats}}

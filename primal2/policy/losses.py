@@ -145,6 +145,23 @@ def valid_loss(logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return bce.sum(dim=-1).mean()
 
 
+def imitation_targets(
+    actions: torch.Tensor, valid: torch.Tensor, how: Any = "keep"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The expert's ``actions (N,)`` int under the rule ``how`` (``learner.invalid_labels``) for
+    those the ``valid (N, 5)`` bool masks forbid: ``keep`` them, ``drop`` them or replace them by
+    staying (action 0). Returns the targets ``(N,)`` and which steps imitate ``(N,)`` bool."""
+    how = getattr(how, "value", how)
+    ok = valid.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1).bool()
+    if how == "keep":
+        return actions, torch.ones_like(ok)
+    if how == "drop":
+        return actions, ok
+    if how == "stay":
+        return torch.where(ok, actions, torch.zeros_like(actions)), torch.ones_like(ok)
+    raise ValueError(f"learner.invalid_labels={how!r}: expected keep, drop or stay")
+
+
 def imitation_loss(logits: torch.Tensor, expert_actions: torch.Tensor) -> torch.Tensor:
     """Behaviour cloning: mean cross-entropy ``-log pi(a* | o)`` of ``logits (..., 5)`` against
     the expert's ``expert_actions (...)`` int."""
