@@ -283,7 +283,8 @@ class LearnerConfig:
     dagger_decay: float = 0.999
     """dagger: dagger_beta is multiplied by this per collected episode"""
     dagger_steps: int = 8
-    """dagger: behaviour-cloning steps per poll of the collectors (per episode without Ray)"""
+    """dagger: behaviour-cloning steps per collected episode (on Ray, taken while the collectors
+    play)"""
     dagger_workers: int = 1
     """dagger: Ray workers collecting episodes while the learner trains"""
     dataset_fraction: Optional[float] = None

@@ -223,3 +223,30 @@ def test_dagger_trains_logs_and_checkpoints(tmp_path):
     assert [r["buffer"] for r in dagger][-1] > 0
     assert bc and all(0.0 <= r["imitated"] <= 1.0 for r in bc)
     assert (tmp_path / "checkpoints" / "final.pt").exists()
+
+
+@pytest.mark.slow
+def test_dagger_on_ray_trains_at_most_dagger_steps_per_episode(tmp_path, monkeypatch):
+    import primal2.learn.dagger as dagger
+
+    calls = []
+    real = dagger.bc_step
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(dagger, "bc_step", counting)
+    cfg = compose_cfg(
+        "ray.enabled=true",
+        "ray.num_cpus=2",
+        "learner.max_episodes=3",
+        "learner.dagger_steps=2",
+        "learner.dagger_workers=1",
+    )
+    session = TrainingSession(cfg, tmp_path)
+    train_dagger(cfg, session)
+    session.finish()
+    assert session.episode == 3
+    # two steps per collected episode, plus one episode of lead for the one worker
+    assert 0 < len(calls) <= 2 * (3 + 1)

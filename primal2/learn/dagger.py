@@ -10,7 +10,8 @@ of ``agents_per_episode`` agents go into a buffer of ``dagger_buffer`` sequences
 recorded ``learner.dataset`` can seed it).
 
 Collectors run on Ray workers with the latest weights while the learner takes behaviour-cloning
-steps (:func:`primal2.learn.bc.bc_step`) on the buffer. Worlds follow the episode randomization
+steps (:func:`primal2.learn.bc.bc_step`) on the buffer, ``dagger_steps`` per collected episode
+(with and without Ray). Worlds follow the episode randomization
 (:mod:`primal2.learn.randomization`: ``team_range``, ``warehouse_fraction``). One DAgger "episode"
 of the budget is one collected episode.
 """
@@ -260,10 +261,20 @@ def _dagger_on_ray(cfg, plain, session, weights, beta, ingest, train, steps_per_
 
         for w in workers:
             submit(w)
+        # The learner trains while the collectors play, but at most dagger_steps steps per
+        # collected episode (one episode of lead per worker), so a small early buffer is not
+        # over-trained.
+        ingested = 0
+        trained = 0
+        lead = steps_per_episode * len(workers)
         while pending and not session.stop_requested:
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=0)
+            allowance = steps_per_episode * ingested + lead - trained
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=0 if allowance > 0 else 1.0)
             if not done:
-                train(steps_per_episode)  # learn while the collectors play
+                if allowance > 0:
+                    k = min(steps_per_episode, allowance)
+                    train(k)
+                    trained += k
                 continue
             w, ep = pending.pop(done[0])
             try:
@@ -275,6 +286,7 @@ def _dagger_on_ray(cfg, plain, session, weights, beta, ingest, train, steps_per_
             if session.out_of_budget():
                 continue
             ingest(episode, stats)
+            ingested += 1
             submit(w)
         for w in workers:
             ray.kill(w)
