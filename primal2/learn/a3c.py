@@ -21,7 +21,7 @@ from omegaconf import OmegaConf
 
 from primal2.learn.gradients import apply_gradient
 from primal2.learn.session import TrainingSession
-from primal2.learn.workers import IL, RL, TrainingWorker
+from primal2.learn.workers import IL, RL, TrainingWorker, run_job_pool
 from primal2.policy.losses import set_learning_rate
 
 
@@ -106,39 +106,20 @@ def _run_on_ray(cfg, plain, kinds, session: TrainingSession, stats: _Stats, prog
 
     from primal2.data.dataset import ray_session
 
-    target = int(cfg.learner.max_episodes)
-    died = (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError)
     with ray_session(cfg.ray):
         actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=0)(TrainingWorker)
         workers = [actor.remote(plain, k, i) for i, k in enumerate(kinds)]
         weights = ray.put(_weights(session))
-        next_episode = session.episode
-        pending: dict = {}
 
-        def submit(w) -> None:
-            nonlocal next_episode
-            if next_episode < target and not session.out_of_budget():
-                pending[w.job.remote(weights, next_episode)] = (w, next_episode)
-                next_episode += 1
-
-        for w in workers:
-            submit(w)
-        while pending and not session.stop_requested:
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            if not done:
-                continue
-            w, ep = pending.pop(done[0])
-            try:
-                result = ray.get(done[0])
-            except died:
-                # Ray restarts the actor; give it its episode again.
-                session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
-                pending[w.job.remote(weights, ep)] = (w, ep)
-                continue
-            if session.out_of_budget():
-                continue  # a late result past the budget is dropped
+        def on_result(result: dict) -> None:
+            nonlocal weights
             _apply(cfg, session, result, stats, progress)
             weights = ray.put(_weights(session))
-            submit(w)
-        for w in workers:  # also ends any job still running
-            ray.kill(w)
+
+        run_job_pool(
+            session,
+            workers,
+            lambda w, ep: w.job.remote(weights, ep),
+            on_result,
+            int(cfg.learner.max_episodes),
+        )

@@ -36,6 +36,7 @@ from primal2.learn.bc import (
 from primal2.learn.randomization import training_env
 from primal2.learn.rollouts import ImitationEpisode
 from primal2.learn.session import TrainingSession
+from primal2.learn.workers import run_job_pool
 from primal2.policy.losses import sample_actions
 from primal2.policy.net import make_net
 
@@ -249,44 +250,30 @@ def _dagger_on_ray(cfg, plain, session, weights, beta, ingest, train, steps_per_
     with ray_session(cfg.ray):
         actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=0)(DaggerCollector)
         workers = [actor.remote(plain, i) for i in range(max(int(learner.dagger_workers), 1))]
-        next_episode = session.episode
-        pending: dict = {}
-
-        def submit(w) -> None:
-            nonlocal next_episode
-            if next_episode < int(learner.max_episodes) and not session.out_of_budget():
-                ref = w.collect.remote(ray.put(weights()), next_episode, beta(next_episode))
-                pending[ref] = (w, next_episode)
-                next_episode += 1
-
-        for w in workers:
-            submit(w)
         # The learner trains while the collectors play, but at most dagger_steps steps per
         # collected episode (one episode of lead per worker), so a small early buffer is not
         # over-trained.
-        ingested = 0
-        trained = 0
+        count = {"ingested": 0, "trained": 0}
         lead = steps_per_episode * len(workers)
-        while pending and not session.stop_requested:
-            allowance = steps_per_episode * ingested + lead - trained
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=0 if allowance > 0 else 1.0)
-            if not done:
-                if allowance > 0:
-                    k = min(steps_per_episode, allowance)
-                    train(k)
-                    trained += k
-                continue
-            w, ep = pending.pop(done[0])
-            try:
-                episode, stats = ray.get(done[0])
-            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
-                session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
-                pending[w.collect.remote(ray.put(weights()), ep, beta(ep))] = (w, ep)
-                continue
-            if session.out_of_budget():
-                continue
-            ingest(episode, stats)
-            ingested += 1
-            submit(w)
-        for w in workers:
-            ray.kill(w)
+
+        def idle() -> bool:
+            allowance = steps_per_episode * count["ingested"] + lead - count["trained"]
+            if allowance <= 0:
+                return False
+            k = min(steps_per_episode, allowance)
+            train(k)
+            count["trained"] += k
+            return True
+
+        def on_result(result: tuple) -> None:
+            ingest(*result)
+            count["ingested"] += 1
+
+        run_job_pool(
+            session,
+            workers,
+            lambda w, ep: w.collect.remote(ray.put(weights()), ep, beta(ep)),
+            on_result,
+            int(learner.max_episodes),
+            idle,
+        )

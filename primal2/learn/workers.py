@@ -10,6 +10,7 @@ the learner's own process.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -115,3 +116,57 @@ class TrainingWorker:
             self.net, ep, loss_cfg, learner.bc_valid, learner.invalid_labels
         )
         return {"kind": IL, "episode": episode, "gradients": [g], "stats": {**ep.stats, **stats}}
+
+
+def run_job_pool(
+    session: Any,
+    actors: list,
+    call: Callable[[Any, int], Any],
+    on_result: Callable[[Any], None],
+    limit: int,
+    idle: Callable[[], bool] | None = None,
+) -> None:
+    """Keep every Ray actor busy with one episode at a time until ``limit`` episodes have been
+    handed out or the session's budget (:class:`primal2.learn.session.TrainingSession`) is spent.
+
+    ``call(actor, episode)`` submits episode ``episode`` and returns its object ref;
+    ``on_result(result)`` takes each finished one in the learner, after which the actor gets the
+    next episode. An actor that dies (Ray restarts it) gets its episode again, logged as a
+    ``worker_restarts`` event; results that arrive past the budget are dropped. ``idle()``, if
+    given, runs whenever nothing has finished and returns whether it did any work (if not, the
+    pool waits up to a second). The actors are killed at the end, which also ends any job still
+    running.
+    """
+    import ray
+
+    died = (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError)
+    next_episode = session.episode
+    pending: dict = {}
+
+    def submit(actor) -> None:
+        nonlocal next_episode
+        if next_episode < limit and not session.out_of_budget():
+            pending[call(actor, next_episode)] = (actor, next_episode)
+            next_episode += 1
+
+    for actor in actors:
+        submit(actor)
+    while pending and not session.stop_requested:
+        done, _ = ray.wait(list(pending), num_returns=1, timeout=0)
+        if not done and (idle is None or not idle()):
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+        if not done:
+            continue
+        actor, episode = pending.pop(done[0])
+        try:
+            result = ray.get(done[0])
+        except died:
+            session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
+            pending[call(actor, episode)] = (actor, episode)
+            continue
+        if session.out_of_budget():
+            continue
+        on_result(result)
+        submit(actor)
+    for actor in actors:
+        ray.kill(actor)
