@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces the models of primal2/models (see its README.md) on a 2-core CPU machine, about
-# 2.5 hours in all. Run from the repository root, in the project's environment. Every stage
+# 3.4 hours in all. Run from the repository root, in the project's environment. Every stage
 # resumes: rerun a stage's command with learner.resume=true (training) or as is (recording).
 set -euo pipefail
 export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1
@@ -34,13 +34,25 @@ python -m primal2 task=train learner=dagger expert=pibt \
   learner.dagger_steps=16 ray.enabled=false task.progress=false hydra.run.dir=$R/dagger
 
 # 4. RL fine-tuning (12 min): A3C with the valid loss, half of the episodes imitating live ODrM*
-#    (the paper's +experiment=primal2). Its final.pt is the lifelong model.
+#    (the paper's +experiment=primal2).
 python -m primal2 +experiment=primal2 learner.init=$R/dagger/checkpoints/final.pt \
   learner.max_minutes=12 learner.threads=1 ray.num_cpus=2 task.progress=false \
   hydra.run.dir=$R/a3c
 
-# 5. The one-shot model (15 + 6 min): DAgger in one-shot episodes (agents leave at their goals),
-#    8-128 agents on mazes, from the lifelong model; then A3C (+experiment=primal2_oneshot).
+# 5. DAgger again (50 min), from stage 4, with two changes: PIBT labels that the conventions
+#    forbid (20-35 % of them) are left out of the imitation loss, and 30 % of the steps replay
+#    the recorded maze demonstrations, so that small teams on mazes are not forgotten. Its
+#    final.pt is the lifelong model.
+python -m primal2 task=train learner=dagger expert=pibt \
+  learner.init=$R/a3c/checkpoints/final.pt "learner.dataset=[$D/odrmstar8,$D/pibt_maze32]" \
+  learner.dataset_fraction=0.3 learner.invalid_labels=drop 'learner.team_range=[8,512]' \
+  learner.warehouse_fraction=0.6 learner.dagger_buffer=4096 learner.agents_per_episode=16 \
+  learner.bc_lr=5e-4 learner.seed=3 learner.max_minutes=50 learner.threads=1 \
+  learner.cache_mb=8000 learner.dagger_steps=16 ray.enabled=false task.progress=false \
+  hydra.run.dir=$R/dagger2
+
+# 6. The one-shot model (15 + 6 min): DAgger in one-shot episodes (agents leave at their goals),
+#    8-128 agents on mazes, from the stage-4 model; then A3C (+experiment=primal2_oneshot).
 python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
   learner.init=$R/a3c/checkpoints/final.pt 'learner.team_range=[8,128]' \
   learner.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
@@ -50,9 +62,9 @@ python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot/checkpoint
   learner.max_minutes=6 learner.threads=1 ray.num_cpus=2 task.progress=false \
   hydra.run.dir=$R/a3c_oneshot
 
-# 6. Strip the optimizer state into primal2/models (see its README.md for the model card).
+# 7. Strip the optimizer state into primal2/models (see its README.md for the model card).
 python - <<PY
 from primal2.policy.checkpoint import strip_checkpoint
-strip_checkpoint("$R/a3c/checkpoints/final.pt", "primal2/models/primal2_lifelong.pt")
+strip_checkpoint("$R/dagger2/checkpoints/final.pt", "primal2/models/primal2_lifelong.pt")
 strip_checkpoint("$R/a3c_oneshot/checkpoints/final.pt", "primal2/models/primal2_oneshot.pt")
 PY
