@@ -40,7 +40,7 @@ python -m primal2 +experiment=primal2 learner.init=$R/dagger/checkpoints/final.p
   hydra.run.dir=$R/a3c
 
 # 5. DAgger again (50 min), from stage 4, with two changes: PIBT labels that the conventions
-#    forbid (20-35 % of them) are left out of the imitation loss, and 30 % of the steps replay
+#    forbid (16-40 % of them) are left out of the imitation loss, and 30 % of the steps replay
 #    the recorded maze demonstrations, so that small teams on mazes are not forgotten. Its
 #    final.pt is the lifelong model.
 python -m primal2 task=train learner=dagger expert=pibt \
