@@ -3,12 +3,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from helpers.config import TINY_TRAINING, compose_config
 from omegaconf import OmegaConf
 
 import primal2.config  # noqa: F401  (registers the schemas)
@@ -21,18 +19,14 @@ from primal2.learn.session import TrainingSession
 from primal2.policy.losses import imitation_loss, imitation_targets
 from primal2.policy.net import make_net
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = [
+    *TINY_TRAINING,
     "learner=dagger",
     "expert=pibt",
-    "learner.threads=1",
-    "policy.conv_channels=8",
-    "policy.hidden=32",
     "learner.size_range=[10,12]",
     "learner.team_range=[4,6]",
     "learner.warehouse_fraction=0",
     "learner.rl_steps=12",
-    "learner.tensorboard=false",
     "learner.batch_size=4",
     "learner.seq_len=8",
     "learner.dagger_steps=2",
@@ -42,8 +36,7 @@ TINY = [
 
 
 def compose_cfg(*overrides: str):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=["task=train", *TINY, *overrides])
+    return compose_config("task=train", *TINY, *overrides)
 
 
 # ---------------------------------------------------------------------- invalid labels

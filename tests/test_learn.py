@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from helpers.config import TINY_TRAINING, compose_config
 
 import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.learn.a3c import train_a3c
@@ -27,21 +27,17 @@ from primal2.policy.net import make_net
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
-    "learner.threads=1",
-    "policy.conv_channels=8",
-    "policy.hidden=32",
+    *TINY_TRAINING,
     "learner.size_range=[10,14]",
     "learner.num_agents=4",
     "learner.rl_steps=16",
     "learner.il_steps=12",
-    "learner.tensorboard=false",
     "expert=greedy",
 ]
 
 
 def compose_cfg(*overrides: str):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=["task=train", *TINY, *overrides])
+    return compose_config("task=train", *TINY, *overrides)
 
 
 def test_sample_valid_never_picks_an_invalid_action():
@@ -141,21 +137,17 @@ def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path):
 def _record_tiny_dataset(root: Path, name: str = "tiny") -> Path:
     from primal2.data.dataset import record_dataset
 
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose(
-            "config",
-            overrides=[
-                "task=record",
-                "expert=greedy",
-                f"dataset.name={name}",
-                f"dataset.root={root}",
-                "dataset.episodes=2",
-                "dataset.size_range=[10,10]",
-                "dataset.num_agents=4",
-                "dataset.max_steps=24",
-                "ray.enabled=false",
-            ],
-        )
+    cfg = compose_config(
+        "task=record",
+        "expert=greedy",
+        f"dataset.name={name}",
+        f"dataset.root={root}",
+        "dataset.episodes=2",
+        "dataset.size_range=[10,10]",
+        "dataset.num_agents=4",
+        "dataset.max_steps=24",
+        "ray.enabled=false",
+    )
     record_dataset(cfg.dataset, cfg.expert, cfg.ray, progress=False)
     return root / name
 
