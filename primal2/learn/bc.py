@@ -22,7 +22,7 @@ from primal2.data.reader import DatasetReader
 from primal2.errors import ConfigError
 from primal2.learn.rollouts import ImitationEpisode, imitation_from_states
 from primal2.learn.session import TrainingSession
-from primal2.policy.losses import imitation_loss, imitation_targets, valid_loss
+from primal2.policy.losses import convention_imitation_loss, valid_loss
 
 
 @dataclass
@@ -202,8 +202,9 @@ def bc_step(
     maps, goal, actions, valid, mask = _batch(seqs, idx, start, length)
     out = net.unroll(maps, goal)
     logits = out.logits[mask]
-    target, imitate = imitation_targets(actions[mask], valid[mask], learner.invalid_labels)
-    loss = imitation_loss(logits[imitate], target[imitate]) if imitate.any() else logits.sum() * 0
+    loss, _, imitate = convention_imitation_loss(
+        logits, actions[mask], valid[mask], learner.invalid_labels
+    )
     stats = {"imitation_loss": float(loss.detach()), "imitated": float(imitate.float().mean())}
     if learner.bc_valid:
         lv = valid_loss(logits, valid[mask])

@@ -15,8 +15,7 @@ from primal2.learn.rollouts import ImitationEpisode, Segment
 from primal2.policy.losses import (
     a3c_loss,
     clip_gradients,
-    imitation_loss,
-    imitation_targets,
+    convention_imitation_loss,
     valid_loss,
 )
 from primal2.policy.net import Primal2Net
@@ -70,9 +69,9 @@ def imitation_gradient(
     mask = torch.from_numpy(ep.mask)
     logits = out.logits[mask]
     valid = torch.from_numpy(ep.valid)[mask]
-    actions, imitate = imitation_targets(torch.from_numpy(ep.actions)[mask], valid, invalid_labels)
-    logits_i, actions = logits[imitate], actions[imitate]
-    bc = imitation_loss(logits_i, actions) if actions.numel() else logits.sum() * 0
+    actions = torch.from_numpy(ep.actions)[mask]
+    bc, target, imitate = convention_imitation_loss(logits, actions, valid, invalid_labels)
+    logits_i, actions = logits[imitate], target[imitate]
     total = bc
     stats = {"imitation_loss": float(bc.detach())}
     if with_valid:

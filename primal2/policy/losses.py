@@ -162,6 +162,19 @@ def imitation_targets(
     raise ValueError(f"learner.invalid_labels={how!r}: expected keep, drop or stay")
 
 
+def convention_imitation_loss(
+    logits: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor, how: Any = "keep"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`imitation_loss` of ``logits (N, 5)`` on the targets of :func:`imitation_targets`
+    (the expert's ``actions (N,)`` under the rule ``how`` for those ``valid (N, 5)`` forbids).
+    Returns the loss (a zero that still back-propagates when no step imitates), the targets
+    ``(N,)`` and which steps imitate ``(N,)`` bool."""
+    target, imitate = imitation_targets(actions, valid, how)
+    if not imitate.any():
+        return logits.sum() * 0, target, imitate
+    return imitation_loss(logits[imitate], target[imitate]), target, imitate
+
+
 def imitation_loss(logits: torch.Tensor, expert_actions: torch.Tensor) -> torch.Tensor:
     """Behaviour cloning: mean cross-entropy ``-log pi(a* | o)`` of ``logits (..., 5)`` against
     the expert's ``expert_actions (...)`` int."""
