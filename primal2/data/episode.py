@@ -46,7 +46,8 @@ if TYPE_CHECKING:
 
 FORMAT_VERSION = 1
 #: What a damaged file raises inside the MCAP reader: bad records, CRCs and compressed chunks, and
-#: MemoryError when a damaged length field asks the file reader for an impossible buffer.
+#: MemoryError when a damaged length field asks the file reader for an impossible buffer, and
+#: OverflowError when it asks for one larger than an index can address.
 _READ_ERRORS = (
     McapError,
     ValueError,
@@ -56,6 +57,7 @@ _READ_ERRORS = (
     ZstdError,
     struct.error,
     MemoryError,
+    OverflowError,
 )
 METADATA_NAME = "primal2.episode"
 
