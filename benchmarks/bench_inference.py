@@ -8,18 +8,21 @@ PRIMAL2 observation, in these variants:
 - ``channels_last``: the same in NHWC memory layout;
 - ``jit_frozen``: ``torch.jit.freeze`` + ``optimize_for_inference`` of the whole network;
 - ``inference_net``: :class:`primal2.policy.net.InferenceNet`, what ``planner=primal2`` runs
-  (oneDNN torso with weights packed once, fused LSTM gates).
+  (oneDNN torso with weights packed once, fused LSTM gates);
+- ``inference_bf16``: the same with the torso in bfloat16 (``planner.precision=bfloat16``; its
+  share of the peak is of the bfloat16 matmul peak).
 
 The FLOP count is analytic (2 x the multiply-adds of every convolution, FC layer, LSTM and head:
-:meth:`NetSpec.multiply_adds`). The peak is the median fp32 ``torch.mm`` rate of two 4096 x 4096
-matrices, measured in this process. Every figure is the median of ``--reps`` timed runs after
+:meth:`NetSpec.multiply_adds`). The peak is the median ``torch.mm`` rate of two 4096 x 4096
+matrices, measured in this process, in float32 (and in bfloat16 for the bfloat16 rows). Every figure is the median of ``--reps`` timed runs after
 a warm-up, the variants interleaved so that they share the machine's noise; the ratios are
 against ``eager`` of the same net.
 
 With ``--planner`` (or ``--planner-only``, which skips the table above), also full decentralized
 planning steps, ``planner=primal2`` on the lifelong warehouse (``warehouse-10-20-10-2-1``) with
 ``--agents`` agents, for the paper-size and the shipped (default) net, each from a checkpoint
-of random weights written to a temporary folder (the time does not depend on the weights). One
+of random weights written to a temporary folder (the time does not depend on the weights), each in
+``planner.precision=float32`` and ``bfloat16``. One
 step is split into the parts that ``planner=primal2`` runs (a check first asserts that they
 choose the actions ``planner.act`` chooses):
 
@@ -61,7 +64,7 @@ from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
 from primal2.policy.checkpoint import save_checkpoint
 from primal2.policy.losses import sample_actions
-from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net
+from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, bfloat16_units, make_net
 from primal2.world.warehouse import generate_warehouse
 
 NETS = {
@@ -76,9 +79,9 @@ NETS = {
 CLOCK = time.perf_counter
 
 
-def matmul_peak(reps: int, n: int = 4096) -> float:
-    """Median fp32 GFLOP/s of an ``n x n`` by ``n x n`` ``torch.mm``."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def matmul_peak(reps: int, n: int = 4096, dtype: torch.dtype = torch.float32) -> float:
+    """Median GFLOP/s of an ``n x n`` by ``n x n`` ``torch.mm`` in ``dtype``."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     torch.mm(a, b)
     rates = []
     for _ in range(reps):
@@ -115,6 +118,7 @@ def variants(spec: NetSpec, batch: int) -> dict:
         traced = torch.jit.trace(_Tuple(net).eval(), (maps[:2], goal[:2], *net.initial_state(2)))
         frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
     fast = InferenceNet(net)
+    fast_bf16 = InferenceNet(net, precision="bfloat16")
 
     def eager():
         with torch.inference_mode():
@@ -131,14 +135,20 @@ def variants(spec: NetSpec, batch: int) -> dict:
     def inference_net():
         return fast(maps, goal, state).logits
 
+    def inference_bf16():
+        return fast_bf16(maps, goal, state).logits
+
     ref = eager()
     torch.testing.assert_close(inference_net(), ref, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(channels_last(), ref, atol=1e-4, rtol=1e-4)
+    scale = float(ref.abs().max())
+    torch.testing.assert_close(inference_bf16(), ref, atol=0.05 * scale, rtol=0.05)
     return {
         "eager": eager,
         "channels_last": channels_last,
         "jit_frozen": jit_frozen,
         "inference_net": inference_net,
+        "inference_bf16": inference_bf16,
     }
 
 
@@ -163,6 +173,8 @@ PLANNER_NETS = {
     ),
     "default 32ch/256": (PolicyConfig(), 0.3),
 }
+#: The arithmetic of the planning steps' torsos (``planner.precision``).
+PLANNER_PRECISIONS = ("float32", "bfloat16")
 #: The paper's reported time per step at 2048 agents (seconds).
 PAPER_STEP_S = 3.0
 #: The parts of one planning step, in the order they run.
@@ -173,7 +185,7 @@ class PlanningRun:
     """One ``planner=primal2`` rollout (lifelong, on the warehouse) with a random-weight
     checkpoint of ``policy``'s shape, steppable in timed parts or end to end."""
 
-    def __init__(self, policy: PolicyConfig, agents: int, threads: int, tmp: Path):
+    def __init__(self, policy: PolicyConfig, agents: int, threads: int, tmp: Path, precision: str):
         obs = ObservationConfig()
         torch.manual_seed(0)
         net = make_net(policy, obs)
@@ -184,7 +196,10 @@ class PlanningRun:
         self.env = Environment(
             generate_warehouse(), agents, mode="lifelong", max_steps=10**6, seed=0
         )
-        self.planner = make_planner(PolicyPlannerConfig(checkpoint=str(path), threads=threads))
+        self.precision = precision
+        self.planner = make_planner(
+            PolicyPlannerConfig(checkpoint=str(path), threads=threads, precision=precision)
+        )
         self.env.reset()
         self.env.warm_up()
         self.planner.reset(self.env)
@@ -230,10 +245,12 @@ class PlanningRun:
 
 def planning_steps(agents: int, reps: int, threads: int, tmp: Path) -> dict[str, dict]:
     """Median seconds of each part of a decentralized planning step, and of an untouched
-    ``env.step(planner.act(env))``, for each of :data:`PLANNER_NETS`; the nets take turns."""
+    ``env.step(planner.act(env))``, for each of :data:`PLANNER_NETS` in each of
+    :data:`PLANNER_PRECISIONS`; they take turns."""
     runs = {
-        name: PlanningRun(policy, agents, threads, tmp)
+        (name, prec): PlanningRun(policy, agents, threads, tmp, prec)
         for name, (policy, _) in PLANNER_NETS.items()
+        for prec in PLANNER_PRECISIONS
     }
     parts = {name: {k: [] for k in (*PARTS, "end_to_end")} for name in runs}
     for _ in range(reps):
@@ -257,30 +274,31 @@ def team_gflop(spec: NetSpec, agents: int) -> float:
     return 2 * spec.multiply_adds() * agents / 1e9
 
 
-def print_planning(res: dict[str, dict], peak: float) -> None:
-    """The table of :func:`planning_steps` and each total against its goal and the paper."""
+def print_planning(res: dict[tuple[str, str], dict], peaks: dict[str, float]) -> None:
+    """The table of :func:`planning_steps` and each total against its goal and the paper;
+    ``peaks``: the matmul peak of each precision."""
     head = (
-        f"{'net':<18} {'observe':>8} {'masks':>6} {'forward':>8} {'choice':>7} {'env':>6} "
+        f"{'net':<18} {'precision':<9} {'observe':>8} {'masks':>6} {'forward':>8} {'choice':>7} {'env':>6} "
         f"{'total':>7} {'e2e':>7} {'GFLOP':>6} {'GFLOP/s':>8} {'peak':>6}"
     )
     print(head)
     print("-" * len(head))
-    for name, r in res.items():
+    for (name, prec), r in res.items():
         gflop = team_gflop(r["spec"], r["agents"])
         rate = gflop / r["forward"]
         ms = " ".join(
             f"{r[k] * 1e3:{w}.1f}"
             for k, w in zip((*PARTS, "total", "end_to_end"), WIDTHS, strict=True)
         )
-        print(f"{name:<18} {ms} {gflop:6.1f} {rate:8.1f} {rate / peak:6.1%}")
+        print(f"{name:<18} {prec:<9} {ms} {gflop:6.1f} {rate:8.1f} {rate / peaks[prec]:6.1%}")
     print()
     if any(r["agents"] != 2048 for r in res.values()):
         print("(the goals and the paper's figure are for 2048 agents)")
-    for name, r in res.items():
+    for (name, prec), r in res.items():
         goal = PLANNER_NETS[name][1]
         verdict = "met" if r["total"] <= goal else "MISSED"
         print(
-            f"{name}: {r['total']:.3f} s/step, goal <= {goal:.1f} s {verdict} "
+            f"{name}, {prec}: {r['total']:.3f} s/step, goal <= {goal:.1f} s {verdict} "
             f"({r['total'] / goal:.0%} of it); the paper's ~{PAPER_STEP_S:.0f} s / this = "
             f"{PAPER_STEP_S / r['total']:.1f}x"
         )
@@ -315,11 +333,15 @@ def main() -> None:
     reps = 3 if args.quick else args.reps
     nets = {k: v for k, v in NETS.items() if not args.quick or k.startswith("default")}
     peak = matmul_peak(reps)
+    peak16 = matmul_peak(reps, dtype=torch.bfloat16)
     print(
         f"torch {torch.__version__}, {args.threads} threads, {args.agents} agents, {reps} reps, "
         f"{args.clock} clock"
     )
-    print(f"fp32 matmul peak (4096^3 torch.mm, median): {peak:.0f} GFLOP/s\n")
+    print(
+        f"matmul peak (4096^3 torch.mm, median): float32 {peak:.0f} GFLOP/s, bfloat16 "
+        f"{peak16:.0f} GFLOP/s (bfloat16 units: {'yes' if bfloat16_units() else 'no'})\n"
+    )
     if not args.planner_only:
         head = (
             f"{'net':<18} {'variant':<14} {'ms/step':>9} {'GFLOP':>7} {'GFLOP/s':>8} "
@@ -332,9 +354,10 @@ def main() -> None:
             med = time_interleaved(variants(spec, args.agents), reps)
             for k, sec in med.items():
                 rate = gflop / sec
+                share = rate / (peak16 if k.endswith("bf16") else peak)
                 print(
                     f"{name:<18} {k:<14} {sec * 1e3:9.1f} {gflop:7.1f} {rate:8.1f} "
-                    f"{rate / peak:6.1%} {med['eager'] / sec:8.2f}"
+                    f"{share:6.1%} {med['eager'] / sec:8.2f}"
                 )
             print()
     if args.planner or args.planner_only:
@@ -344,8 +367,8 @@ def main() -> None:
         )
         with tempfile.TemporaryDirectory() as tmp:
             res = planning_steps(args.agents, reps, args.threads, Path(tmp))
-        print_planning(res, peak)
-    print(f"fp32 matmul peak after the runs: {matmul_peak(reps):.0f} GFLOP/s")
+        print_planning(res, {"float32": peak, "bfloat16": peak16})
+    print(f"float32 matmul peak after the runs: {matmul_peak(reps):.0f} GFLOP/s")
 
 
 if __name__ == "__main__":

@@ -386,6 +386,13 @@ class ODrMStarConfig(PlannerConfig):
     """search nodes per call (about 250 bytes each) before the call gives up as timed out"""
 
 
+class Precision(str, Enum):
+    """The arithmetic of a learned planner's convolutions (primal2.policy.net.InferenceNet)."""
+
+    float32 = "float32"
+    bfloat16 = "bfloat16"
+
+
 @dataclass
 class PolicyPlannerConfig(PlannerConfig):
     """A learned policy as a decentralized planner (planner=primal2|primal;
@@ -403,6 +410,9 @@ class PolicyPlannerConfig(PlannerConfig):
     """choose among env.valid_actions() only (the policy renormalised over the valid actions)"""
     threads: int = 2
     """torch.set_num_threads for the forward passes"""
+    precision: Precision = Precision.float32
+    """float32, or bfloat16: the convolutions in bfloat16 (2.5-4.5x faster on a CPU with
+    AVX512-BF16 or AMX, slower without; logits within about 1 % of float32's)"""
     shield: Optional[str] = None
     """pibt: the policy's preferences rank PIBT's candidates, which resolves collisions and
     deadlocks (beyond the paper); null: the policy alone"""

@@ -106,6 +106,35 @@ def test_decentralized_each_agent_on_its_own_observation_and_state(ckpt, maze):
         env.step(actions)
 
 
+def test_bfloat16_planner_chooses_as_float32_does(maze):
+    """The shipped model in bfloat16 picks float32's greedy action almost always, step after
+    step on float32's trajectory (each planner carrying its own LSTM states)."""
+    env = env_of(maze, n=16, steps=40)
+    fp32 = make_planner(PolicyPlannerConfig(checkpoint="lifelong", greedy=True))
+    bf16 = make_planner(
+        PolicyPlannerConfig(checkpoint="lifelong", greedy=True, precision="bfloat16")
+    )
+    assert (fp32.net.precision, bf16.net.precision) == ("float32", "bfloat16")
+    env.reset()
+    fp32.reset(env)
+    bf16.reset(env)
+    agree = []
+    for _ in range(40):
+        actions = fp32.act(env, 60.0)
+        agree.append(bf16.act(env, 60.0) == actions)
+        env.step(actions)
+    assert np.mean(agree) >= 0.97
+
+
+def test_precision_typo_is_rejected_by_the_schema():
+    from helpers.config import compose_config
+
+    cfg = compose_config("planner=primal2", "planner.precision=bfloat16")
+    assert cfg.planner.precision.value == "bfloat16"
+    with pytest.raises(Exception, match=r"planner\.precision"):
+        compose_config("planner=primal2", "planner.precision=bf16")
+
+
 ROOM = ["@@@@@@@", "@.....@", "@.....@", "@.....@", "@.....@", "@.....@", "@@@@@@@"]
 
 

@@ -164,6 +164,28 @@ def test_inference_net_equals_the_network(mkldnn):
     torch.testing.assert_close(fast(maps, goal, state).logits, b.logits)
 
 
+@pytest.mark.parametrize("mkldnn", [True, False])
+def test_inference_net_in_bfloat16_is_close_to_float32(mkldnn):
+    net = Primal2Net(NetSpec(in_channels=11))
+    fast = InferenceNet(net, mkldnn=mkldnn, precision="bfloat16")
+    maps, goal = batch(net.spec, 33)
+    state = (torch.randn(33, 256), torch.randn(33, 256))
+    with torch.no_grad():
+        a = net(maps, goal, state)
+    b = fast(maps, goal, state)
+    assert b.logits.dtype == b.value.dtype == b.state[0].dtype == b.state[1].dtype == torch.float32
+    scale = float(a.logits.abs().max())
+    torch.testing.assert_close(b.logits, a.logits, atol=0.03 * scale, rtol=0)
+    torch.testing.assert_close(b.state[1], a.state[1], atol=0.03, rtol=0)
+    # the torso really ran in bfloat16: not float32's result to float rounding
+    assert float((b.logits - a.logits).abs().max()) > 1e-4 * scale
+
+
+def test_inference_net_rejects_an_unknown_precision():
+    with pytest.raises(ConfigError, match=r"planner\.precision='float16'.*bfloat16"):
+        InferenceNet(Primal2Net(NetSpec(in_channels=11)), precision="float16")
+
+
 def test_valid_loss_raises_the_valid_rate():
     torch.manual_seed(3)
     net = Primal2Net(NetSpec(in_channels=11, conv_channels=8, hidden=32, goal_fc=4))

@@ -14,6 +14,9 @@ Per step, for the active agents:
    ``env.valid_actions()``; then a sample (default, as the original) or, with
    ``planner.greedy=true``, the argmax.
 
+``planner.precision=bfloat16`` runs the convolutions in bfloat16, several times faster on a CPU
+with bfloat16 units (AVX512-BF16, AMX); see :class:`primal2.policy.net.InferenceNet`.
+
 With ``planner.shield=pibt`` (beyond the paper) the policy's action preferences rank PIBT's
 candidates (with ``greedy=false``, a Gumbel-max draw of the ranking, so that the first candidate
 is a sample of the policy): every agent takes its first candidate unless that collides, in which case
@@ -32,6 +35,7 @@ a model that ships with the package (:mod:`primal2.models`; ``planner=primal2`` 
 
 from __future__ import annotations
 
+import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,7 +46,7 @@ from primal2.models import resolve_checkpoint
 from primal2.planners.base import Planner, register_planner
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.policy.losses import sample_actions
-from primal2.policy.net import InferenceNet
+from primal2.policy.net import InferenceNet, bfloat16_units
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
@@ -53,7 +57,7 @@ class LearnedPlanner(Planner):
     """A trained PRIMAL2-style policy, run decentralized (see the module docstring).
 
     Config keys: :class:`primal2.config.PolicyPlannerConfig` (``checkpoint``, ``greedy``,
-    ``mask_invalid``, ``threads``, ``seed``).
+    ``mask_invalid``, ``threads``, ``precision``, ``shield``, ``seed``).
     """
 
     def __init__(self, cfg=None):
@@ -64,7 +68,16 @@ class LearnedPlanner(Planner):
                 f"planner={self.name} needs a trained policy: pass planner.checkpoint=PATH.pt"
             )
         self.checkpoint = load_checkpoint(resolve_checkpoint(str(path)))
-        self.net = InferenceNet(self.checkpoint.build_net())
+        precision = getattr(cfg, "precision", "float32")
+        precision = str(getattr(precision, "value", precision))
+        self.net = InferenceNet(self.checkpoint.build_net(), precision=precision)
+        if precision == "bfloat16" and not bfloat16_units():
+            warnings.warn(
+                "planner.precision=bfloat16 on a CPU without bfloat16 units (AVX512-BF16, AMX): "
+                "emulated, slower than float32",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         self.greedy = bool(getattr(cfg, "greedy", False))
         self.mask_invalid = bool(getattr(cfg, "mask_invalid", True))
         self.threads = int(getattr(cfg, "threads", 2))

@@ -42,6 +42,9 @@ GOAL_VECTOR = 3
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
 
+#: The arithmetic of :class:`InferenceNet`'s convolutional torso (``planner.precision``).
+PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
 
 @dataclass(frozen=True)
 class NetSpec:
@@ -284,26 +287,39 @@ class InferenceNet:
     ``channels_last`` layout. Outputs equal the network's up to float rounding. Build a new
     snapshot after the network's weights change.
 
+    With ``precision="bfloat16"`` the torso (about 95 % of the multiply-adds) runs in bfloat16
+    with float32 accumulation, on the CPU's bfloat16 units (AVX512-BF16, AMX) where it has them:
+    2.5-4.5x faster than float32 there, and slower than float32 on a CPU without them. The FC
+    layers, the LSTM (and its state) and the heads stay float32. The logits then differ from the
+    float32 network's by about 1 % of their scale.
+
     Args:
         net: the network (copied; later changes to it do not reach the snapshot).
         mkldnn: use oneDNN where available.
+        precision: ``"float32"`` or ``"bfloat16"``, the torso's arithmetic.
     """
 
-    def __init__(self, net: Primal2Net, mkldnn: bool = True):
+    def __init__(self, net: Primal2Net, mkldnn: bool = True, precision: str = "float32"):
         self.net = copy.deepcopy(net).eval().requires_grad_(False)
         self.spec = net.spec
+        if precision not in PRECISIONS:
+            raise ConfigError(
+                f"planner.precision={precision!r}: expected one of {', '.join(PRECISIONS)}"
+            )
+        self.precision = precision
+        self.dtype = PRECISIONS[precision]
         self.mkldnn = bool(mkldnn) and torch.backends.mkldnn.is_available()
         # The torso without its Flatten and ReLU, which run on dense tensors.
-        torso = self.net.torso[:-2]
+        torso = copy.deepcopy(self.net.torso[:-2])
         if self.mkldnn:
             with warnings.catch_warnings():
                 # torch.utils.mkldnn's modules are built on the deprecated torch.jit.script_method
                 warnings.simplefilter("ignore", DeprecationWarning)
                 from torch.utils import mkldnn as mkldnn_utils
 
-                self._torso = mkldnn_utils.to_mkldnn(copy.deepcopy(torso))
+                self._torso = mkldnn_utils.to_mkldnn(torso, dtype=self.dtype)
         else:
-            self._torso = torso.to(memory_format=torch.channels_last)
+            self._torso = torso.to(dtype=self.dtype, memory_format=torch.channels_last)
 
     def initial_state(self, batch: int) -> LSTMState:
         """Zero LSTM state ``(h, c)``, ``(batch, hidden)`` each."""
@@ -324,12 +340,20 @@ class InferenceNet:
             state = self.initial_state(maps.shape[0])
         maps = maps.float()
         if self.mkldnn:
-            z = self._torso(maps.to_mkldnn()).to_dense()
+            z = self._torso(maps.to_mkldnn(self.dtype)).to_dense(torch.float32)
         else:
-            z = self._torso(maps.contiguous(memory_format=torch.channels_last))
+            x = maps.to(self.dtype).contiguous(memory_format=torch.channels_last)
+            z = self._torso(x).float()
         x = self.net.combine(F.relu(z.flatten(1)), goal_vector.float())
         logits, value, state = self.net.recur(x, state)
         return NetOutput(logits, value, state)
+
+
+def bfloat16_units() -> bool:
+    """Whether this CPU has bfloat16 matrix units (AVX512-BF16 or AMX), which make
+    ``precision="bfloat16"`` fast; without them oneDNN emulates bfloat16, slower than float32."""
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
 
 
 def num_parameters(net: nn.Module) -> int:
