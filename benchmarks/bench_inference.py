@@ -227,7 +227,7 @@ class PlanningRun:
             logits = planner._forward(env, obs, idx)
             t3 = CLOCK()
             chosen = sample_actions(
-                logits, valid, greedy=planner.greedy, generator=planner.generator
+                logits, valid, planner.greedy, planner.generator, temperature=planner.temperature
             )
         actions[idx] = chosen.numpy()
         t4 = CLOCK()

@@ -195,6 +195,13 @@ class LossConfig:
 # ------------------------------------------------------------------------------------- learner
 
 
+class Precision(str, Enum):
+    """The arithmetic of the policy network's convolutions (learner.precision, planner.precision)."""
+
+    float32 = "float32"
+    bfloat16 = "bfloat16"
+
+
 class InvalidLabels(str, Enum):
     """What imitation does with an expert action that the conventions forbid."""
 
@@ -267,6 +274,9 @@ class LearnerConfig:
     """bc: NAdam learning rate"""
     bc_valid: bool = True
     """bc: also train the valid head (loss.valid_coef times the valid loss)"""
+    precision: Precision = Precision.float32
+    """float32, or bfloat16: the network's convolutions under bfloat16 autocast in training
+    (1.6-2.4x faster per step on a CPU with AMX, slower on one without bfloat16 units)"""
     invalid_labels: InvalidLabels = InvalidLabels.keep
     """imitation of expert actions that the conventions forbid (an expert such as PIBT that
     moves into cells being vacated breaks them often): keep them, drop them from the imitation
@@ -386,13 +396,6 @@ class ODrMStarConfig(PlannerConfig):
     """search nodes per call (about 250 bytes each) before the call gives up as timed out"""
 
 
-class Precision(str, Enum):
-    """The arithmetic of a learned planner's convolutions (primal2.policy.net.InferenceNet)."""
-
-    float32 = "float32"
-    bfloat16 = "bfloat16"
-
-
 @dataclass
 class PolicyPlannerConfig(PlannerConfig):
     """A learned policy as a decentralized planner (planner=primal2|primal;
@@ -408,6 +411,9 @@ class PolicyPlannerConfig(PlannerConfig):
     policy renormalised over the valid actions, seeded by planner.seed and env.seed"""
     mask_invalid: bool = True
     """choose among env.valid_actions() only (the policy renormalised over the valid actions)"""
+    temperature: float = 1.0
+    """sample from softmax(logits / temperature) (> 0; with greedy=false): 1 is the policy as
+    trained, lower is closer to greedy, higher closer to uniform"""
     threads: int = 2
     """torch.set_num_threads for the forward passes"""
     precision: Precision = Precision.float32

@@ -126,6 +126,11 @@ def test_bfloat16_planner_chooses_as_float32_does(maze):
     assert np.mean(agree) >= 0.97
 
 
+def test_temperature_must_be_positive(ckpt):
+    with pytest.raises(ConfigError, match=r"planner\.temperature=0\.0 must be > 0"):
+        make_planner(PolicyPlannerConfig(checkpoint=str(ckpt), temperature=0.0))
+
+
 def test_precision_typo_is_rejected_by_the_schema():
     from helpers.config import compose_config
 

@@ -168,6 +168,20 @@ def test_sampling_follows_the_renormalised_policy():
     assert torch.equal(a, again)
 
 
+def test_temperature_sharpens_or_flattens_the_renormalised_policy():
+    probs = torch.tensor([0.1, 0.2, 0.3, 0.15, 0.25])
+    valid = torch.tensor([True, False, True, False, True])
+    n = 40_000
+    for t in (0.5, 2.0):
+        g = torch.Generator().manual_seed(1)
+        a = sample_actions(probs.log().expand(n, 5), valid.expand(n, 5), generator=g, temperature=t)
+        freq = torch.bincount(a, minlength=5).float() / n
+        want = torch.where(valid, probs ** (1 / t), 0.0)
+        torch.testing.assert_close(freq, want / want.sum(), atol=0.01, rtol=0)
+    with pytest.raises(ValueError, match="temperature=0"):
+        sample_actions(probs.log().expand(2, 5), temperature=0)
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.integers(1, 6), st.integers(0, 2**31 - 1), st.booleans())
 def test_masked_actions_are_always_valid(b, seed, greedy):

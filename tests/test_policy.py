@@ -12,7 +12,14 @@ from primal2.config import LossConfig, ObservationConfig, PolicyConfig
 from primal2.errors import CheckpointError, ConfigError
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint, strip_checkpoint
 from primal2.policy.losses import make_optimizer, valid_loss
-from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net, num_parameters
+from primal2.policy.net import (
+    InferenceNet,
+    NetSpec,
+    Primal2Net,
+    make_net,
+    make_training_net,
+    num_parameters,
+)
 
 PAPER = NetSpec(in_channels=11, conv_channels=128, hidden=512, goal_fc=12)
 
@@ -184,6 +191,33 @@ def test_inference_net_in_bfloat16_is_close_to_float32(mkldnn):
 def test_inference_net_rejects_an_unknown_precision():
     with pytest.raises(ConfigError, match=r"planner\.precision='float16'.*bfloat16"):
         InferenceNet(Primal2Net(NetSpec(in_channels=11)), precision="float16")
+
+
+def test_training_in_bfloat16_autocast_is_close_to_float32():
+    from helpers.config import compose_config
+
+    cfg = compose_config("learner.precision=bfloat16", "policy.conv_channels=8", "policy.hidden=32")
+    half = make_training_net(cfg)
+    assert half.torso_dtype == torch.bfloat16
+    full = make_net(cfg.policy, cfg.observation)
+    full.load_state_dict(half.state_dict())
+    g = torch.Generator().manual_seed(4)
+    maps = torch.rand(6, 3, half.spec.in_channels, 11, 11, generator=g)
+    goal = torch.randn(6, 3, 3, generator=g)
+    grads = []
+    for net in (full, half):
+        out = net.unroll(maps, goal)
+        assert out.logits.dtype == out.state[0].dtype == torch.float32
+        (out.logits.square().mean() + out.value.square().mean()).backward()
+        grads.append(torch.cat([p.grad.flatten() for p in net.parameters()]))
+        assert all(p.dtype == torch.float32 for p in net.parameters())
+    a, b = full.unroll(maps, goal).logits, half.unroll(maps, goal).logits
+    scale = float(a.detach().abs().max())
+    torch.testing.assert_close(b, a, atol=0.03 * scale, rtol=0)
+    assert not torch.equal(a, b)  # bfloat16 really ran
+    assert float(torch.cosine_similarity(grads[0], grads[1], dim=0)) > 0.99
+    with pytest.raises(Exception, match=r"learner\.precision"):
+        compose_config("learner.precision=half")
 
 
 def test_valid_loss_raises_the_valid_rate():

@@ -38,7 +38,7 @@ from primal2.learn.rollouts import ImitationEpisode
 from primal2.learn.session import TrainingSession
 from primal2.learn.workers import run_job_pool
 from primal2.policy.losses import sample_actions
-from primal2.policy.net import make_net
+from primal2.policy.net import make_training_net
 
 
 class DaggerCollector:
@@ -51,7 +51,7 @@ class DaggerCollector:
         torch.set_num_threads(int(self.cfg.learner.threads))
         if self.cfg.get("expert") is None:
             raise ConfigError("learner=dagger needs an expert= planner (e.g. expert=pibt)")
-        self.net = make_net(self.cfg.policy, self.cfg.observation)
+        self.net = make_training_net(self.cfg)
         self.expert = make_planner(self.cfg.expert)
         self.worker_id = worker_id
 

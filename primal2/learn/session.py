@@ -20,7 +20,7 @@ from primal2.errors import ConfigError
 from primal2.learn.metrics import MetricsLog, plot_curves
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
 from primal2.policy.losses import make_optimizer
-from primal2.policy.net import make_net
+from primal2.policy.net import make_training_net
 
 
 class TrainingSession:
@@ -37,7 +37,7 @@ class TrainingSession:
         self.learner = cfg.learner
         self.dir = Path(out_dir)
         self.ckpt_dir = self.dir / "checkpoints"
-        self.net = make_net(cfg.policy, cfg.observation)
+        self.net = make_training_net(cfg)
         self.episode = 0
         elapsed = 0.0
         self.extra: dict = {}

@@ -25,7 +25,7 @@ from primal2.learn.rollouts import (
     collect_rl_episode,
     imitation_from_states,
 )
-from primal2.policy.net import make_net
+from primal2.policy.net import make_training_net
 
 RL, IL = "rl", "il"
 
@@ -47,7 +47,7 @@ class TrainingWorker:
             raise ConfigError(f"worker kind {kind!r}: expected rl or il")
         self.kind = kind
         self.worker_id = int(worker_id)
-        self.net = make_net(self.cfg.policy, self.cfg.observation)
+        self.net = make_training_net(self.cfg)
         self.expert = None
         self.reader = None
         if kind == IL:

@@ -57,7 +57,7 @@ class LearnedPlanner(Planner):
     """A trained PRIMAL2-style policy, run decentralized (see the module docstring).
 
     Config keys: :class:`primal2.config.PolicyPlannerConfig` (``checkpoint``, ``greedy``,
-    ``mask_invalid``, ``threads``, ``precision``, ``shield``, ``seed``).
+    ``mask_invalid``, ``temperature``, ``threads``, ``precision``, ``shield``, ``seed``).
     """
 
     def __init__(self, cfg=None):
@@ -80,6 +80,9 @@ class LearnedPlanner(Planner):
             )
         self.greedy = bool(getattr(cfg, "greedy", False))
         self.mask_invalid = bool(getattr(cfg, "mask_invalid", True))
+        self.temperature = float(getattr(cfg, "temperature", 1.0))
+        if not self.temperature > 0:
+            raise ConfigError(f"planner.temperature={self.temperature} must be > 0")
         self.threads = int(getattr(cfg, "threads", 2))
         if self.threads < 1:
             raise ConfigError(f"planner.threads={self.threads} must be >= 1")
@@ -121,7 +124,7 @@ class LearnedPlanner(Planner):
         with torch.inference_mode():
             if self._pibt is not None:
                 logits = self._forward(env, obs, idx)
-                scores = torch.log_softmax(logits, dim=-1)
+                scores = torch.log_softmax(logits / self.temperature, dim=-1)
                 if not self.greedy:
                     # Gumbel-max: the candidates in the order of a draw without replacement
                     # from the policy (Plackett-Luce), so the first is a sample of it.
@@ -156,7 +159,9 @@ class LearnedPlanner(Planner):
         if self.mask_invalid:
             mask = env.valid_actions()
             valid = torch.from_numpy(mask if everyone else mask[idx])
-        return sample_actions(logits, valid, greedy=self.greedy, generator=self.generator)
+        return sample_actions(
+            logits, valid, self.greedy, self.generator, temperature=self.temperature
+        )
 
 
 @register_planner("primal")

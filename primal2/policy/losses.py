@@ -226,6 +226,7 @@ def sample_actions(
     valid: torch.Tensor | None = None,
     greedy: bool = False,
     generator: torch.Generator | None = None,
+    temperature: float = 1.0,
 ) -> torch.Tensor:
     """Actions from the policy renormalised over the valid actions.
 
@@ -235,11 +236,17 @@ def sample_actions(
             back to the unmasked policy.
         greedy: take the most probable allowed action (ties: lowest id) instead of sampling.
         generator: the random source of sampling.
+        temperature: sample from ``softmax(logits / temperature)`` (> 0; 1 is the policy, lower
+            is closer to greedy, higher closer to uniform).
 
     Returns:
         ``(B,)`` int64 actions.
     """
+    if not temperature > 0:
+        raise ValueError(f"temperature={temperature}: must be > 0")
     lg = logits.detach().float()
+    if temperature != 1.0 and not greedy:
+        lg = lg / temperature
     if valid is not None:
         valid = valid.to(torch.bool) | ~valid.any(dim=-1, keepdim=True)
         lg = lg.masked_fill(~valid, -math.inf)

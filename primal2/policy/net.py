@@ -166,6 +166,9 @@ class Primal2Net(nn.Module):
         self.lstm = nn.Linear(2 * hid, 4 * hid)
         self.policy_head = nn.Linear(hid, NUM_ACTIONS, bias=False)
         self.value_head = nn.Linear(hid, 1, bias=False)
+        #: The convolutions' arithmetic: float32, or bfloat16 under autocast (weights, gradients
+        #: and everything after the torso stay float32); see :func:`make_training_net`.
+        self.torso_dtype = torch.float32
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -205,7 +208,11 @@ class Primal2Net(nn.Module):
                 f"maps of shape {tuple(maps.shape)}: the network takes (B, {s.in_channels}, "
                 f"{s.fov}, {s.fov})"
             )
-        return self.combine(self.torso(maps), goal_vector)
+        if self.torso_dtype == torch.float32:
+            return self.combine(self.torso(maps), goal_vector)
+        with torch.autocast(maps.device.type, dtype=self.torso_dtype):
+            z = self.torso(maps)
+        return self.combine(z.float(), goal_vector)
 
     def combine(self, map_features: torch.Tensor, goal_vector: torch.Tensor) -> torch.Tensor:
         """The LSTM input ``(B, hidden)`` from the torso's ``(B, hidden - goal_fc)`` features and
@@ -364,3 +371,19 @@ def num_parameters(net: nn.Module) -> int:
 def make_net(policy: Any, observation: Any) -> Primal2Net:
     """A freshly initialised network for a ``policy`` and an ``observation`` config node."""
     return Primal2Net(NetSpec.from_config(policy, observation))
+
+
+def make_training_net(cfg: Any) -> Primal2Net:
+    """The network that trains under the root config ``cfg``: :func:`make_net` of its
+    ``policy`` and ``observation``, its convolutions in ``learner.precision`` (float32, or
+    bfloat16 under autocast: 1.6x faster for the default net and 2.4x for the paper's on a CPU
+    with AMX, slower on one without bfloat16 units)."""
+    net = make_net(cfg.policy, cfg.observation)
+    precision = cfg.learner.get("precision", "float32")
+    precision = str(getattr(precision, "value", precision))
+    if precision not in PRECISIONS:
+        raise ConfigError(
+            f"learner.precision={precision!r}: expected one of {', '.join(PRECISIONS)}"
+        )
+    net.torso_dtype = PRECISIONS[precision]
+    return net
