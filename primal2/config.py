@@ -276,7 +276,7 @@ class LearnerConfig:
     """bc: also train the valid head (loss.valid_coef times the valid loss)"""
     precision: Precision = Precision.float32
     """float32, or bfloat16: the network's convolutions under bfloat16 autocast in training
-    (1.6-2.4x faster per step on a CPU with AMX, slower on one without bfloat16 units)"""
+    (1.5-2.2x faster per step on a CPU with AMX, slower on one without bfloat16 units)"""
     invalid_labels: InvalidLabels = InvalidLabels.keep
     """imitation of expert actions that the conventions forbid (an expert such as PIBT that
     moves into cells being vacated breaks them often): keep them, drop them from the imitation

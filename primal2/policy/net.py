@@ -376,7 +376,7 @@ def make_net(policy: Any, observation: Any) -> Primal2Net:
 def make_training_net(cfg: Any) -> Primal2Net:
     """The network that trains under the root config ``cfg``: :func:`make_net` of its
     ``policy`` and ``observation``, its convolutions in ``learner.precision`` (float32, or
-    bfloat16 under autocast: 1.6x faster for the default net and 2.4x for the paper's on a CPU
+    bfloat16 under autocast: 1.5x faster for the default net and 2.2x for the paper's on a CPU
     with AMX, slower on one without bfloat16 units)."""
     net = make_net(cfg.policy, cfg.observation)
     precision = cfg.learner.get("precision", "float32")
