@@ -563,79 +563,66 @@ def _hash_ints(seed, arr, n):
 
 
 # ------------------------------------------------------------------ interning
-@numba.njit(cache=True)
-def _intern_group(T, agents, n):
-    """The id of the group of ``n`` sorted agents ``agents[:n]`` (made on first sight)."""
-    spool, s64, cnt = _i32(T, A_SPOOL), _s64(T), _i64(T, A_CNT)
-    h = _hash_ints(n, agents, n)
-    first = _map_get(_map(T, A_SMAP), h)
-    s = first
-    while s >= 0:
-        if s64[s, 1] == n:
-            off = s64[s, 0]
+@numba.njit(cache=True, inline="always")
+def _intern(T, pool, rows, link, items, n, salt, map_slot, k_rows, k_pool, what):
+    """The row of ``rows`` that holds the sorted ids ``items[:n]`` (made on first sight).
+
+    A row is ``(offset into pool, n, ...)`` with, in column ``link``, the next row of the same
+    hash; ``salt`` separates the hashes of the two kinds of rows, and ``what`` names the pool
+    that overflowed.
+    """
+    cnt = _i64(T, A_CNT)
+    h = _hash_ints(salt, items, n)
+    first = _map_get(_map(T, map_slot), h)
+    r = first
+    while r >= 0:
+        if rows[r, 1] == n:
+            off = rows[r, 0]
             same = True
             for t in range(n):
-                if spool[off + t] != agents[t]:
+                if pool[off + t] != items[t]:
                     same = False
                     break
             if same:
-                return s
-        s = s64[s, 3]
-    s = cnt[K_GROUPS]
-    off = cnt[K_SPOOL]
-    if s >= s64.shape[0] or off + n > spool.shape[0]:
+                return r
+        r = rows[r, link]
+    r = cnt[k_rows]
+    off = cnt[k_pool]
+    if r >= rows.shape[0] or off + n > pool.shape[0]:
         cnt[K_STATUS] = OVERFLOW
-        cnt[K_OVERFLOW] = POOL_GROUPS
+        cnt[K_OVERFLOW] = what
         return np.int64(0)
-    cnt[K_GROUPS] = s + 1
-    cnt[K_SPOOL] = off + n
+    cnt[k_rows] = r + 1
+    cnt[k_pool] = off + n
     for t in range(n):
-        spool[off + t] = agents[t]
-    s64[s, 0] = off
-    s64[s, 1] = n
-    s64[s, 2] = -1
-    s64[s, 3] = first
-    if not _map_put(T, A_SMAP, h, s):
+        pool[off + t] = items[t]
+    rows[r, 0] = off
+    rows[r, 1] = n
+    rows[r, link] = first
+    if not _map_put(T, map_slot, h, r):
         cnt[K_STATUS] = OVERFLOW
-        cnt[K_OVERFLOW] = POOL_GROUPS
+        cnt[K_OVERFLOW] = what
+    return r
+
+
+@numba.njit(cache=True)
+def _intern_group(T, agents, n):
+    """The id of the group of ``n`` sorted agents ``agents[:n]`` (made on first sight, with no
+    plan yet: column 2 is -1)."""
+    cnt = _i64(T, A_CNT)
+    made = cnt[K_GROUPS]
+    s64 = _s64(T)
+    s = _intern(T, _i32(T, A_SPOOL), s64, 3, agents, n, n, A_SMAP, K_GROUPS, K_SPOOL, POOL_GROUPS)
+    if cnt[K_GROUPS] > made:
+        s64[s, 2] = -1
     return s
 
 
 @numba.njit(cache=True)
 def _intern_colset(T, groups, n):
     """The id of the collision set of ``n`` sorted group ids ``groups[:n]``."""
-    gpool, g64, cnt = _i32(T, A_GPOOL), _g64(T), _i64(T, A_CNT)
-    h = _hash_ints(n + 7, groups, n)
-    first = _map_get(_map(T, A_GMAP), h)
-    c = first
-    while c >= 0:
-        if g64[c, 1] == n:
-            off = g64[c, 0]
-            same = True
-            for t in range(n):
-                if gpool[off + t] != groups[t]:
-                    same = False
-                    break
-            if same:
-                return c
-        c = g64[c, 2]
-    c = cnt[K_COLSETS]
-    off = cnt[K_GPOOL]
-    if c >= g64.shape[0] or off + n > gpool.shape[0]:
-        cnt[K_STATUS] = OVERFLOW
-        cnt[K_OVERFLOW] = POOL_COLSETS
-        return np.int64(0)
-    cnt[K_COLSETS] = c + 1
-    cnt[K_GPOOL] = off + n
-    for t in range(n):
-        gpool[off + t] = groups[t]
-    g64[c, 0] = off
-    g64[c, 1] = n
-    g64[c, 2] = first
-    if not _map_put(T, A_GMAP, h, c):
-        cnt[K_STATUS] = OVERFLOW
-        cnt[K_OVERFLOW] = POOL_COLSETS
-    return c
+    gpool, g64 = _i32(T, A_GPOOL), _g64(T)
+    return _intern(T, gpool, g64, 2, groups, n, n + 7, A_GMAP, K_COLSETS, K_GPOOL, POOL_COLSETS)
 
 
 @numba.njit(cache=True)
