@@ -268,34 +268,22 @@ def _clock(typingctx):
 
 
 # ------------------------------------------------------------------ array views
-@intrinsic
-def _ptr_i32(typingctx, addr):
-    ptype = types.CPointer(types.int32)
+def _pointer(dtype):
+    """An intrinsic that reads an int64 address as a ``dtype *`` (the pools' views)."""
+    ptype = types.CPointer(dtype)
 
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], context.get_value_type(ptype))
+    def ptr(typingctx, addr):
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(ptype))
 
-    return ptype(types.int64), codegen
+        return ptype(types.int64), codegen
 
-
-@intrinsic
-def _ptr_i64(typingctx, addr):
-    ptype = types.CPointer(types.int64)
-
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], context.get_value_type(ptype))
-
-    return ptype(types.int64), codegen
+    return intrinsic(ptr)
 
 
-@intrinsic
-def _ptr_f64(typingctx, addr):
-    ptype = types.CPointer(types.float64)
-
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], context.get_value_type(ptype))
-
-    return ptype(types.int64), codegen
+_ptr_i32 = _pointer(types.int32)
+_ptr_i64 = _pointer(types.int64)
+_ptr_f64 = _pointer(types.float64)
 
 
 @numba.njit(cache=True, inline="always")
