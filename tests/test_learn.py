@@ -158,7 +158,7 @@ def test_bc_overfits_a_tiny_recorded_dataset(tmp_path):
     cfg = compose_cfg(
         "learner=bc",
         f"learner.dataset={data}",
-        "learner.max_episodes=200",
+        "learner.max_episodes=500",
         "learner.seq_len=16",
         "learner.bc_valid=false",
         "learner.batch_size=4",

@@ -234,5 +234,6 @@ def test_cli_primal_v1_and_clear_errors(tmp_path):
     assert out.returncode == 2
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and "v1.pt: observation.channels" in err[0]
-    out = run_cli(tmp_path, "planner=primal2", "env.max_steps=8")
+    # planner=primal2 runs the shipped model by default; with no checkpoint at all it says so
+    out = run_cli(tmp_path, "planner=primal2", "planner.checkpoint=null", "env.max_steps=8")
     assert out.returncode == 2 and "planner.checkpoint" in out.stderr
