@@ -35,7 +35,6 @@ a model that ships with the package (:mod:`primal2.models`; ``planner=primal2`` 
 
 from __future__ import annotations
 
-import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -46,7 +45,7 @@ from primal2.models import resolve_checkpoint
 from primal2.planners.base import Planner, register_planner
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.policy.losses import sample_actions
-from primal2.policy.net import InferenceNet, bfloat16_units
+from primal2.policy.net import InferenceNet
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
@@ -69,15 +68,7 @@ class LearnedPlanner(Planner):
             )
         self.checkpoint = load_checkpoint(resolve_checkpoint(str(path)))
         precision = getattr(cfg, "precision", "float32")
-        precision = str(getattr(precision, "value", precision))
         self.net = InferenceNet(self.checkpoint.build_net(), precision=precision)
-        if precision == "bfloat16" and not bfloat16_units():
-            warnings.warn(
-                "planner.precision=bfloat16 on a CPU without bfloat16 units (AVX512-BF16, AMX): "
-                "emulated, slower than float32",
-                RuntimeWarning,
-                stacklevel=2,
-            )
         self.greedy = bool(getattr(cfg, "greedy", False))
         self.mask_invalid = bool(getattr(cfg, "mask_invalid", True))
         self.temperature = float(getattr(cfg, "temperature", 1.0))

@@ -42,8 +42,28 @@ GOAL_VECTOR = 3
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
 
-#: The arithmetic of :class:`InferenceNet`'s convolutional torso (``planner.precision``).
+#: The arithmetic of the convolutional torso (``learner.precision``, ``planner.precision``).
 PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+def torso_dtype(precision: Any, key: str) -> torch.dtype:
+    """The dtype of a precision config value (a name or a :class:`primal2.config.Precision`),
+    warning where bfloat16 would be emulated (:func:`bfloat16_units`).
+
+    Raises:
+        ConfigError: an unknown precision, naming the config ``key``.
+    """
+    name = str(getattr(precision, "value", precision))
+    if name not in PRECISIONS:
+        raise ConfigError(f"{key}={name!r}: expected one of {', '.join(PRECISIONS)}")
+    if name == "bfloat16" and not bfloat16_units():
+        warnings.warn(
+            f"{key}=bfloat16 on a CPU without bfloat16 units (AVX512-BF16, AMX): emulated, "
+            "slower than float32",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return PRECISIONS[name]
 
 
 @dataclass(frozen=True)
@@ -303,18 +323,15 @@ class InferenceNet:
     Args:
         net: the network (copied; later changes to it do not reach the snapshot).
         mkldnn: use oneDNN where available.
-        precision: ``"float32"`` or ``"bfloat16"``, the torso's arithmetic.
+        precision: ``"float32"`` or ``"bfloat16"`` (or a :class:`primal2.config.Precision`),
+            the torso's arithmetic.
     """
 
-    def __init__(self, net: Primal2Net, mkldnn: bool = True, precision: str = "float32"):
+    def __init__(self, net: Primal2Net, mkldnn: bool = True, precision: Any = "float32"):
         self.net = copy.deepcopy(net).eval().requires_grad_(False)
         self.spec = net.spec
-        if precision not in PRECISIONS:
-            raise ConfigError(
-                f"planner.precision={precision!r}: expected one of {', '.join(PRECISIONS)}"
-            )
-        self.precision = precision
-        self.dtype = PRECISIONS[precision]
+        self.dtype = torso_dtype(precision, "planner.precision")
+        self.precision = str(getattr(precision, "value", precision))
         self.mkldnn = bool(mkldnn) and torch.backends.mkldnn.is_available()
         # The torso without its Flatten and ReLU, which run on dense tensors.
         torso = copy.deepcopy(self.net.torso[:-2])
@@ -379,11 +396,5 @@ def make_training_net(cfg: Any) -> Primal2Net:
     bfloat16 under autocast: 1.5x faster for the default net and 2.2x for the paper's on a CPU
     with AMX, slower on one without bfloat16 units)."""
     net = make_net(cfg.policy, cfg.observation)
-    precision = cfg.learner.get("precision", "float32")
-    precision = str(getattr(precision, "value", precision))
-    if precision not in PRECISIONS:
-        raise ConfigError(
-            f"learner.precision={precision!r}: expected one of {', '.join(PRECISIONS)}"
-        )
-    net.torso_dtype = PRECISIONS[precision]
+    net.torso_dtype = torso_dtype(cfg.learner.get("precision", "float32"), "learner.precision")
     return net
