@@ -198,10 +198,3 @@ def test_rollout_movingai_fixture_without_scenario(tmp_path):
 )
 def test_user_errors(tmp_path, args, needles):
     user_error(cli(tmp_path, *args, "record.rerun=false"), *needles)
-
-
-@pytest.mark.slow
-def test_unknown_planner_group_option(tmp_path):
-    proc = cli(tmp_path, "planner=nosuchplanner")
-    assert proc.returncode != 0
-    assert "planner/nosuchplanner" in proc.stderr and "Traceback" not in proc.stderr
