@@ -14,17 +14,17 @@ PRIMAL2 observation, in these variants:
 
 The FLOP count is analytic (2 x the multiply-adds of every convolution, FC layer, LSTM and head:
 :meth:`NetSpec.multiply_adds`). The peak is the median ``torch.mm`` rate of two 4096 x 4096
-matrices, measured in this process, in float32 (and in bfloat16 for the bfloat16 rows). Every figure is the median of ``--reps`` timed runs after
-a warm-up, the variants interleaved so that they share the machine's noise; the ratios are
-against ``eager`` of the same net.
+matrices, measured in this process, in float32 (and in bfloat16 for the bfloat16 rows). Every
+figure is the median of ``--reps`` timed runs after a warm-up, the variants interleaved so that
+they share the machine's noise; the ratios are against ``eager`` of the same net.
 
 With ``--planner`` (or ``--planner-only``, which skips the table above), also full decentralized
 planning steps, ``planner=primal2`` on the lifelong warehouse (``warehouse-10-20-10-2-1``) with
 ``--agents`` agents, for the paper-size and the shipped (default) net, each from a checkpoint
-of random weights written to a temporary folder (the time does not depend on the weights), each in
-``planner.precision=float32`` and ``bfloat16``. One
-step is split into the parts that ``planner=primal2`` runs (a check first asserts that they
-choose the actions ``planner.act`` chooses):
+of random weights written to a temporary folder (the time does not depend on the weights),
+each in ``planner.precision=float32`` and ``bfloat16``. One step is split into the parts that
+``planner=primal2`` runs (a check first asserts that they choose the actions ``planner.act``
+chooses):
 
 - ``observe``: ``env.observe()``, the maps and goal vectors (with the blocking map, which the
   masks reuse);
@@ -196,7 +196,6 @@ class PlanningRun:
         self.env = Environment(
             generate_warehouse(), agents, mode="lifelong", max_steps=10**6, seed=0
         )
-        self.precision = precision
         self.planner = make_planner(
             PolicyPlannerConfig(checkpoint=str(path), threads=threads, precision=precision)
         )
@@ -278,8 +277,9 @@ def print_planning(res: dict[tuple[str, str], dict], peaks: dict[str, float]) ->
     """The table of :func:`planning_steps` and each total against its goal and the paper;
     ``peaks``: the matmul peak of each precision."""
     head = (
-        f"{'net':<18} {'precision':<9} {'observe':>8} {'masks':>6} {'forward':>8} {'choice':>7} {'env':>6} "
-        f"{'total':>7} {'e2e':>7} {'GFLOP':>6} {'GFLOP/s':>8} {'peak':>6}"
+        f"{'net':<18} {'precision':<9} {'observe':>8} {'masks':>6} {'forward':>8} "
+        f"{'choice':>7} {'env':>6} {'total':>7} {'e2e':>7} {'GFLOP':>6} {'GFLOP/s':>8} "
+        f"{'peak':>6}"
     )
     print(head)
     print("-" * len(head))

@@ -196,7 +196,8 @@ class LossConfig:
 
 
 class Precision(str, Enum):
-    """The arithmetic of the policy network's convolutions (learner.precision, planner.precision)."""
+    """The arithmetic of the policy network's convolutions (learner.precision and
+    planner.precision)."""
 
     float32 = "float32"
     bfloat16 = "bfloat16"
