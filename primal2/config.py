@@ -254,6 +254,10 @@ class LearnerConfig:
     """length of an imitation episode"""
     rl_workers: int = 1
     """Ray workers running RL episodes"""
+    critic_warmup: int = 0
+    """a3c: RL episodes before this episode index update the value head only (the rest of
+    their gradient is zeroed), so that a policy trained by imitation (bc and DAgger train no
+    value head) gets a critic before its advantages steer it"""
     il_workers: int = 1
     """Ray workers running imitation episodes (the RL/IL ratio; the paper: 5 RL, 4 IL)"""
     il_source: str = "live"

@@ -126,6 +126,26 @@ def test_resume_continues_with_identical_step_count_and_optimizer_state(tmp_path
     assert again.episode == 5
 
 
+def test_critic_warmup_updates_the_value_head_only():
+    from primal2.learn.workers import RL, TrainingWorker
+
+    cfg = compose_cfg("ray.enabled=false", "learner.critic_warmup=3")
+    worker = TrainingWorker(cfg, RL)
+    weights = make_net(cfg.policy, cfg.observation).state_dict()
+    names = [name for name, _ in worker.net.named_parameters()]
+    for episode, warm in ((2, True), (3, False)):
+        out = worker.job(weights, episode)
+        assert out["stats"]["critic_warmup"] == float(warm) and out["gradients"]
+        total = [
+            sum(float(np.abs(g[i]).sum()) for g in out["gradients"]) for i in range(len(names))
+        ]
+        moved = {name for name, t in zip(names, total, strict=True) if t > 0}
+        if warm:
+            assert moved == {"value_head.weight"}
+        else:
+            assert {"value_head.weight", "policy_head.weight", "torso.0.weight"} <= moved
+
+
 def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path):
     from primal2.errors import ConfigError
 

@@ -23,16 +23,26 @@ from primal2.policy.net import Primal2Net
 Gradient = list[np.ndarray]
 
 
-def _collect(net: Primal2Net) -> Gradient:
+def _collect(net: Primal2Net, only: str | None = None) -> Gradient:
+    """The parameters' gradients in ``net.parameters()`` order; with ``only``, a name prefix,
+    every other parameter's gradient is zero."""
     return [
-        (p.grad.detach().numpy().copy() if p.grad is not None else np.zeros(p.shape, np.float32))
-        for p in net.parameters()
+        (
+            p.grad.detach().numpy().copy()
+            if p.grad is not None and (only is None or name.startswith(only))
+            else np.zeros(p.shape, np.float32)
+        )
+        for name, p in net.named_parameters()
     ]
 
 
-def segment_gradient(net: Primal2Net, seg: Segment, loss_cfg: Any) -> tuple[Gradient, dict]:
+def segment_gradient(
+    net: Primal2Net, seg: Segment, loss_cfg: Any, value_head_only: bool = False
+) -> tuple[Gradient, dict]:
     """The A3C gradient of one agent's segment: unroll the network from the segment's starting
-    LSTM state, then back-propagate the combined loss (value, policy, valid, entropy)."""
+    LSTM state, then back-propagate the combined loss (value, policy, valid, entropy). With
+    ``value_head_only`` (a critic warm-up) only the value head's gradient is kept: the value
+    loss's, since no other term reaches that layer."""
     net.zero_grad(set_to_none=True)
     h0 = torch.from_numpy(seg.state0[0]).unsqueeze(0)
     c0 = torch.from_numpy(seg.state0[1]).unsqueeze(0)
@@ -51,7 +61,7 @@ def segment_gradient(net: Primal2Net, seg: Segment, loss_cfg: Any) -> tuple[Grad
         loss_cfg,
     )
     terms.total.backward()
-    return _collect(net), terms.as_dict()
+    return _collect(net, "value_head." if value_head_only else None), terms.as_dict()
 
 
 def imitation_gradient(

@@ -84,12 +84,14 @@ class TrainingWorker:
             env = training_env(self.cfg, episode, learner.rl_steps)
             rng = np.random.default_rng(np.random.SeedSequence([learner.seed, episode, 7]))
             ep = collect_rl_episode(env, self.net, rng, max_segment=learner.max_segment)
+            warmup = episode < int(learner.critic_warmup)
             grads, losses = [], []
             for seg in ep.segments:
-                g, terms = segment_gradient(self.net, seg, loss_cfg)
+                g, terms = segment_gradient(self.net, seg, loss_cfg, value_head_only=warmup)
                 grads.append(g)
                 losses.append(terms)
             stats = dict(ep.stats)
+            stats["critic_warmup"] = float(warmup)
             for key in ("value", "policy", "valid", "entropy"):
                 if losses:
                     stats[f"{key}_loss"] = float(np.mean([t[key] for t in losses]))
