@@ -331,7 +331,7 @@ class InferenceNet:
         self.net = copy.deepcopy(net).eval().requires_grad_(False)
         self.spec = net.spec
         self.dtype = torso_dtype(precision, "planner.precision")
-        self.precision = str(getattr(precision, "value", precision))
+        self.precision = str(self.dtype).removeprefix("torch.")  # the name, a key of PRECISIONS
         self.mkldnn = bool(mkldnn) and torch.backends.mkldnn.is_available()
         # The torso without its Flatten and ReLU, which run on dense tensors.
         torso = copy.deepcopy(self.net.torso[:-2])
