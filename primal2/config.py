@@ -203,6 +203,13 @@ class Precision(str, Enum):
     bfloat16 = "bfloat16"
 
 
+class RLUpdate(str, Enum):
+    """How A3C turns an RL episode into optimizer steps (learner.rl_update)."""
+
+    segment = "segment"
+    episode = "episode"
+
+
 class InvalidLabels(str, Enum):
     """What imitation does with an expert action that the conventions forbid."""
 
@@ -258,6 +265,11 @@ class LearnerConfig:
     """a3c: RL episodes before this episode index update the value head only (the rest of
     their gradient is zeroed), so that a policy trained by imitation (bc and DAgger train no
     value head) gets a critic before its advantages steer it"""
+    rl_update: RLUpdate = RLUpdate.segment
+    """a3c: segment (one optimizer step per agent's segment, as the original) or episode (one step
+    per RL episode on the team's segments together, each weighted by its length: the gradient of
+    the mean over the episode's agent-steps, so a team of 128 moves the weights as far as one of
+    8)"""
     il_workers: int = 1
     """Ray workers running imitation episodes (the RL/IL ratio; the paper: 5 RL, 4 IL)"""
     il_source: str = "live"

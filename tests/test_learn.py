@@ -146,6 +146,58 @@ def test_critic_warmup_updates_the_value_head_only():
             assert {"value_head.weight", "policy_head.weight", "torso.0.weight"} <= moved
 
 
+def test_episode_gradient_is_the_length_weighted_mean_of_the_segment_gradients():
+    from primal2.learn.gradients import episode_gradient, segment_gradient
+
+    cfg = compose_cfg("learner.rl_steps=40", "learner.max_segment=16")
+    env = training_env(cfg, 3, 40)
+    torch.manual_seed(0)
+    net = make_net(cfg.policy, cfg.observation)
+    ep = collect_rl_episode(env, net, np.random.default_rng(0), max_segment=16)
+    lengths = np.array([len(s) for s in ep.segments], dtype=np.float64)
+    assert len(set(lengths)) > 1  # padding is exercised
+    per_segment = [segment_gradient(net, s, cfg.learner.loss)[0] for s in ep.segments]
+    expected = [
+        sum(w * g[i] for w, g in zip(lengths / lengths.sum(), per_segment, strict=True))
+        for i in range(len(per_segment[0]))
+    ]
+    # Small chunks: several chunks of different widths add up to the same gradient.
+    for chunk_steps in (1024, 20):
+        got, terms = episode_gradient(net, ep.segments, cfg.learner.loss, chunk_steps=chunk_steps)
+        for g, e in zip(got, expected, strict=True):
+            np.testing.assert_allclose(g, e, rtol=1e-4, atol=1e-7)
+    assert set(terms) >= {"total", "value", "policy", "valid", "entropy"}
+    # Value head only (a critic warm-up): everything else is zero.
+    got, _ = episode_gradient(net, ep.segments, cfg.learner.loss, value_head_only=True)
+    names = [name for name, _ in net.named_parameters()]
+    moved = {n for n, g in zip(names, got, strict=True) if np.abs(g).sum() > 0}
+    assert moved == {"value_head.weight"}
+
+
+def test_rl_update_episode_sends_one_gradient_per_episode():
+    from primal2.learn.workers import RL, TrainingWorker
+
+    weights = make_net(*_net_cfg()).state_dict()
+    steps = {}
+    for mode in ("segment", "episode"):
+        worker = TrainingWorker(compose_cfg("ray.enabled=false", f"learner.rl_update={mode}"), RL)
+        out = worker.job(weights, 5)
+        steps[mode] = (len(out["gradients"]), out["stats"]["segments"])
+        assert out["stats"]["optimizer_steps"] == len(out["gradients"])
+    assert steps["episode"][0] == 1
+    assert steps["segment"][0] == steps["segment"][1] == steps["episode"][1] >= 4
+
+
+def _net_cfg():
+    cfg = compose_cfg()
+    return cfg.policy, cfg.observation
+
+
+def test_rl_update_rejects_an_unknown_mode():
+    with pytest.raises(Exception, match="rl_update"):
+        compose_cfg("learner.rl_update=team")
+
+
 def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path):
     from primal2.errors import ConfigError
 

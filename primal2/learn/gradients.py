@@ -64,6 +64,60 @@ def segment_gradient(
     return _collect(net, "value_head." if value_head_only else None), terms.as_dict()
 
 
+def episode_gradient(
+    net: Primal2Net,
+    segments: list[Segment],
+    loss_cfg: Any,
+    value_head_only: bool = False,
+    chunk_steps: int = 1024,
+) -> tuple[Gradient, dict]:
+    """The A3C gradient of a whole RL episode (``learner.rl_update=episode``): the mean of its
+    segments' gradients (:func:`segment_gradient`) weighted by their lengths, which is the
+    gradient of the mean loss over the episode's agent-steps.
+
+    The segments are unrolled together, longest first, in chunks of at most ``chunk_steps``
+    padded agent-steps (``(L, B, C, F, F)`` per chunk, ``B = chunk_steps // L``): each segment
+    starts from its own LSTM state and its padding comes after its last step, so the padding
+    changes nothing. Each chunk is back-propagated on its own and the gradients add up, which
+    bounds the memory whatever the team size. Returns the gradient and the length-weighted
+    means of the loss terms.
+    """
+    net.zero_grad(set_to_none=True)
+    total = sum(len(s) for s in segments)
+    means: dict[str, float] = {}
+    order = sorted(segments, key=len, reverse=True)
+    start = 0
+    while start < len(order):
+        length = len(order[start])
+        chunk = order[start : start + max(1, chunk_steps // length)]
+        start += len(chunk)
+        maps = np.zeros((length, len(chunk), *chunk[0].maps.shape[1:]), np.float32)
+        goal = np.zeros((length, len(chunk), chunk[0].goal_vector.shape[1]), np.float32)
+        for j, seg in enumerate(chunk):
+            maps[: len(seg), j] = seg.maps
+            goal[: len(seg), j] = seg.goal_vector
+        state0 = tuple(torch.from_numpy(np.stack([seg.state0[k] for seg in chunk])) for k in (0, 1))
+        out = net.unroll(torch.from_numpy(maps), torch.from_numpy(goal), state0)
+        loss = out.value.new_zeros(())
+        for j, seg in enumerate(chunk):
+            n = len(seg)
+            terms = a3c_loss(
+                out.logits[:n, j],
+                out.value[:n, j],
+                torch.from_numpy(seg.actions),
+                torch.from_numpy(seg.rewards),
+                torch.from_numpy(seg.valid),
+                float(seg.bootstrap),
+                loss_cfg,
+            )
+            weight = n / total
+            loss = loss + weight * terms.total
+            for key, value in terms.as_dict().items():
+                means[key] = means.get(key, 0.0) + weight * value
+        loss.backward()
+    return _collect(net, "value_head." if value_head_only else None), means
+
+
 def imitation_gradient(
     net: Primal2Net,
     ep: ImitationEpisode,

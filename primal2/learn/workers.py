@@ -1,9 +1,10 @@
 """Training workers (the paper's meta-agents): each plays one episode per job and returns gradients.
 
 An RL worker runs a team of ``learner.num_agents`` with the current weights and returns one A3C
-gradient per segment (:mod:`primal2.learn.rollouts`). An imitation worker returns one behaviour
-cloning gradient per expert episode, the expert being live (the ``expert=`` planner, ODrM* eps=2
-in the paper) or a recorded dataset. Workers run as Ray actors (:mod:`primal2.learn.a3c`) or in
+gradient per segment (:mod:`primal2.learn.rollouts`), or with ``learner.rl_update=episode`` one
+for the whole episode (the segments' length-weighted mean). An imitation worker returns one
+behaviour cloning gradient per expert episode, the expert being live (the ``expert=`` planner,
+ODrM* eps=2 in the paper) or a recorded dataset. Workers run as Ray actors (:mod:`primal2.learn.a3c`) or in
 the learner's own process.
 """
 
@@ -18,7 +19,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from primal2.errors import ConfigError
-from primal2.learn.gradients import imitation_gradient, segment_gradient
+from primal2.learn.gradients import episode_gradient, imitation_gradient, segment_gradient
 from primal2.learn.randomization import training_env
 from primal2.learn.rollouts import (
     collect_imitation_episode,
@@ -86,16 +87,23 @@ class TrainingWorker:
             ep = collect_rl_episode(env, self.net, rng, max_segment=learner.max_segment)
             warmup = episode < int(learner.critic_warmup)
             grads, losses = [], []
-            for seg in ep.segments:
-                g, terms = segment_gradient(self.net, seg, loss_cfg, value_head_only=warmup)
-                grads.append(g)
-                losses.append(terms)
+            if getattr(learner.rl_update, "value", learner.rl_update) == "episode":
+                if ep.segments:
+                    g, terms = episode_gradient(self.net, ep.segments, loss_cfg, warmup)
+                    grads.append(g)
+                    losses.append(terms)
+            else:
+                for seg in ep.segments:
+                    g, terms = segment_gradient(self.net, seg, loss_cfg, value_head_only=warmup)
+                    grads.append(g)
+                    losses.append(terms)
             stats = dict(ep.stats)
             stats["critic_warmup"] = float(warmup)
             for key in ("value", "policy", "valid", "entropy"):
                 if losses:
                     stats[f"{key}_loss"] = float(np.mean([t[key] for t in losses]))
-            stats["segments"] = float(len(grads))
+            stats["segments"] = float(len(ep.segments))
+            stats["optimizer_steps"] = float(len(grads))
             return {"kind": RL, "episode": episode, "gradients": grads, "stats": stats}
         if self.reader is not None:
             k = int(np.random.default_rng([learner.seed, episode]).integers(len(self.reader)))
