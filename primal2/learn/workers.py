@@ -4,8 +4,8 @@ An RL worker runs a team of ``learner.num_agents`` with the current weights and 
 gradient per segment (:mod:`primal2.learn.rollouts`), or with ``learner.rl_update=episode`` one
 for the whole episode (the segments' length-weighted mean). An imitation worker returns one
 behaviour cloning gradient per expert episode, the expert being live (the ``expert=`` planner,
-ODrM* eps=2 in the paper) or a recorded dataset. Workers run as Ray actors (:mod:`primal2.learn.a3c`) or in
-the learner's own process.
+ODrM* eps=2 in the paper) or a recorded dataset. Workers run as Ray actors
+(:mod:`primal2.learn.a3c`) or in the learner's own process.
 """
 
 from __future__ import annotations
