@@ -262,8 +262,8 @@ class LearnerConfig:
     rl_workers: int = 1
     """Ray workers running RL episodes"""
     critic_warmup: int = 0
-    """a3c: RL episodes before this episode index update the value head only (the rest of
-    their gradient is zeroed), so that a policy trained by imitation (bc and DAgger train no
+    """a3c: RL episodes before this episode index update the value head only (the layers below
+    it run without autograd), so that a policy trained by imitation (bc and DAgger train no
     value head) gets a critic before its advantages steer it"""
     rl_update: RLUpdate = RLUpdate.segment
     """a3c: segment (one optimizer step per agent's segment, as the original) or episode (one step

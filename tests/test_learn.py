@@ -167,11 +167,18 @@ def test_episode_gradient_is_the_length_weighted_mean_of_the_segment_gradients()
         for g, e in zip(got, expected, strict=True):
             np.testing.assert_allclose(g, e, rtol=1e-4, atol=1e-7)
     assert set(terms) >= {"total", "value", "policy", "valid", "entropy"}
-    # Value head only (a critic warm-up): everything else is zero.
-    got, _ = episode_gradient(net, ep.segments, cfg.learner.loss, value_head_only=True)
+    # Value head only (a critic warm-up, run without autograd below the head): the full
+    # gradient's value-head part, and zero everywhere else.
     names = [name for name, _ in net.named_parameters()]
-    moved = {n for n, g in zip(names, got, strict=True) if np.abs(g).sum() > 0}
-    assert moved == {"value_head.weight"}
+    head = names.index("value_head.weight")
+    for fn in (
+        lambda vho: episode_gradient(net, ep.segments, cfg.learner.loss, value_head_only=vho)[0],
+        lambda vho: segment_gradient(net, ep.segments[0], cfg.learner.loss, vho)[0],
+    ):
+        full, warm = fn(False), fn(True)
+        moved = {n for n, g in zip(names, warm, strict=True) if np.abs(g).sum() > 0}
+        assert moved == {"value_head.weight"}
+        np.testing.assert_allclose(warm[head], full[head], rtol=1e-5, atol=1e-8)
 
 
 def test_rl_update_episode_sends_one_gradient_per_episode():

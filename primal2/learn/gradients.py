@@ -36,24 +36,49 @@ def _collect(net: Primal2Net, only: str | None = None) -> Gradient:
     ]
 
 
+def _unroll(
+    net: Primal2Net,
+    maps: torch.Tensor,
+    goal_vector: torch.Tensor,
+    state0: tuple[torch.Tensor, torch.Tensor],
+    value_head_only: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Logits ``(L, B, 5)`` and values ``(L, B)`` of :meth:`Primal2Net.unroll`. With
+    ``value_head_only`` everything below the value head runs without autograd (its gradient would
+    be thrown away) and only the values carry a gradient, to the value head's weight."""
+    if not value_head_only:
+        out = net.unroll(maps, goal_vector, state0)
+        return out.logits, out.value
+    hidden: list[torch.Tensor] = []
+    hook = net.value_head.register_forward_hook(lambda _m, inp, _out: hidden.append(inp[0]))
+    try:
+        with torch.no_grad():
+            out = net.unroll(maps, goal_vector, state0)
+    finally:
+        hook.remove()
+    return out.logits, net.value_head(torch.stack(hidden)).squeeze(-1)
+
+
 def segment_gradient(
     net: Primal2Net, seg: Segment, loss_cfg: Any, value_head_only: bool = False
 ) -> tuple[Gradient, dict]:
     """The A3C gradient of one agent's segment: unroll the network from the segment's starting
     LSTM state, then back-propagate the combined loss (value, policy, valid, entropy). With
-    ``value_head_only`` (a critic warm-up) only the value head's gradient is kept: the value
+    ``value_head_only`` (a critic warm-up) only the value head's gradient is computed: the value
     loss's, since no other term reaches that layer."""
     net.zero_grad(set_to_none=True)
     h0 = torch.from_numpy(seg.state0[0]).unsqueeze(0)
     c0 = torch.from_numpy(seg.state0[1]).unsqueeze(0)
-    out = net.unroll(
+    logits, values = _unroll(
+        net,
         torch.from_numpy(seg.maps).unsqueeze(1),
         torch.from_numpy(seg.goal_vector).unsqueeze(1),
         (h0, c0),
+        value_head_only,
     )
     terms = a3c_loss(
-        out.logits[:, 0],
-        out.value[:, 0],
+        logits[:, 0],
+        values[:, 0],
         torch.from_numpy(seg.actions),
         torch.from_numpy(seg.rewards),
         torch.from_numpy(seg.valid),
@@ -97,13 +122,15 @@ def episode_gradient(
             maps[: len(seg), j] = seg.maps
             goal[: len(seg), j] = seg.goal_vector
         state0 = tuple(torch.from_numpy(np.stack([seg.state0[k] for seg in chunk])) for k in (0, 1))
-        out = net.unroll(torch.from_numpy(maps), torch.from_numpy(goal), state0)
-        loss = out.value.new_zeros(())
+        logits, values = _unroll(
+            net, torch.from_numpy(maps), torch.from_numpy(goal), state0, value_head_only
+        )
+        loss = values.new_zeros(())
         for j, seg in enumerate(chunk):
             n = len(seg)
             terms = a3c_loss(
-                out.logits[:n, j],
-                out.value[:n, j],
+                logits[:n, j],
+                values[:n, j],
                 torch.from_numpy(seg.actions),
                 torch.from_numpy(seg.rewards),
                 torch.from_numpy(seg.valid),
