@@ -38,8 +38,10 @@ import hashlib
 import json
 import logging
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -354,10 +356,18 @@ class Manifest:
 def ray_session(ray_cfg: Any) -> Iterator[int]:
     """Ray for the duration of a block: start a local cluster (``ray.num_cpus`` CPUs,
     ``ray.object_store_memory`` bytes, no dashboard) or join ``ray.address``; shut it down at the
-    end unless it was already running. Yields the number of CPUs available to tasks."""
+    end unless it was already running. Yields the number of CPUs available to tasks.
+
+    Ray's core installs its own SIGTERM handler, which aborts the process; the Python handlers
+    of SIGINT and SIGTERM in place before ``ray.init`` (a training session's, which stop the run
+    and checkpoint it) are put back after it."""
     import ray
 
     owned = not ray.is_initialized()
+    main = threading.current_thread() is threading.main_thread()
+    handlers = (
+        {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    )
     if owned:
         kwargs: dict[str, Any] = {
             "include_dashboard": False,
@@ -378,6 +388,9 @@ def ray_session(ray_cfg: Any) -> Iterator[int]:
         except (ConnectionError, ValueError, RuntimeError) as e:
             where = ray_cfg.address or "a local cluster"
             raise ConfigError(f"ray: cannot start or join {where} ({e})") from None
+        for sig, handler in handlers.items():
+            if handler is not None:
+                signal.signal(sig, handler)
     try:
         yield max(1, int(ray.cluster_resources().get("CPU", 1)))
     finally:
