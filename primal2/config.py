@@ -536,6 +536,19 @@ class ExportTaskConfig(TaskConfig):
 
 
 @dataclass
+class AverageTaskConfig(TaskConfig):
+    """Averages the weights of checkpoints of one shape into a new one (primal2.policy.averaging)."""
+
+    name: str = "average"
+    checkpoints: list[str] = field(default_factory=list)
+    """the checkpoints to average: paths, or shipped models' names (lifelong, oneshot)"""
+    weights: list[float] = field(default_factory=list)
+    """one weight per checkpoint, normalised to sum 1 (empty: equal weights)"""
+    out: Optional[str] = None
+    """the new checkpoint, which must not exist yet (default: averaged.pt in the Hydra run dir)"""
+
+
+@dataclass
 class EvaluateTaskConfig(TaskConfig):
     name: str = "evaluate"
     label: Optional[str] = None
@@ -705,6 +718,7 @@ def register_configs() -> None:
     cs.store(group="task", name="base_train", node=TrainTaskConfig)
     cs.store(group="learner", name="base_learner", node=LearnerConfig)
     cs.store(group="task", name="base_export", node=ExportTaskConfig)
+    cs.store(group="task", name="base_average", node=AverageTaskConfig)
     cs.store(group="task", name="base_evaluate", node=EvaluateTaskConfig)
     cs.store(group="task", name="base_report", node=ReportTaskConfig)
     cs.store(group="suite", name="base_suite", node=SuiteConfig)

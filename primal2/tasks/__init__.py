@@ -7,7 +7,7 @@ from typing import Any
 
 from primal2.errors import ConfigError
 
-TASKS = ("rollout", "record", "replay", "evaluate", "report", "export", "train")
+TASKS = ("rollout", "record", "replay", "evaluate", "report", "export", "train", "average")
 
 
 def run_task(cfg: Any) -> Any:

@@ -1,0 +1,30 @@
+"""``task=average``: the weighted mean of checkpoints' weights as a new checkpoint.
+
+``python -m primal2 task=average 'task.checkpoints=[lifelong,oneshot]' task.out=soup.pt`` writes
+``soup.pt`` (:func:`primal2.policy.averaging.write_average`); ``planner=primal2
+planner.checkpoint=soup.pt`` then runs it. Its LAST stdout line is one JSON object:
+``checkpoint`` (the file written) and ``sources`` (``checkpoint``, ``weight`` and ``episode`` of
+each).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from primal2.policy.averaging import write_average
+from primal2.policy.checkpoint import load_checkpoint
+from primal2.tasks.common import run_dir
+
+
+def run(cfg: Any) -> dict:
+    t = cfg.task
+    out = t.out if t.out else run_dir() / "averaged.pt"
+    path = write_average(list(t.checkpoints), out, list(t.weights))
+    sources = load_checkpoint(path).extra["averaged_from"]
+    for s in sources:
+        print(f"  {s['weight']:.3f} x {s['checkpoint']} (episode {s['episode']})")
+    print(f"wrote {path}; run it with planner=primal2 planner.checkpoint={path}")
+    summary = {"checkpoint": str(path), "sources": sources}
+    print(json.dumps(summary))
+    return summary
