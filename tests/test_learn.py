@@ -305,18 +305,16 @@ def _train_cmd(run_dir: Path, *overrides: str) -> list[str]:
     ]
 
 
-@pytest.mark.slow
-def test_sigterm_stops_a_ray_run_with_a_checkpoint(tmp_path):
-    # Ray's core handles SIGTERM by aborting; the session's handler must win.
-    run = tmp_path / "run"
-    cmd = [c for c in _train_cmd(run, "learner.max_episodes=100000") if c != "ray.enabled=false"]
+def _sigterm_once_checkpointed(cmd: list[str], run: Path, cwd: Path) -> dict:
+    """Start the training command ``cmd``, SIGTERM it once it has written latest.pt, and return
+    its summary line (after checking that it exited cleanly)."""
     p = subprocess.Popen(
-        [*cmd, "ray.num_cpus=2", "learner.checkpoint_every=2"],
+        cmd,
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        cwd=tmp_path,
+        cwd=cwd,
     )
     latest = run / "checkpoints" / "latest.pt"
     deadline = time.time() + 240
@@ -328,6 +326,17 @@ def test_sigterm_stops_a_ray_run_with_a_checkpoint(tmp_path):
     assert p.returncode == 0
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["stopped_by_signal"] is True
+    return summary
+
+
+@pytest.mark.slow
+def test_sigterm_stops_a_ray_run_with_a_checkpoint(tmp_path):
+    # Ray's core handles SIGTERM by aborting; the session's handler must win.
+    run = tmp_path / "run"
+    cmd = [c for c in _train_cmd(run, "learner.max_episodes=100000") if c != "ray.enabled=false"]
+    summary = _sigterm_once_checkpointed(
+        [*cmd, "ray.num_cpus=2", "learner.checkpoint_every=2"], run, tmp_path
+    )
     final = load_checkpoint(run / "checkpoints" / "final.pt")
     assert final.episode == summary["episodes"] > 0
 
@@ -336,24 +345,9 @@ def test_sigterm_stops_a_ray_run_with_a_checkpoint(tmp_path):
 def test_sigterm_checkpoints_and_sigkill_resumes(tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    p = subprocess.Popen(
-        _train_cmd(run, "learner.max_episodes=100000", "learner.checkpoint_every=2"),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-    )
     latest = run / "checkpoints" / "latest.pt"
-    deadline = time.time() + 240
-    while not latest.exists() and time.time() < deadline:
-        time.sleep(1)
-    assert latest.exists()
-    p.send_signal(signal.SIGTERM)
-    out, _ = p.communicate(timeout=120)
-    summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["stopped_by_signal"] is True
-    done = summary["episodes"]
+    cmd = _train_cmd(run, "learner.max_episodes=100000", "learner.checkpoint_every=2")
+    done = _sigterm_once_checkpointed(cmd, run, tmp_path)["episodes"]
     assert load_checkpoint(latest).episode == done
 
     # A SIGKILL loses at most the episodes since the last periodic checkpoint.

@@ -23,16 +23,11 @@ from primal2.policy.net import Primal2Net
 Gradient = list[np.ndarray]
 
 
-def _collect(net: Primal2Net, only: str | None = None) -> Gradient:
-    """The parameters' gradients in ``net.parameters()`` order; with ``only``, a name prefix,
-    every other parameter's gradient is zero."""
+def _collect(net: Primal2Net) -> Gradient:
+    """The parameters' gradients in ``net.parameters()`` order (zeros where there is none)."""
     return [
-        (
-            p.grad.detach().numpy().copy()
-            if p.grad is not None and (only is None or name.startswith(only))
-            else np.zeros(p.shape, np.float32)
-        )
-        for name, p in net.named_parameters()
+        p.grad.detach().numpy().copy() if p.grad is not None else np.zeros(p.shape, np.float32)
+        for p in net.parameters()
     ]
 
 
@@ -62,31 +57,12 @@ def _unroll(
 def segment_gradient(
     net: Primal2Net, seg: Segment, loss_cfg: Any, value_head_only: bool = False
 ) -> tuple[Gradient, dict]:
-    """The A3C gradient of one agent's segment: unroll the network from the segment's starting
-    LSTM state, then back-propagate the combined loss (value, policy, valid, entropy). With
+    """The A3C gradient of one agent's segment (``learner.rl_update=segment``): unroll the
+    network from the segment's starting LSTM state, then back-propagate the combined loss (value,
+    policy, valid, entropy); :func:`episode_gradient` of that one segment. With
     ``value_head_only`` (a critic warm-up) only the value head's gradient is computed: the value
     loss's, since no other term reaches that layer."""
-    net.zero_grad(set_to_none=True)
-    h0 = torch.from_numpy(seg.state0[0]).unsqueeze(0)
-    c0 = torch.from_numpy(seg.state0[1]).unsqueeze(0)
-    logits, values = _unroll(
-        net,
-        torch.from_numpy(seg.maps).unsqueeze(1),
-        torch.from_numpy(seg.goal_vector).unsqueeze(1),
-        (h0, c0),
-        value_head_only,
-    )
-    terms = a3c_loss(
-        logits[:, 0],
-        values[:, 0],
-        torch.from_numpy(seg.actions),
-        torch.from_numpy(seg.rewards),
-        torch.from_numpy(seg.valid),
-        float(seg.bootstrap),
-        loss_cfg,
-    )
-    terms.total.backward()
-    return _collect(net, "value_head." if value_head_only else None), terms.as_dict()
+    return episode_gradient(net, [seg], loss_cfg, value_head_only)
 
 
 def episode_gradient(
@@ -142,7 +118,7 @@ def episode_gradient(
             for key, value in terms.as_dict().items():
                 means[key] = means.get(key, 0.0) + weight * value
         loss.backward()
-    return _collect(net, "value_head." if value_head_only else None), means
+    return _collect(net), means
 
 
 def imitation_gradient(
