@@ -29,8 +29,9 @@ def _checkpoint(path, seed: int, policy: PolicyConfig = SMALL, episode: int = 0)
 def test_the_average_is_the_weighted_mean_of_every_tensor(tmp_path):
     a = _checkpoint(tmp_path / "a.pt", 0, episode=7)
     b = _checkpoint(tmp_path / "b.pt", 1, episode=9)
-    out = write_average([tmp_path / "a.pt", tmp_path / "b.pt"], tmp_path / "m.pt", [1, 3])
+    out, sources = write_average([tmp_path / "a.pt", tmp_path / "b.pt"], tmp_path / "m.pt", [1, 3])
     ck = load_checkpoint(out, ObservationConfig(), SMALL)
+    assert sources == ck.extra["averaged_from"]
     assert ck.optimizer_state is None and ck.episode == 7
     for key, pa in a.state_dict().items():
         want = 0.25 * pa.double() + 0.75 * b.state_dict()[key].double()
@@ -45,7 +46,7 @@ def test_the_average_is_the_weighted_mean_of_every_tensor(tmp_path):
 def test_equal_weights_by_default_and_a_checkpoint_averaged_with_itself_is_itself(tmp_path):
     assert mixing_weights([], 4).tolist() == [0.25] * 4
     a = _checkpoint(tmp_path / "a.pt", 0)
-    out = write_average([tmp_path / "a.pt"] * 3, tmp_path / "m.pt")
+    out, _ = write_average([tmp_path / "a.pt"] * 3, tmp_path / "m.pt")
     for key, t in load_checkpoint(out).net_state.items():
         torch.testing.assert_close(t, a.state_dict()[key], rtol=0, atol=1e-7)
 

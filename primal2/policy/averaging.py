@@ -80,12 +80,13 @@ def write_average(
     out: str | os.PathLike,
     weights: Sequence[float] | None = None,
     extra: dict | None = None,
-) -> Path:
+) -> tuple[Path, list[dict]]:
     """Average the checkpoints ``sources`` (paths, or shipped models' names) into ``out``.
 
     The result keeps the first source's config and episode count, holds no optimizer state (it
     is a new network; fine-tuning it starts a fresh optimizer) and lists its sources in
-    ``extra["averaged_from"]``, beside ``extra``.
+    ``extra["averaged_from"]``, beside ``extra``. Returns the file written and that list
+    (``checkpoint``, ``weight`` and ``episode`` of each source).
 
     Raises:
         ConfigError: no source, bad weights, or ``out`` that already exists (nothing is
@@ -108,7 +109,7 @@ def write_average(
         {"checkpoint": str(s), "weight": float(x), "episode": ck.episode}
         for s, x, ck in zip(sources, w, checkpoints, strict=True)
     ]
-    return save_checkpoint(
+    path = save_checkpoint(
         out,
         net,
         None,
@@ -116,3 +117,4 @@ def write_average(
         checkpoints[0].config,
         {**(extra or {}), "averaged_from": provenance},
     )
+    return path, provenance

@@ -13,15 +13,13 @@ import json
 from typing import Any
 
 from primal2.policy.averaging import write_average
-from primal2.policy.checkpoint import load_checkpoint
 from primal2.tasks.common import run_dir
 
 
 def run(cfg: Any) -> dict:
     t = cfg.task
     out = t.out if t.out else run_dir() / "averaged.pt"
-    path = write_average(list(t.checkpoints), out, list(t.weights))
-    sources = load_checkpoint(path).extra["averaged_from"]
+    path, sources = write_average(list(t.checkpoints), out, list(t.weights))
     for s in sources:
         print(f"  {s['weight']:.3f} x {s['checkpoint']} (episode {s['episode']})")
     print(f"wrote {path}; run it with planner=primal2 planner.checkpoint={path}")
