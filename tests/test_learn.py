@@ -237,19 +237,21 @@ def test_bc_overfits_a_tiny_recorded_dataset(tmp_path):
     cfg = compose_cfg(
         "learner=bc",
         f"learner.dataset={data}",
-        "learner.max_episodes=500",
+        "learner.max_episodes=800",
         "learner.seq_len=16",
         "learner.bc_valid=false",
         "learner.batch_size=4",
         "learner.val_fraction=0",
-        "learner.bc_lr=1e-2",
+        "learner.bc_lr=3e-3",
         "learner.checkpoint_every=1000",
         "learner.threads=1",
     )
+    # lr 1e-2 for 500 steps ended anywhere in 0.90-0.97 (the weights' initialisation is not
+    # seeded); 3e-3 for 800 steps reached 1.0 in every try.
     session = TrainingSession(
         cfg,
         tmp_path / "run",
-        optimizer_factory=lambda n: torch.optim.NAdam(n.parameters(), lr=1e-2),
+        optimizer_factory=lambda n: torch.optim.NAdam(n.parameters(), lr=3e-3),
     )
     train_bc(cfg, session)
     assert session.extra["train"]["accuracy"] > 0.95
