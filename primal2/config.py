@@ -238,7 +238,7 @@ class LearnerConfig:
     """start from the weights of this checkpoint (e.g. a bc model before RL fine-tuning), a path or
     a shipped model's name (lifelong, oneshot)"""
     seed: int = 0
-    """episode i's world is drawn from (seed, i)"""
+    """episode i's world is drawn from (seed, i); the initial weights from seed"""
     num_agents: int = 8
     """agents per training environment (the paper: 8)"""
     team_range: list[int] = field(default_factory=list)

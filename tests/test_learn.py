@@ -205,6 +205,16 @@ def test_rl_update_rejects_an_unknown_mode():
         compose_cfg("learner.rl_update=team")
 
 
+def test_the_initial_weights_follow_learner_seed(tmp_path):
+    def weights(seed: int, run: str) -> list[torch.Tensor]:
+        cfg = compose_cfg("ray.enabled=false", f"learner.seed={seed}")
+        return [p.detach().clone() for p in TrainingSession(cfg, tmp_path / run).net.parameters()]
+
+    a, b, c = weights(3, "a"), weights(3, "b"), weights(4, "c")
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not all(torch.equal(x, z) for x, z in zip(a, c, strict=True))
+
+
 def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path):
     from primal2.errors import ConfigError
 

@@ -14,6 +14,7 @@ import signal
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import OmegaConf
 
 from primal2.errors import ConfigError
@@ -37,6 +38,8 @@ class TrainingSession:
         self.learner = cfg.learner
         self.dir = Path(out_dir)
         self.ckpt_dir = self.dir / "checkpoints"
+        # The initial weights follow learner.seed, as the worlds and the sampling do.
+        torch.manual_seed(int(self.learner.seed))
         self.net = make_training_net(cfg)
         self.episode = 0
         elapsed = 0.0
