@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces the models of primal2/models (see its README.md) on a 2-core CPU machine, about
-# 3.8 hours in all. Run from the repository root, in the project's environment. Every stage
+# 4.2 hours in all. Run from the repository root, in the project's environment. Every stage
 # resumes: rerun a stage's command with learner.resume=true (training) or as is (recording).
 set -euo pipefail
 export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1
@@ -75,16 +75,32 @@ python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot2/checkpoin
   learner.max_minutes=6 learner.threads=1 learner.precision=bfloat16 ray.num_cpus=2 \
   task.progress=false hydra.run.dir=$R/a3c_oneshot2
 
-# 8. The lifelong model (seconds): the mean of the weights of four descendants of stage 4 (a
-#    model soup): stage 5, stage 6 (the one-shot model) and both steps of stage 7. It writes
-#    $R/average/averaged.pt, and refuses to overwrite it: delete it to redo this stage.
+# 8. The mean of weights (seconds) of four descendants of stage 4 (a model soup): stage 5,
+#    stage 6 (the one-shot model) and both steps of stage 7. It writes $R/average/averaged.pt,
+#    and refuses to overwrite it: delete it to redo this stage.
 python -m primal2 task=average "task.checkpoints=[$R/dagger2/checkpoints/final.pt,\
 $R/a3c_oneshot/checkpoints/final.pt,$R/oneshot2/checkpoints/final.pt,\
 $R/a3c_oneshot2/checkpoints/final.pt]" hydra.run.dir=$R/average
 
-# 9. Strip the optimizer state into primal2/models (see its README.md for the model card).
+# 9. One-shot episodes from the stage-8 mean (15 + 6 min), as stage 7.
+python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
+  learner.init=$R/average/averaged.pt 'learner.team_range=[8,128]' \
+  learner.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
+  learner.bc_lr=5e-4 learner.seed=4 learner.max_minutes=15 learner.threads=1 \
+  learner.invalid_labels=drop learner.precision=bfloat16 ray.num_cpus=2 task.progress=false \
+  hydra.run.dir=$R/oneshot3
+python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot3/checkpoints/final.pt \
+  learner.seed=5 learner.max_minutes=6 learner.threads=1 learner.precision=bfloat16 \
+  ray.num_cpus=2 task.progress=false hydra.run.dir=$R/a3c_oneshot3
+
+# 10. The lifelong model (seconds): the mean of stage 8 and both steps of stage 9.
+python -m primal2 task=average "task.checkpoints=[$R/average/averaged.pt,\
+$R/oneshot3/checkpoints/final.pt,$R/a3c_oneshot3/checkpoints/final.pt]" \
+  hydra.run.dir=$R/average2
+
+# 11. Strip the optimizer state into primal2/models (see its README.md for the model card).
 python - <<PY
 from primal2.policy.checkpoint import strip_checkpoint
-strip_checkpoint("$R/average/averaged.pt", "primal2/models/primal2_lifelong.pt")
+strip_checkpoint("$R/average2/averaged.pt", "primal2/models/primal2_lifelong.pt")
 strip_checkpoint("$R/a3c_oneshot/checkpoints/final.pt", "primal2/models/primal2_oneshot.pt")
 PY
