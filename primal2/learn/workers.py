@@ -19,7 +19,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from primal2.errors import ConfigError
-from primal2.learn.gradients import episode_gradient, imitation_gradient, segment_gradient
+from primal2.learn.gradients import episode_gradient, imitation_gradient
 from primal2.learn.randomization import training_env
 from primal2.learn.rollouts import (
     collect_imitation_episode,
@@ -86,17 +86,16 @@ class TrainingWorker:
             rng = np.random.default_rng(np.random.SeedSequence([learner.seed, episode, 7]))
             ep = collect_rl_episode(env, self.net, rng, max_segment=learner.max_segment)
             warmup = episode < int(learner.critic_warmup)
-            grads, losses = [], []
+            # One optimizer step per group: the whole episode, or each segment on its own.
             if getattr(learner.rl_update, "value", learner.rl_update) == "episode":
-                if ep.segments:
-                    g, terms = episode_gradient(self.net, ep.segments, loss_cfg, warmup)
-                    grads.append(g)
-                    losses.append(terms)
+                groups = [ep.segments] if ep.segments else []
             else:
-                for seg in ep.segments:
-                    g, terms = segment_gradient(self.net, seg, loss_cfg, value_head_only=warmup)
-                    grads.append(g)
-                    losses.append(terms)
+                groups = [[seg] for seg in ep.segments]
+            grads, losses = [], []
+            for group in groups:
+                g, terms = episode_gradient(self.net, group, loss_cfg, warmup)
+                grads.append(g)
+                losses.append(terms)
             stats = dict(ep.stats)
             stats["critic_warmup"] = float(warmup)
             for key in ("value", "policy", "valid", "entropy"):
