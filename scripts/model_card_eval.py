@@ -72,6 +72,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                 mz = [*MAZE, f"env.num_agents={n}", "env.max_steps=192", s]
                 cell = f"maze-40 n={n}"
                 add(cell, "primal2", mz, *life)
+                add(cell, "primal2 unmasked", mz, *life, "planner.mask_invalid=false")
                 add(cell, "primal2 + shield", mz, *life, shield)
                 if args.baselines:
                     odrm = ["planner=odrmstar", "planner.inflation=3", "planner.time_limit=10"]
