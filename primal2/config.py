@@ -108,6 +108,11 @@ class ConventionsConfig:
     no_following: bool = True
     """no move into a cell another agent holds now (the original's rule; the env itself lets an
     agent follow into a cell vacated in the same step)"""
+    reverse_in_deadlock: bool = True
+    """with no_reversing: the paper's exception to it, "unless there is a deadlock". Where two
+    queues meet head-on inside a corridor, or queues wait to leave onto a decision point whose
+    agent may only wait, one queue turns back (primal2.env.conventions.deadlocked); false: the
+    original's code, where nobody inside a corridor ever reverses"""
 
 
 @dataclass

@@ -48,6 +48,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
     life = ["planner=primal2", f"planner.checkpoint={args.lifelong or 'lifelong'}"]
     one = ["planner=primal2_oneshot", f"planner.checkpoint={args.oneshot or 'oneshot'}"]
     shield = "planner.shield=pibt"
+    original = "conventions.reverse_in_deadlock=false"  # the original's rule: never reverse
     out = []
     only = set(args.only.split(","))
 
@@ -63,10 +64,14 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                 add(cell, "primal2", wh, *life)
                 add(cell, "primal2 unmasked", wh, *life, "planner.mask_invalid=false")
                 add(cell, "primal2 + shield", wh, *life, shield)
+                add(cell, "primal2 (original's rule)", wh, *life, original)
                 if args.primal1:
                     add(cell, "primal1", wh, *PRIMAL1, f"planner.checkpoint={args.primal1}")
                 if args.baselines:
                     add(cell, "pibt", wh, "planner=pibt")
+                    held = ["planner=pibt", "planner.conventions=true"]
+                    add(cell, "pibt + conventions", wh, *held)
+                    add(cell, "pibt + conventions (original's rule)", wh, *held, original)
         if "maze" in only:
             for n in (8, 16, 32):
                 mz = [*MAZE, f"env.num_agents={n}", "env.max_steps=192", s]
@@ -74,6 +79,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                 add(cell, "primal2", mz, *life)
                 add(cell, "primal2 unmasked", mz, *life, "planner.mask_invalid=false")
                 add(cell, "primal2 + shield", mz, *life, shield)
+                add(cell, "primal2 (original's rule)", mz, *life, original)
                 if args.baselines:
                     odrm = ["planner=odrmstar", "planner.inflation=3", "planner.time_limit=10"]
                     add(cell, "odrmstar eps=3", mz, *odrm)

@@ -8,7 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from primal2.config import ConventionsConfig
-from primal2.env.conventions import blocking_map, corridor_headings, valid_actions
+from primal2.env.conventions import (
+    blocking_map,
+    corridor_headings,
+    deadlocked,
+    valid_actions,
+)
 from primal2.env.state import State
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
@@ -247,6 +252,103 @@ def test_each_convention_switches_alone(conv, expect):
     assert mask(U_TURN, s, conv)[0] == expect
 
 
+# ------------------------------------------------------------------------------ deadlocks
+
+ORIGINAL = ConventionsConfig(reverse_in_deadlock=False)
+# A grid of two-ended corridors of two cells between decision points; (4, 4) is the middle one.
+STREETS = Grid.from_strings(
+    [
+        "@@@@@@@@@",
+        "@.......@",
+        "@.@@.@@.@",
+        "@.@@.@@.@",
+        "@.......@",
+        "@.@@.@@.@",
+        "@.@@.@@.@",
+        "@.......@",
+        "@@@@@@@@@",
+    ]
+)
+
+
+def test_head_on_the_queue_heading_to_b_yields_on_a_tie():
+    # (5, 2) heads to B, (5, 3) to A: both wait forever under the original's rule.
+    s = make_state([[5, 2], [5, 3]], last=[[5, 1], [5, 4]])
+    assert mask(U_TURN, s, ORIGINAL) == [row("stay"), row("stay")]
+    assert deadlocked(U_TURN, s).tolist() == [True, False]
+    # The yielding agent must turn back; the other waits for it.
+    assert mask(U_TURN, s, ALL) == [row("left"), row("stay")]
+
+
+def test_head_on_the_shorter_queue_yields():
+    # Two heading to B ((5, 1), (5, 2)) against one heading to A ((5, 3)).
+    s = make_state([[5, 1], [5, 2], [5, 3]], last=[[4, 1], [5, 1], [5, 4]])
+    assert deadlocked(U_TURN, s).tolist() == [False, False, True]
+    assert mask(U_TURN, s, ALL) == [row("stay"), row("stay"), row("right")]
+    # An agent behind a gap is not in the queue: one against one again, B yields.
+    s = make_state([[5, 2], [5, 3], [5, 5]], last=[[5, 1], [5, 4], [5, 6]])
+    assert deadlocked(U_TURN, s).tolist() == [True, False, False]
+
+
+# A dead end of four cells, endpoint (3, 2) to the tip (6, 2), off the open area above.
+DEAD_END = Grid.from_strings(
+    ["@@@@@@@", "@.....@", "@.....@", "@@.@@@@", "@@.@@@@", "@@.@@@@", "@@.@@@@", "@@@@@@@"]
+)
+
+
+def test_head_on_in_a_dead_end_the_queue_heading_to_the_tip_yields():
+    # Two heading in ((3, 2), (4, 2)) meet one heading out ((5, 2)): the queue heading in is the
+    # longer, but only it can get out, so it yields; the one heading out waits.
+    s = make_state([[3, 2], [4, 2], [5, 2]], last=[[2, 2], [3, 2], [6, 2]])
+    assert deadlocked(DEAD_END, s).tolist() == [True, True, False]
+    assert mask(DEAD_END, s, ALL) == [row("up"), row("stay"), row("stay")]
+
+
+def test_a_yielding_agent_waits_while_the_cell_behind_is_taken():
+    # (5, 2) yields, but (5, 1) behind it is held by an agent moving away (to A).
+    s = make_state([[5, 2], [5, 3], [5, 1]], last=[[5, 1], [5, 4], [5, 2]])
+    assert deadlocked(U_TURN, s).tolist() == [True, False, False]
+    assert mask(U_TURN, s, ALL) == [row("stay"), row("stay"), row("up")]
+
+
+def test_agents_moving_apart_or_not_yet_moved_are_not_deadlocked():
+    s = make_state([[5, 2], [5, 3]], last=[[5, 3], [5, 2]])  # back to back
+    assert not deadlocked(U_TURN, s).any()
+    s = make_state([[5, 2], [5, 3]], last=[[5, 1], None])  # the second may go either way
+    assert not deadlocked(U_TURN, s).any()
+
+
+def test_a_jammed_decision_point_the_shortest_queue_yields():
+    # (4, 4) may only wait: each of its four ways out is the endpoint of a corridor, held by an
+    # agent about to leave onto it. The down corridor's queue is the shortest (1 agent), so it
+    # turns back to leave by its far end. In the other queues (2 each), the agent that has just
+    # entered at the far endpoint must step back out (as under the original's rule); the
+    # others, and (4, 4), wait.
+    s = make_state(
+        [[4, 4], [3, 4], [2, 4], [5, 4], [4, 3], [4, 2], [4, 5], [4, 6]],
+        last=[None, [2, 4], [1, 4], [6, 4], [4, 2], [4, 1], [4, 6], [4, 7]],
+    )
+    stay, up, left, right = row("stay"), row("up"), row("left"), row("right")
+    assert mask(STREETS, s, ORIGINAL) == [stay, stay, up, stay, stay, left, stay, right]
+    original = valid_actions(STREETS, s, ORIGINAL)
+    yields = [False, False, False, True, False, False, False, False]
+    assert deadlocked(STREETS, s, original).tolist() == yields
+    assert mask(STREETS, s, ALL) == [stay, stay, up, row("down"), stay, left, stay, right]
+    # Once it has turned back, (4, 4) may follow it down and the jam is over.
+    s = make_state(
+        [[4, 4], [3, 4], [2, 4], [6, 4], [4, 3], [4, 2], [4, 5], [4, 6]],
+        last=[None, [2, 4], [1, 4], [5, 4], [4, 2], [4, 1], [4, 6], [4, 7]],
+    )
+    assert mask(STREETS, s, ALL)[0] == row("stay", "down")
+    assert not deadlocked(STREETS, s, valid_actions(STREETS, s, ALL)).any()
+
+
+def test_a_decision_point_with_a_way_out_is_not_jammed():
+    s = make_state([[4, 4], [3, 4], [5, 4], [4, 3]], last=[None, [2, 4], [6, 4], [4, 2]])
+    assert mask(STREETS, s, ALL)[0] == row("stay", "right")
+    assert not deadlocked(STREETS, s, valid_actions(STREETS, s, ALL)).any()
+
+
 # ------------------------------------------------------------------------------ headings
 
 
@@ -351,6 +453,64 @@ def reference_blocking(grid: Grid, state: State) -> np.ndarray:
     return out
 
 
+def reference_deadlocked(grid: Grid, state: State, mask: np.ndarray | None = None) -> np.ndarray:
+    """The yielding queues of ``reverse_in_deadlock``, corridor by corridor (see
+    :func:`primal2.env.conventions.deadlocked`)."""
+    cor = grid.corridors
+    n = state.num_agents
+    out = np.zeros(n, dtype=bool)
+    cid, toward_a, toward_b = reference_headings(grid, state)
+    # +1 heading to B, -1 to A, 0 both ways (not moved yet)
+    heading = toward_b.astype(int) - toward_a.astype(int)
+    agent_at = {tuple(p): i for i, p in enumerate(state.positions.tolist()) if cid[i] >= 0}
+
+    def lane(k: int) -> tuple[list[int], list[int]]:
+        who = [agent_at.get(tuple(c), -1) for c in cor.corridor_cells(k).tolist()]
+        return who, [heading[a] if a >= 0 else 0 for a in who]
+
+    def run(h: list[int], j: int, step: int) -> list[int]:
+        """Indices of the run of h[j]'s heading from j on, stepping by step."""
+        out_idx = []
+        while 0 <= j < len(h) and h[j] != 0 and (not out_idx or h[j] == h[out_idx[0]]):
+            out_idx.append(j)
+            j += step
+        return out_idx
+
+    for k in range(cor.num_corridors):
+        who, h = lane(k)
+        for j in range(len(h) - 1):
+            if h[j] == 1 and h[j + 1] == -1:
+                to_b, to_a = run(h, j, -1), run(h, j + 1, 1)
+                b_yields = cor.dead_end[k] or len(to_b) <= len(to_a)
+                for m in to_b if b_yields else to_a:
+                    out[who[m]] = True
+    if mask is None:
+        return out
+    for x in range(n):
+        if not state.active[x] or cid[x] >= 0 or mask[x, 1:].any():
+            continue
+        options = []
+        for a in range(1, 5):
+            t = grid.neighbors[grid.flat(state.positions[x : x + 1])[0], a]
+            if t < 0:
+                continue
+            j = agent_at.get(tuple(grid.unflat(t).tolist()), -1)
+            if j < 0:
+                continue
+            k = cid[j]
+            if cor.dead_end[k]:
+                continue
+            who, h = lane(k)
+            i = int(cor.index.ravel()[t])
+            if i == 0 and h[i] == -1:
+                options.append((len(run(h, i, 1)), k, [who[m] for m in run(h, i, 1)]))
+            elif i == len(h) - 1 and h[i] == 1:
+                options.append((len(run(h, i, -1)), k, [who[m] for m in run(h, i, -1)]))
+        if options:
+            out[min(options)[2]] = True
+    return out
+
+
 def reference_valid_actions(
     grid: Grid,
     state: State,
@@ -368,7 +528,20 @@ def reference_valid_actions(
     Returns:
         ``(N, 5)`` bool, indexed by action (0 stay, 1 up, 2 down, 3 left, 4 right).
     """
+    mask = _reference_masks(grid, state, conventions, blocking, None)
+    if conventions.no_reversing and conventions.reverse_in_deadlock:
+        head_on = reference_deadlocked(grid, state)
+        mask = _reference_masks(grid, state, conventions, blocking, head_on)
+        mask = _reference_masks(
+            grid, state, conventions, blocking, reference_deadlocked(grid, state, mask)
+        )
+    return mask
+
+
+def _reference_masks(grid, state, conventions, blocking, may_reverse) -> np.ndarray:
     n = state.num_agents
+    if may_reverse is None:
+        may_reverse = np.zeros(n, dtype=bool)
     cor = grid.corridors
     cells = grid.flat(state.positions)
     active = state.active
@@ -402,10 +575,11 @@ def reference_valid_actions(
         at_end = cor.is_endpoint.ravel()[cells]
         leaving = at_end & known & (cid_flat[np.maximum(last_flat, 0)] == cid)
         interior = inside & ~at_end
-        no_back = (interior & ~tip) | (inside & leaving)
+        no_back = ((interior & ~tip) | (inside & leaving)) & ~may_reverse
         moves &= ~(no_back[:, None] & back)
-        # Waiting inside a corridor only when nothing else is possible, except when leaving.
-        must_move = inside & ~leaving
+        # Waiting inside a corridor only when nothing else is possible, except when leaving
+        # (and not yielding).
+        must_move = inside & (~leaving | may_reverse)
         stay = np.where(must_move, ~moves.any(axis=1), stay)
 
     mask = np.empty((n, 5), dtype=bool)
@@ -427,7 +601,7 @@ WORLDS = [generate_maze(14, 0.6, 10, seed=s) for s in range(3)] + [
     world=st.integers(0, len(WORLDS) - 1),
     seed=st.integers(0, 2**32 - 1),
     n=st.integers(1, 40),
-    flags=st.tuples(st.booleans(), st.booleans(), st.booleans()),
+    flags=st.tuples(st.booleans(), st.booleans(), st.booleans(), st.booleans()),
 )
 def test_compiled_masks_match_the_numpy_reference(world, seed, n, flags):
     grid = WORLDS[world]
@@ -444,10 +618,70 @@ def test_compiled_masks_match_the_numpy_reference(world, seed, n, flags):
     ]
     active = rng.random(cells.size) < 0.9
     s = make_state(pos, prev=prev, last=last, active=active)
-    conv = ConventionsConfig(no_return=flags[0], corridor_blocking=flags[1], no_reversing=flags[2])
+    conv = ConventionsConfig(
+        no_return=flags[0],
+        corridor_blocking=flags[1],
+        no_reversing=flags[2],
+        reverse_in_deadlock=flags[3],
+    )
     got_h = corridor_headings(grid, s)
     ref_h = reference_headings(grid, s)
     for got, ref in zip(got_h, ref_h, strict=True):
         assert got.tolist() == ref.tolist()
     assert (blocking_map(grid, s) == reference_blocking(grid, s)).all()
     assert (valid_actions(grid, s, conv) == reference_valid_actions(grid, s, conv)).all()
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    world=st.integers(0, len(WORLDS) - 1),
+    seed=st.integers(0, 2**32 - 1),
+    fill=st.floats(0.3, 0.95),
+)
+def test_in_a_deadlock_only_turning_back_is_added(world, seed, fill):
+    # Crowded states, where head-on queues and jammed decision points are common.
+    grid = WORLDS[world]
+    rng = np.random.default_rng(seed)
+    cells = rng.choice(grid.free_flat, size=max(1, int(fill * grid.num_free)), replace=False)
+    nb = grid.neighbors[cells, 1:]
+    pick = nb[np.arange(cells.size), rng.integers(0, 4, size=cells.size)]
+    last = [None if (t < 0 or rng.random() < 0.1) else grid.unflat(t).tolist() for t in pick]
+    s = make_state(grid.unflat(cells), last=last)
+    on, off = valid_actions(grid, s, ALL), valid_actions(grid, s, ORIGINAL)
+    assert (on == reference_valid_actions(grid, s, ALL)).all()
+    assert on.any(axis=1).all()
+    changed = np.flatnonzero((on != off).any(axis=1))
+    inside = grid.corridors.corridor_id.ravel()[cells] >= 0
+    assert inside[changed].all()
+    for i in changed:
+        added = np.flatnonzero(on[i, 1:] & ~off[i, 1:]) + 1
+        assert [grid.neighbors[cells[i], a] for a in added] == [
+            grid.flat(s.last_cells[i : i + 1])[0]
+        ]
+        assert not (off[i, 1:] & ~on[i, 1:]).any()  # no move is taken away; only waiting
+
+
+def test_a_head_on_meeting_in_an_episode_is_resolved():
+    # Two rooms joined by the corridor (2, 4)-(2, 8). Both agents enter it at once (it is empty,
+    # so neither endpoint is blocked) and contest (2, 6): agent 0 wins, agent 1 stays. Under the
+    # original's rule they then wait forever.
+    from primal2.env.environment import Environment
+
+    grid = Grid.from_strings(
+        ["@@@@@@@@@@@@@", "@...@@@@@...@", "@...........@", "@...@@@@@...@", "@@@@@@@@@@@@@"]
+    )
+    for conv, expect in ((ORIGINAL, [row("stay"), row("stay")]), (ALL, [row("left"), row("stay")])):
+        env = Environment(
+            grid, 2, mode="classic", starts=[[2, 3], [2, 9]], goals=[[2, 11], [2, 1]],
+            conventions=conv,
+        )  # fmt: skip
+        for _ in range(3):
+            env.step(np.array([4, 3]))  # both step in, then meet
+        assert env.state.positions.tolist() == [[2, 6], [2, 7]]
+        assert env.valid_actions().tolist() == expect
+        if conv is ALL:  # agent 0 backs out, and agent 1 follows it through the corridor
+            env.step(np.array([3, 0]))
+            for _ in range(2):
+                assert env.valid_actions()[:, 3].all()
+                env.step(np.array([3, 3]))
+            assert env.state.positions.tolist() == [[2, 3], [2, 5]]

@@ -13,6 +13,22 @@ switchable (``conventions.*`` in the config), add:
   nothing else is possible; the tip of a dead end may turn back. At an endpoint, an agent leaving
   the corridor may also wait there, and one that has just entered may still step back out.
 
+- ``reverse_in_deadlock``: the exception the paper states with ``no_reversing``, "unless there
+  is a deadlock" (the original's code has none: its agents never reverse inside a corridor). A
+  *queue* is a run of contiguous agents inside one corridor all heading the same way. Two kinds
+  of deadlock are found (:func:`deadlocked`), and in each one queue yields:
+
+  - *head-on*: the front of a queue faces the front of a queue heading the other way. The
+    shorter queue yields (on a tie, the one heading to endpoint B; in a dead end, the one heading
+    to the tip).
+  - *jammed decision point*: an agent on a decision point may only wait (every way out is taken,
+    blocked or its way back), while queues inside the two-ended corridors around it wait to leave
+    onto its cell. The shortest of those queues yields (on a tie, the lowest corridor id).
+
+  The agents of a yielding queue may reverse, and since waiting inside a corridor is valid only
+  when nothing else is (for a yielding agent on an endpoint too), they turn back as soon as the
+  cell behind them is free. Without this exception such agents wait forever.
+
 Inactive (vanished one-shot) agents may only stay.
 
 The rules are compiled per-agent loops (numba): they run at every step of every episode, where
@@ -158,6 +174,185 @@ def blocking_map(grid: Grid, state: State) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def _queue(
+    start: int,
+    step: int,
+    heading_b: bool,
+    k: int,
+    at: np.ndarray,
+    ccells: np.ndarray,
+    offsets: np.ndarray,
+    toward_a: np.ndarray,
+    toward_b: np.ndarray,
+) -> int:
+    """Length of the run of contiguous agents from index ``start`` of corridor ``k``, stepping by
+    ``step``, that all head strictly one way (to B if ``heading_b``, else to A)."""
+    n = 0
+    j = start
+    length = offsets[k + 1] - offsets[k]
+    while 0 <= j < length:
+        a = at[ccells[offsets[k] + j]]
+        if a < 0 or toward_a[a] == toward_b[a] or toward_b[a] != heading_b:
+            break
+        n += 1
+        j += step
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _deadlocked(
+    cells: np.ndarray,
+    cid: np.ndarray,
+    toward_a: np.ndarray,
+    toward_b: np.ndarray,
+    index: np.ndarray,
+    ccells: np.ndarray,
+    offsets: np.ndarray,
+    dead_end: np.ndarray,
+    at: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Fill ``out (N,)``: the agents of head-on queues that yield (see :func:`deadlocked`);
+    ``at (H*W,)`` is scratch space."""
+    n = cells.shape[0]
+    for i in range(n):
+        out[i] = False
+        if cid[i] >= 0:
+            at[cells[i]] = i
+    for i in range(n):
+        k = cid[i]
+        if k < 0 or toward_a[i] == toward_b[i]:
+            continue
+        b = toward_b[i]
+        step = 1 if b else -1
+        j = index[cells[i]]
+        # the front of my queue, then the queue that faces it
+        front = j + step * (_queue(j, step, b, k, at, ccells, offsets, toward_a, toward_b) - 1)
+        facing = _queue(front + step, step, not b, k, at, ccells, offsets, toward_a, toward_b)
+        if facing == 0:
+            continue
+        mine = _queue(front, -step, b, k, at, ccells, offsets, toward_a, toward_b)
+        out[i] = b if dead_end[k] else mine < facing or (mine == facing and b)
+    for i in range(n):
+        if cid[i] >= 0:
+            at[cells[i]] = -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _jammed(
+    neighbors: np.ndarray,
+    cells: np.ndarray,
+    active: np.ndarray,
+    cid: np.ndarray,
+    toward_a: np.ndarray,
+    toward_b: np.ndarray,
+    index: np.ndarray,
+    ccells: np.ndarray,
+    offsets: np.ndarray,
+    dead_end: np.ndarray,
+    mask: np.ndarray,
+    at: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Add to ``out (N,)`` the queues that yield to a jammed decision point (see
+    :func:`deadlocked`); ``at (H*W,)`` is scratch space."""
+    n = cells.shape[0]
+    for i in range(n):
+        if cid[i] >= 0:
+            at[cells[i]] = i
+    for x in range(n):
+        if not active[x] or cid[x] >= 0:
+            continue
+        if mask[x, 1] or mask[x, 2] or mask[x, 3] or mask[x, 4]:
+            continue
+        best = n + 1
+        best_k = -1
+        best_start = 0
+        best_step = 0
+        for a in range(1, 5):
+            t = neighbors[cells[x], a]
+            if t < 0 or at[t] < 0:
+                continue
+            j = at[t]
+            k = cid[j]
+            if toward_a[j] == toward_b[j] or dead_end[k]:
+                continue
+            idx = index[t]
+            if toward_a[j] and idx == 0:
+                step = 1
+            elif toward_b[j] and idx == offsets[k + 1] - offsets[k] - 1:
+                step = -1
+            else:
+                continue  # on the endpoint but heading inward
+            q = _queue(idx, step, toward_b[j], k, at, ccells, offsets, toward_a, toward_b)
+            if q < best or (q == best and k < best_k):
+                best, best_k, best_start, best_step = q, k, idx, step
+        for m in range(best if best_k >= 0 else 0):
+            out[at[ccells[offsets[best_k] + best_start + m * best_step]]] = True
+    for i in range(n):
+        if cid[i] >= 0:
+            at[cells[i]] = -1
+
+
+def deadlocked(
+    grid: Grid,
+    state: State,
+    mask: np.ndarray | None = None,
+    headings: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """``(N,)`` bool: the agents of ``reverse_in_deadlock`` that may turn back in their corridor.
+
+    Two queues meet head-on when the front agent of contiguous agents heading to one endpoint faces
+    an agent heading to the other; the shorter queue (on a tie, the one heading to B) yields. In
+    a dead end the queue heading to the tip always yields: it is the one that can get out.
+    Agents with no known direction (not moved since placed) are in neither queue.
+
+    Given the ``(N, 5)`` masks ``mask`` of that rule, a second kind is found too: an agent on a
+    decision point that may only wait, while queues inside the two-ended corridors around it wait
+    to leave onto its cell. The shortest of those queues (on a tie, the lowest corridor id) yields
+    and leaves by the far end. (A queue in a dead end has no far end; it does not yield.)
+
+    Args:
+        grid: the world.
+        state: the current state.
+        mask: ``(N, 5)`` the valid-action masks with the head-on queues already exempt, or None
+            for the head-on kind only.
+        headings: :func:`corridor_headings` of ``state``, if already computed.
+
+    Returns:
+        ``(N,)`` bool, True for the agents of the yielding queues.
+    """
+    cor = grid.corridors
+    n = state.num_agents
+    out = np.zeros(n, dtype=bool)
+    if cor.num_corridors == 0 or n == 0:
+        return out
+    cid, toward_a, toward_b = headings or corridor_headings(grid, state)
+    cells = grid.flat(state.positions)
+    ccells = grid.flat(cor.cells)
+    at = np.full(grid.num_cells, -1, dtype=np.int64)
+    index = cor.index.ravel()
+    _deadlocked(cells, cid, toward_a, toward_b, index, ccells, cor.offsets, cor.dead_end, at, out)
+    if mask is not None:
+        _jammed(
+            grid.neighbors,
+            cells,
+            state.active,
+            cid,
+            toward_a,
+            toward_b,
+            index,
+            ccells,
+            cor.offsets,
+            cor.dead_end,
+            mask,
+            at,
+            out,
+        )
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def _valid(
     neighbors: np.ndarray,
     cells: np.ndarray,
@@ -172,6 +367,7 @@ def _valid(
     corridor_blocking: bool,
     no_reversing: bool,
     no_following: bool,
+    may_reverse: np.ndarray,
     occupied: np.ndarray,
     mask: np.ndarray,
 ) -> None:
@@ -202,11 +398,11 @@ def _valid(
         if no_reversing and inside:
             lc = last[i]
             leaving = is_endpoint[c] and lc >= 0 and corridor_id[lc] == k
-            if (not is_endpoint[c] and not is_tip[c]) or leaving:
+            if ((not is_endpoint[c] and not is_tip[c]) or leaving) and not may_reverse[i]:
                 for a in range(1, 5):
                     if neighbors[c, a] == lc:
                         mask[i, a] = False
-            if not leaving:  # waiting inside only when nothing else is possible
+            if not leaving or may_reverse[i]:  # waiting inside only when nothing else is possible
                 mask[i, 0] = not (mask[i, 1] or mask[i, 2] or mask[i, 3] or mask[i, 4])
 
 
@@ -227,11 +423,32 @@ def valid_actions(
     Returns:
         ``(N, 5)`` bool, indexed by action (0 stay, 1 up, 2 down, 3 left, 4 right).
     """
-    cor = grid.corridors
     if conventions.corridor_blocking and blocking is None:
         blocking = blocking_map(grid, state)
     if blocking is None:
         blocking = np.zeros(grid.shape, dtype=bool)
+    unlock = bool(conventions.no_reversing and getattr(conventions, "reverse_in_deadlock", True))
+    if not unlock or grid.corridors.num_corridors == 0:
+        return _masks(grid, state, conventions, blocking, np.zeros(state.num_agents, dtype=bool))
+    headings = corridor_headings(grid, state)
+    head_on = deadlocked(grid, state, headings=headings)
+    mask = _masks(grid, state, conventions, blocking, head_on)
+    both = deadlocked(grid, state, mask, headings)
+    if (both & ~head_on).any():
+        mask = _masks(grid, state, conventions, blocking, both)
+    return mask
+
+
+def _masks(
+    grid: Grid,
+    state: State,
+    conventions: ConventionsConfig,
+    blocking: np.ndarray,
+    may_reverse: np.ndarray,
+) -> np.ndarray:
+    """``(N, 5)`` the masks of :func:`valid_actions`, with ``may_reverse (N,)`` exempt from the
+    no-reversing rule."""
+    cor = grid.corridors
     mask = np.empty((state.num_agents, 5), dtype=bool)
     _valid(
         grid.neighbors,
@@ -247,6 +464,7 @@ def valid_actions(
         bool(conventions.corridor_blocking),
         bool(conventions.no_reversing),
         bool(getattr(conventions, "no_following", True)),
+        may_reverse,
         np.empty(grid.num_cells, dtype=bool),
         mask,
     )
