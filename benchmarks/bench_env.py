@@ -7,7 +7,9 @@ Prints the median over repetitions, the split between the three calls, and the s
 original PRIMAL2 environment (740 agent-steps/s at 128 agents on an 83x83 maze, measured with the
 same loop; see REFERENCE.md). The peak RSS is that of this process, whose largest runs are the
 2048-agent ones. Wall-clock and CPU-time rates are both printed: on a shared machine the first
-depends on the load, and multi-threaded kernels suffer most.
+depends on the load, and multi-threaded kernels suffer most. A second table gives the cost of the
+valid-action masks with the corridor rule's deadlock exception (the default) against the
+original's rule, on the same states.
 
     python benchmarks/bench_env.py [--quick] [--threads N]
 """
@@ -20,7 +22,9 @@ import time
 
 import numpy as np
 
+from primal2.config import ConventionsConfig
 from primal2.env import observation
+from primal2.env.conventions import valid_actions
 from primal2.env.environment import Environment
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
@@ -61,6 +65,26 @@ def bench(grid, n: int, steps: int, reps: int, seed: int = 0) -> dict:
     }
 
 
+def masks_cost(grid, n: int, steps: int, calls: int, seed: int = 0) -> tuple[float, float]:
+    """Median ms of ``valid_actions`` under the original's rule and under the default one."""
+    env = Environment(grid, n, seed=seed, max_steps=10**9)
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        mask = env.valid_actions()
+        env.step((rng.random(mask.shape) * mask + mask).argmax(axis=1))
+    blocking = env.blocking()
+    out = []
+    for rule in (ConventionsConfig(reverse_in_deadlock=False), ConventionsConfig()):
+        valid_actions(env.grid, env.state, rule, blocking=blocking)  # compile
+        times = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            valid_actions(env.grid, env.state, rule, blocking=blocking)
+            times.append(time.perf_counter() - t0)
+        out.append(float(np.median(times)) * 1e3)
+    return out[0], out[1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps and repetitions")
@@ -96,6 +120,18 @@ def main() -> None:
                 f"{name:<24} {n:>6} {r['rate']:>14,.0f} "
                 f"{r['rate'] / ORIGINAL_AGENT_STEPS_PER_S:>7.0f}x {r['cpu_rate']:>10,.0f} "
                 f"{obs:>11.2f} {valid:>9.2f} {step:>8.2f}"
+            )
+    print()
+    print("valid_actions with the deadlock exception (the default) against the original's rule,")
+    print(f"the same states, after {steps} random valid steps; median of {5 * reps} calls")
+    head = f"{'world':<24} {'agents':>6} {'original ms':>12} {'default ms':>11} {'ratio':>6}"
+    print(head)
+    print("-" * len(head))
+    for name, grid in worlds.items():
+        for n in TEAMS:
+            original, default = masks_cost(grid, n, steps, 5 * reps)
+            print(
+                f"{name:<24} {n:>6} {original:>12.3f} {default:>11.3f} {default / original:>5.1f}x"
             )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
     print(f"peak RSS: {peak:,.0f} MiB (goal <= 2048 MiB)")
