@@ -212,14 +212,9 @@ def _deadlocked(
     at: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Fill ``out (N,)``: the agents of head-on queues that yield (see :func:`deadlocked`);
-    ``at (H*W,)`` is scratch space."""
-    n = cells.shape[0]
-    for i in range(n):
-        out[i] = False
-        if cid[i] >= 0:
-            at[cells[i]] = i
-    for i in range(n):
+    """Mark in ``out (N,)`` the agents of head-on queues that yield (see :func:`deadlocked`);
+    ``at (H*W,)`` is the agent inside a corridor on each cell, -1 elsewhere."""
+    for i in range(cells.shape[0]):
         k = cid[i]
         if k < 0 or toward_a[i] == toward_b[i]:
             continue
@@ -232,17 +227,16 @@ def _deadlocked(
         if facing == 0:
             continue
         mine = _queue(front, -step, b, k, at, ccells, offsets, toward_a, toward_b)
-        out[i] = b if dead_end[k] else mine < facing or (mine == facing and b)
-    for i in range(n):
-        if cid[i] >= 0:
-            at[cells[i]] = -1
+        if b if dead_end[k] else mine < facing or (mine == facing and b):
+            out[i] = True
 
 
 @numba.njit(cache=True, nogil=True)
 def _jammed(
     neighbors: np.ndarray,
-    cells: np.ndarray,
     active: np.ndarray,
+    mask: np.ndarray,
+    cells: np.ndarray,
     cid: np.ndarray,
     toward_a: np.ndarray,
     toward_b: np.ndarray,
@@ -250,16 +244,12 @@ def _jammed(
     ccells: np.ndarray,
     offsets: np.ndarray,
     dead_end: np.ndarray,
-    mask: np.ndarray,
     at: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Add to ``out (N,)`` the queues that yield to a jammed decision point (see
-    :func:`deadlocked`); ``at (H*W,)`` is scratch space."""
+    """Mark in ``out (N,)`` the queues that yield to a jammed decision point (see
+    :func:`deadlocked`); ``at (H*W,)`` is the agent inside a corridor on each cell, -1 elsewhere."""
     n = cells.shape[0]
-    for i in range(n):
-        if cid[i] >= 0:
-            at[cells[i]] = i
     for x in range(n):
         if not active[x] or cid[x] >= 0:
             continue
@@ -289,9 +279,6 @@ def _jammed(
                 best, best_k, best_start, best_step = q, k, idx, step
         for m in range(best if best_k >= 0 else 0):
             out[at[ccells[offsets[best_k] + best_start + m * best_step]]] = True
-    for i in range(n):
-        if cid[i] >= 0:
-            at[cells[i]] = -1
 
 
 def deadlocked(
@@ -323,33 +310,30 @@ def deadlocked(
         ``(N,)`` bool, True for the agents of the yielding queues.
     """
     cor = grid.corridors
-    n = state.num_agents
-    out = np.zeros(n, dtype=bool)
-    if cor.num_corridors == 0 or n == 0:
+    out = np.zeros(state.num_agents, dtype=bool)
+    if cor.num_corridors == 0 or state.num_agents == 0:
         return out
+    args = _queue_args(grid, state, headings)
+    _deadlocked(*args, out)
+    if mask is not None:
+        _jammed(grid.neighbors, state.active, mask, *args, out)
+    return out
+
+
+def _queue_args(
+    grid: Grid, state: State, headings: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+) -> tuple:
+    """The arguments the queue kernels share: agent cells, headings, corridor layout, and the
+    ``(H*W,)`` index of the agent inside a corridor on each cell (-1 elsewhere)."""
+    cor = grid.corridors
     cid, toward_a, toward_b = headings or corridor_headings(grid, state)
     cells = grid.flat(state.positions)
-    ccells = grid.flat(cor.cells)
     at = np.full(grid.num_cells, -1, dtype=np.int64)
+    inside = np.flatnonzero(cid >= 0)
+    at[cells[inside]] = inside
     index = cor.index.ravel()
-    _deadlocked(cells, cid, toward_a, toward_b, index, ccells, cor.offsets, cor.dead_end, at, out)
-    if mask is not None:
-        _jammed(
-            grid.neighbors,
-            cells,
-            state.active,
-            cid,
-            toward_a,
-            toward_b,
-            index,
-            ccells,
-            cor.offsets,
-            cor.dead_end,
-            mask,
-            at,
-            out,
-        )
-    return out
+    ccells = grid.flat(cor.cells)
+    return cells, cid, toward_a, toward_b, index, ccells, cor.offsets, cor.dead_end, at
 
 
 @numba.njit(cache=True, nogil=True)
@@ -430,12 +414,14 @@ def valid_actions(
     unlock = bool(conventions.no_reversing and getattr(conventions, "reverse_in_deadlock", True))
     if not unlock or grid.corridors.num_corridors == 0:
         return _masks(grid, state, conventions, blocking, np.zeros(state.num_agents, dtype=bool))
-    headings = corridor_headings(grid, state)
-    head_on = deadlocked(grid, state, headings=headings)
-    mask = _masks(grid, state, conventions, blocking, head_on)
-    both = deadlocked(grid, state, mask, headings)
-    if (both & ~head_on).any():
-        mask = _masks(grid, state, conventions, blocking, both)
+    args = _queue_args(grid, state, None)
+    yields = np.zeros(state.num_agents, dtype=bool)
+    _deadlocked(*args, yields)
+    mask = _masks(grid, state, conventions, blocking, yields)
+    head_on = yields.copy()
+    _jammed(grid.neighbors, state.active, mask, *args, yields)
+    if (yields & ~head_on).any():
+        mask = _masks(grid, state, conventions, blocking, yields)
     return mask
 
 
