@@ -528,14 +528,13 @@ def reference_valid_actions(
     Returns:
         ``(N, 5)`` bool, indexed by action (0 stay, 1 up, 2 down, 3 left, 4 right).
     """
-    mask = _reference_masks(grid, state, conventions, blocking, None)
-    if conventions.no_reversing and conventions.reverse_in_deadlock:
-        head_on = reference_deadlocked(grid, state)
-        mask = _reference_masks(grid, state, conventions, blocking, head_on)
-        mask = _reference_masks(
-            grid, state, conventions, blocking, reference_deadlocked(grid, state, mask)
-        )
-    return mask
+    if not (conventions.no_reversing and conventions.reverse_in_deadlock):
+        return _reference_masks(grid, state, conventions, blocking, None)
+    head_on = reference_deadlocked(grid, state)
+    mask = _reference_masks(grid, state, conventions, blocking, head_on)
+    return _reference_masks(
+        grid, state, conventions, blocking, reference_deadlocked(grid, state, mask)
+    )
 
 
 def _reference_masks(grid, state, conventions, blocking, may_reverse) -> np.ndarray:

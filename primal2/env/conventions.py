@@ -226,8 +226,12 @@ def _deadlocked(
         facing = _queue(front + step, step, not b, k, at, ccells, offsets, toward_a, toward_b)
         if facing == 0:
             continue
-        mine = _queue(front, -step, b, k, at, ccells, offsets, toward_a, toward_b)
-        if b if dead_end[k] else mine < facing or (mine == facing and b):
+        if dead_end[k]:
+            yields = b  # heading to the tip: the queue that can get out
+        else:
+            mine = _queue(front, -step, b, k, at, ccells, offsets, toward_a, toward_b)
+            yields = mine < facing or (mine == facing and b)
+        if yields:
             out[i] = True
 
 
