@@ -200,6 +200,31 @@ def test_collector_labels_every_step_with_the_expert():
     assert 4 <= stats["team"] <= 6
 
 
+def test_a_step_the_expert_timed_out_on_is_played_by_the_policy_and_not_imitated():
+    cfg = compose_cfg("learner.agents_per_episode=0")
+    collector = DaggerCollector(OmegaConf.to_container(cfg, resolve=True))
+    expert_act = collector.expert.act
+    calls = []
+
+    def act(env, budget):  # every third call times out, answering "everyone waits"
+        calls.append(budget)
+        if len(calls) % 3 == 0:
+            collector.expert.last_info = {"timed_out": True}
+            return np.zeros(env.num_agents, dtype=np.int64)
+        collector.expert.last_info = {}
+        return expert_act(env, budget)
+
+    collector.expert.act = act
+    weights = make_net(cfg.policy, cfg.observation).state_dict()
+    ep, stats = collector.collect(weights, episode=0, beta=1.0)
+    t = ep.actions.shape[0]
+    timed_out = np.arange(t) % 3 == 2
+    assert stats["unlabelled_steps"] == timed_out.sum() == 4
+    assert not ep.mask[timed_out].any()  # no label on those steps
+    assert ep.mask[~timed_out].all()  # nobody leaves in a lifelong episode
+    assert stats["agreement"] == 1.0  # beta=1 takes the expert's action on labelled steps only
+
+
 def test_dagger_trains_logs_and_checkpoints(tmp_path):
     cfg = compose_cfg(
         "learner.max_episodes=2", "learner.invalid_labels=drop", "learner.checkpoint_every=1"

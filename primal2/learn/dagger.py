@@ -7,7 +7,9 @@ gathered so far. Here the policy acts for the whole team (decentralized, masked 
 actions and sampled, or with probability ``dagger_beta`` the expert's action is taken), the expert
 (``expert=``, e.g. PIBT for large teams) plans the joint move of the same state, and the sequences
 of ``agents_per_episode`` agents go into a buffer of ``dagger_buffer`` sequences (oldest out; a
-recorded ``learner.dataset`` can seed it).
+recorded ``learner.dataset`` can seed it). A step where the expert timed out or failed (a
+search-based expert such as ODrM* then answers "everyone waits") is played by the policy and left
+out of the imitation loss; ``unlabelled_steps`` counts them per episode.
 
 Collectors run on Ray workers with the latest weights while the learner takes behaviour-cloning
 steps (:func:`primal2.learn.bc.bc_step`) on the buffer, ``dagger_steps`` per collected episode
@@ -70,26 +72,31 @@ class DaggerCollector:
         keep = np.sort(rng.choice(n, size=min(cap, n), replace=False)) if cap else np.arange(n)
         state = self.net.initial_state(n)
         maps, goals, labels, valid, mask = [], [], [], [], []
-        agree = total = 0
+        agree = total = unlabelled = 0
         limit = float(self.cfg.expert.get("time_limit", 60.0))
         while not env.done:
             obs = env.observe()
             v = env.valid_actions()
             label = env.check_actions(self.expert.act(env, limit))
+            # A solver that timed out or failed answers "everyone waits": no label, not imitated.
+            info = self.expert.last_info
+            labelled = not (info.get("timed_out") or info.get("failed"))
+            unlabelled += not labelled
             with torch.inference_mode():
                 out = self.net(torch.from_numpy(obs.maps), torch.from_numpy(obs.goal_vector), state)
                 act = sample_actions(out.logits, torch.from_numpy(v), generator=gen).numpy()
             state = out.state
             active = env.state.active.copy()
-            take_expert = rng.random(n) < beta
+            take_expert = (rng.random(n) < beta) & labelled
             act = np.where(take_expert, label, act)
-            agree += int((act == label)[active].sum())
-            total += int(active.sum())
+            if labelled:
+                agree += int((act == label)[active].sum())
+                total += int(active.sum())
             maps.append(obs.maps[keep].astype(np.float16))
             goals.append(obs.goal_vector[keep])
             labels.append(label[keep])
             valid.append(v[keep])
-            mask.append(active[keep])
+            mask.append(active[keep] & labelled)
             env.step(np.where(active, act, 0))
         m = env.metrics()
         ep = ImitationEpisode(
@@ -107,6 +114,7 @@ class DaggerCollector:
             "agreement": agree / max(total, 1),
             "expert_valid_rate": float(vm[np.arange(lab.size), lab].mean()) if lab.size else 1.0,
             "beta": float(beta),
+            "unlabelled_steps": float(unlabelled),
         }
         return ep, stats
 
