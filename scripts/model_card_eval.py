@@ -9,7 +9,8 @@ would run it (one process here, so the network and the numba kernels load once).
 output is one episode's summary JSON line plus the ``cell`` and ``label`` it belongs to; the
 table at the end gives per-cell means over the seeds.
 
-    python scripts/model_card_eval.py --out results.jsonl [--seeds 3] [--only warehouse,maze,oneshot]
+    python scripts/model_card_eval.py --out results.jsonl [--seeds 3 | --seeds 10-13,20-23]
+        [--only warehouse,maze,oneshot]
         [--lifelong PATH.pt] [--oneshot PATH.pt] [--primal1 PATH.pt] [--baselines]
         [--labels 'pibt,odrmstar eps=3']
 """
@@ -55,7 +56,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
     def add(cell: str, label: str, world: list[str], *planner: str) -> None:
         out.append((cell, label, [*world, *planner]))
 
-    for seed in range(args.seeds):
+    for seed in args.seeds:
         s = f"env.seed={seed}"
         if "warehouse" in only:
             for n in (128, 512):
@@ -95,6 +96,22 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
     return out
 
 
+def seed_list(text: str) -> list[int]:
+    """``"3"``: seeds 0, 1, 2; ``"10-13,20"``: seeds 10, 11, 12, 13 and 20."""
+    if text.isdigit():
+        return list(range(int(text)))
+    seeds = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        try:
+            seeds.extend(range(int(lo), int(hi or lo) + 1))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--seeds {text!r}: expected a count or seeds and ranges such as 10-13,20"
+            ) from None
+    return seeds
+
+
 def table(rows: list[dict]) -> str:
     cells: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
@@ -123,7 +140,9 @@ def table(rows: list[dict]) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True, help="JSON lines, appended (resumable)")
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument(
+        "--seeds", type=seed_list, default="3", help="a count (0..N-1) or a list: 10-13,20-23"
+    )
     p.add_argument("--only", default="warehouse,maze,oneshot")
     p.add_argument("--lifelong", help="checkpoint (default: the shipped lifelong model)")
     p.add_argument("--oneshot", help="checkpoint (default: the shipped one-shot model)")
