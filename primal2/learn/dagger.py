@@ -78,9 +78,7 @@ class DaggerCollector:
             obs = env.observe()
             v = env.valid_actions()
             label = env.check_actions(self.expert.act(env, limit))
-            # A solver that timed out or failed answers "everyone waits": no label, not imitated.
-            info = self.expert.last_info
-            labelled = not (info.get("timed_out") or info.get("failed"))
+            labelled = not self.expert.gave_up  # its "everyone waits" is no label
             unlabelled += not labelled
             with torch.inference_mode():
                 out = self.net(torch.from_numpy(obs.maps), torch.from_numpy(obs.goal_vector), state)

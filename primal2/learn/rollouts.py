@@ -237,7 +237,7 @@ def collect_imitation_episode(
         obs = env.observe()
         v = env.valid_actions()
         a = expert.act(env, time_limit)
-        if expert.last_info.get("timed_out") or expert.last_info.get("failed"):
+        if expert.gave_up:
             timed_out = True
             break
         a = env.check_actions(a)

@@ -53,6 +53,12 @@ class Planner(ABC):
                 f"planner={self.name} cannot serve env.mode={env.mode.value} (it serves: {served})"
             )
 
+    @property
+    def gave_up(self) -> bool:
+        """The latest :meth:`act` timed out or proved its instance unsolvable, and answered
+        "everyone waits" instead of a plan."""
+        return bool(self.last_info.get("timed_out") or self.last_info.get("failed"))
+
     @abstractmethod
     def act(self, env: Environment, budget: float) -> np.ndarray:
         """The next joint action.
