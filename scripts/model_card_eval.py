@@ -25,9 +25,17 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
+from primal2.eval.suites import paper_episode_length
+from primal2.world.maze import maze_side
+
 ROOT = Path(__file__).resolve().parent.parent
 QUIET = ["task=rollout", "record.mcap=false", "record.rerun=false", "task.quiet=true"]
 MAZE = ["env=maze", "env.size=40", "env.density=0.3", "env.corridor_length=10"]
+# The paper's episode lengths (Sec. VI-B, primal2.eval.suites): the size-40 maze is 43 x 43 cells,
+# warehouse-10-20-10-2-1 is 63 x 161.
+MAZE_STEPS = paper_episode_length("lifelong", maze_side(40))
+MAZE_ONESHOT_STEPS = paper_episode_length("oneshot", maze_side(40))
+WAREHOUSE_STEPS = paper_episode_length("lifelong", 161)
 # PRIMAL (v1) under its own rules (+experiment=primal1): no corridor conventions.
 PRIMAL1 = [
     "planner=primal",
@@ -60,7 +68,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
         s = f"env.seed={seed}"
         if "warehouse" in only:
             for n in (128, 512):
-                wh = ["env=warehouse", f"env.num_agents={n}", "env.max_steps=256", s]
+                wh = ["env=warehouse", f"env.num_agents={n}", f"env.max_steps={WAREHOUSE_STEPS}", s]
                 cell = f"warehouse n={n}"
                 add(cell, "primal2", wh, *life)
                 add(cell, "primal2 unmasked", wh, *life, "planner.mask_invalid=false")
@@ -75,7 +83,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                     add(cell, "pibt + conventions (original's rule)", wh, *held, original)
         if "maze" in only:
             for n in (8, 16, 32):
-                mz = [*MAZE, f"env.num_agents={n}", "env.max_steps=192", s]
+                mz = [*MAZE, f"env.num_agents={n}", f"env.max_steps={MAZE_STEPS}", s]
                 cell = f"maze-40 n={n}"
                 add(cell, "primal2", mz, *life)
                 add(cell, "primal2 unmasked", mz, *life, "planner.mask_invalid=false")
@@ -85,7 +93,13 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                     odrm = ["planner=odrmstar", "planner.inflation=3", "planner.time_limit=10"]
                     add(cell, "odrmstar eps=3", mz, *odrm)
         if "oneshot" in only:
-            os_ = [*MAZE, "env.num_agents=64", "env.mode=oneshot", "env.max_steps=320", s]
+            os_ = [
+                *MAZE,
+                "env.num_agents=64",
+                "env.mode=oneshot",
+                f"env.max_steps={MAZE_ONESHOT_STEPS}",
+                s,
+            ]
             cell = "oneshot maze-40 n=64"
             add(cell, "primal2_oneshot", os_, *one)
             add(cell, "primal2_oneshot + shield", os_, *one, shield)
