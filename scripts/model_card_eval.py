@@ -90,6 +90,8 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                 add(cell, "primal2 + shield", mz, *life, shield)
                 add(cell, "primal2 (original's rule)", mz, *life, original)
                 if args.baselines:
+                    add(cell, "pibt", mz, "planner=pibt")
+                    add(cell, "pibt + conventions", mz, "planner=pibt", "planner.conventions=true")
                     odrm = ["planner=odrmstar", "planner.inflation=3", "planner.time_limit=10"]
                     add(cell, "odrmstar eps=3", mz, *odrm)
         if "oneshot" in only:
