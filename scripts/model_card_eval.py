@@ -27,15 +27,15 @@ from hydra import compose, initialize_config_dir
 
 from primal2.eval.suites import paper_episode_length
 from primal2.world.maze import maze_side
+from primal2.world.warehouse import generate_warehouse
 
 ROOT = Path(__file__).resolve().parent.parent
 QUIET = ["task=rollout", "record.mcap=false", "record.rerun=false", "task.quiet=true"]
 MAZE = ["env=maze", "env.size=40", "env.density=0.3", "env.corridor_length=10"]
-# The paper's episode lengths (Sec. VI-B, primal2.eval.suites): the size-40 maze is 43 x 43 cells,
-# warehouse-10-20-10-2-1 is 63 x 161.
+# The paper's episode lengths (Sec. VI-B, primal2.eval.suites) for the worlds' longer sides.
 MAZE_STEPS = paper_episode_length("lifelong", maze_side(40))
 MAZE_ONESHOT_STEPS = paper_episode_length("oneshot", maze_side(40))
-WAREHOUSE_STEPS = paper_episode_length("lifelong", 161)
+WAREHOUSE_STEPS = paper_episode_length("lifelong", max(generate_warehouse().shape))
 # PRIMAL (v1) under its own rules (+experiment=primal1): no corridor conventions.
 PRIMAL1 = [
     "planner=primal",
