@@ -31,10 +31,11 @@ from primal2.world.warehouse import generate_warehouse
 
 ROOT = Path(__file__).resolve().parent.parent
 QUIET = ["task=rollout", "record.mcap=false", "record.rerun=false", "task.quiet=true"]
-MAZE = ["env=maze", "env.size=40", "env.density=0.3", "env.corridor_length=10"]
+MAZE_SIZE = 40
+MAZE = ["env=maze", f"env.size={MAZE_SIZE}", "env.density=0.3", "env.corridor_length=10"]
 # The paper's episode lengths (Sec. VI-B, primal2.eval.suites) for the worlds' longer sides.
-MAZE_STEPS = paper_episode_length("lifelong", maze_side(40))
-MAZE_ONESHOT_STEPS = paper_episode_length("oneshot", maze_side(40))
+MAZE_STEPS = paper_episode_length("lifelong", maze_side(MAZE_SIZE))
+MAZE_ONESHOT_STEPS = paper_episode_length("oneshot", maze_side(MAZE_SIZE))
 WAREHOUSE_STEPS = paper_episode_length("lifelong", max(generate_warehouse().shape))
 # PRIMAL (v1) under its own rules (+experiment=primal1): no corridor conventions.
 PRIMAL1 = [
@@ -58,6 +59,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
     one = ["planner=primal2_oneshot", f"planner.checkpoint={args.oneshot or 'oneshot'}"]
     shield = "planner.shield=pibt"
     original = "conventions.reverse_in_deadlock=false"  # the original's rule: never reverse
+    held = ["planner=pibt", "planner.conventions=true"]  # PIBT among the valid actions only
     out = []
     only = set(args.only.split(","))
 
@@ -78,7 +80,6 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                     add(cell, "primal1", wh, *PRIMAL1, f"planner.checkpoint={args.primal1}")
                 if args.baselines:
                     add(cell, "pibt", wh, "planner=pibt")
-                    held = ["planner=pibt", "planner.conventions=true"]
                     add(cell, "pibt + conventions", wh, *held)
                     add(cell, "pibt + conventions (original's rule)", wh, *held, original)
         if "maze" in only:
@@ -91,7 +92,7 @@ def runs(args) -> list[tuple[str, str, list[str]]]:
                 add(cell, "primal2 (original's rule)", mz, *life, original)
                 if args.baselines:
                     add(cell, "pibt", mz, "planner=pibt")
-                    add(cell, "pibt + conventions", mz, "planner=pibt", "planner.conventions=true")
+                    add(cell, "pibt + conventions", mz, *held)
                     odrm = ["planner=odrmstar", "planner.inflation=3", "planner.time_limit=10"]
                     add(cell, "odrmstar eps=3", mz, *odrm)
         if "oneshot" in only:
