@@ -64,7 +64,8 @@ from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
 from primal2.policy.checkpoint import save_checkpoint
 from primal2.policy.losses import sample_actions
-from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, bfloat16_units, make_net
+from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net
+from primal2.policy.precision import cpu_features
 from primal2.world.warehouse import generate_warehouse
 
 NETS = {
@@ -340,7 +341,7 @@ def main() -> None:
     )
     print(
         f"matmul peak (4096^3 torch.mm, median): float32 {peak:.0f} GFLOP/s, bfloat16 "
-        f"{peak16:.0f} GFLOP/s (bfloat16 units: {'yes' if bfloat16_units() else 'no'})\n"
+        f"{peak16:.0f} GFLOP/s (bfloat16 units: {'yes' if cpu_features().bf16_units else 'no'})\n"
     )
     if not args.planner_only:
         head = (

@@ -27,7 +27,8 @@ from omegaconf import OmegaConf
 
 from primal2.config import LossConfig, ObservationConfig, PolicyConfig
 from primal2.policy.losses import convention_imitation_loss, make_optimizer, valid_loss
-from primal2.policy.net import bfloat16_units, make_training_net
+from primal2.policy.net import make_training_net
+from primal2.policy.precision import cpu_features
 
 NETS = {
     "paper 128ch/512": PolicyConfig(name="primal2_paper", conv_channels=128, hidden=512),
@@ -85,7 +86,7 @@ def main() -> None:
     print(
         f"torch {torch.__version__}, {args.threads} threads, {args.clock} clock, batch "
         f"{args.batch} x {args.steps} steps, median of {args.reps} "
-        f"(bfloat16 units: {'yes' if bfloat16_units() else 'no'})\n"
+        f"(bfloat16 units: {'yes' if cpu_features().bf16_units else 'no'})\n"
     )
     head = f"{'net':<18} {'precision':<9} {'s/step':>8} {'samples/s':>10} {'x float32':>10}"
     print(head)

@@ -298,7 +298,8 @@ class LearnerConfig:
     """bc: also train the valid head (loss.valid_coef times the valid loss)"""
     precision: Precision = Precision.float32
     """float32, or bfloat16: the network's convolutions under bfloat16 autocast in training
-    (1.5-2.2x faster per step on a CPU with AMX, slower on one without bfloat16 units)"""
+    (1.5-2.2x faster per step on a CPU with AMX; on one without bfloat16 units it runs, slower,
+    with one warning; see primal2.policy.precision)"""
     invalid_labels: InvalidLabels = InvalidLabels.keep
     """imitation of expert actions that the conventions forbid (an expert such as PIBT that
     moves into cells being vacated breaks them often): keep them, drop them from the imitation
@@ -440,7 +441,8 @@ class PolicyPlannerConfig(PlannerConfig):
     """torch.set_num_threads for the forward passes"""
     precision: Precision = Precision.float32
     """float32, or bfloat16: the convolutions in bfloat16 (2.5-4.5x faster on a CPU with
-    AVX512-BF16 or AMX, slower without; logits within about 1 % of float32's)"""
+    AVX512-BF16 or AMX; without them it runs, slower, with one warning; logits within about 1 %
+    of float32's; see primal2.policy.precision)"""
     shield: Optional[str] = None
     """pibt: the policy's preferences rank PIBT's candidates, which resolves collisions and
     deadlocks (beyond the paper); null: the policy alone"""

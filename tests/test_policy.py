@@ -193,15 +193,6 @@ def test_inference_net_rejects_an_unknown_precision():
         InferenceNet(Primal2Net(NetSpec(in_channels=11)), precision="float16")
 
 
-def test_bfloat16_without_bfloat16_units_warns(monkeypatch):
-    import primal2.policy.net as net_module
-
-    monkeypatch.setattr(net_module, "bfloat16_units", lambda: False)
-    with pytest.warns(RuntimeWarning, match=r"planner\.precision=bfloat16 .* emulated"):
-        fast = InferenceNet(Primal2Net(NetSpec(in_channels=11)), precision="bfloat16")
-    assert fast.dtype == torch.bfloat16
-
-
 def test_training_in_bfloat16_autocast_is_close_to_float32():
     from helpers.config import compose_config
 

@@ -15,7 +15,8 @@ Per step, for the active agents:
    ``planner.greedy=true``, the argmax.
 
 ``planner.precision=bfloat16`` runs the convolutions in bfloat16, several times faster on a CPU
-with bfloat16 units (AVX512-BF16, AMX); see :class:`primal2.policy.net.InferenceNet`.
+with bfloat16 units (AVX512-BF16, AMX) and slower, with one warning, on one without; see
+:mod:`primal2.policy.precision`.
 
 With ``planner.shield=pibt`` (beyond the paper) the policy's action preferences rank PIBT's
 candidates (with ``greedy=false``, a Gumbel-max draw of the ranking, so that the first candidate

@@ -34,6 +34,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from primal2.errors import ConfigError
+from primal2.policy.precision import (
+    PRECISIONS,
+    Bfloat16Path,
+    CpuFeatures,
+    bfloat16_warning,
+    cpu_features,
+    precision_name,
+    torso_dtype,
+)
 
 #: The actions: 0 stay, 1 up, 2 down, 3 left, 4 right.
 NUM_ACTIONS = 5
@@ -41,29 +50,6 @@ NUM_ACTIONS = 5
 GOAL_VECTOR = 3
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
-
-#: The arithmetic of the convolutional torso (``learner.precision``, ``planner.precision``).
-PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
-
-
-def torso_dtype(precision: Any, key: str) -> torch.dtype:
-    """The dtype of a precision config value (a name or a :class:`primal2.config.Precision`),
-    warning where bfloat16 would be emulated (:func:`bfloat16_units`).
-
-    Raises:
-        ConfigError: an unknown precision, naming the config ``key``.
-    """
-    name = str(getattr(precision, "value", precision))
-    if name not in PRECISIONS:
-        raise ConfigError(f"{key}={name!r}: expected one of {', '.join(PRECISIONS)}")
-    if name == "bfloat16" and not bfloat16_units():
-        warnings.warn(
-            f"{key}=bfloat16 on a CPU without bfloat16 units (AVX512-BF16, AMX): emulated, "
-            "slower than float32",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-    return PRECISIONS[name]
 
 
 @dataclass(frozen=True)
@@ -315,35 +301,57 @@ class InferenceNet:
     snapshot after the network's weights change.
 
     With ``precision="bfloat16"`` the torso (about 95 % of the multiply-adds) runs in bfloat16
-    with float32 accumulation, on the CPU's bfloat16 units (AVX512-BF16, AMX) where it has them:
-    2.5-4.5x faster than float32 there, and slower than float32 on a CPU without them. The FC
-    layers, the LSTM (and its state) and the heads stay float32. The logits then differ from the
-    float32 network's by about 1 % of their scale.
+    with float32 accumulation. On a CPU with bfloat16 units (AVX512-BF16, AMX) oneDNN runs it
+    2.5-4.5x faster than float32; on other CPUs it runs the way
+    :mod:`primal2.policy.precision` describes (emulated by oneDNN, or as plain PyTorch bfloat16
+    convolutions where oneDNN has no bfloat16 kernels), slower than float32 and with one
+    warning, never an error. The FC layers, the LSTM (and its state) and the heads stay
+    float32. The logits then differ from the float32 network's by about 1 % of their scale.
 
     Args:
         net: the network (copied; later changes to it do not reach the snapshot).
         mkldnn: use oneDNN where available.
         precision: ``"float32"`` or ``"bfloat16"`` (or a :class:`primal2.config.Precision`),
             the torso's arithmetic.
+        features: the CPU's bfloat16 features; this machine's if None.
+
+    Attributes:
+        precision: the torso's arithmetic, ``"float32"`` or ``"bfloat16"``.
+        mkldnn: whether the torso runs on oneDNN tensors.
     """
 
-    def __init__(self, net: Primal2Net, mkldnn: bool = True, precision: Any = "float32"):
+    def __init__(
+        self,
+        net: Primal2Net,
+        mkldnn: bool = True,
+        precision: object = "float32",
+        features: CpuFeatures | None = None,
+    ):
         self.net = copy.deepcopy(net).eval().requires_grad_(False)
         self.spec = net.spec
-        self.dtype = torso_dtype(precision, "planner.precision")
-        self.precision = str(self.dtype).removeprefix("torch.")  # the name, a key of PRECISIONS
+        self.precision = precision_name(precision, "planner.precision")
+        self.dtype = PRECISIONS[self.precision]
+        path = (features or cpu_features()).bfloat16_path
         self.mkldnn = bool(mkldnn) and torch.backends.mkldnn.is_available()
+        if self.precision == "bfloat16" and path is Bfloat16Path.eager:
+            self.mkldnn = False
         # The torso without its Flatten and ReLU, which run on dense tensors.
         torso = copy.deepcopy(self.net.torso[:-2])
+        self._torso = None
         if self.mkldnn:
-            with warnings.catch_warnings():
-                # torch.utils.mkldnn's modules are built on the deprecated torch.jit.script_method
-                warnings.simplefilter("ignore", DeprecationWarning)
-                from torch.utils import mkldnn as mkldnn_utils
-
-                self._torso = mkldnn_utils.to_mkldnn(torso, dtype=self.dtype)
-        else:
+            try:
+                self._torso = onednn_torso(torso, self.dtype)
+            except RuntimeError:
+                # oneDNN refused the weights (a CPU feature the detection missed): the eager
+                # path computes the same.
+                self.mkldnn = False
+                path = Bfloat16Path.eager
+        if self._torso is None:
             self._torso = torso.to(dtype=self.dtype, memory_format=torch.channels_last)
+        if self.precision == "bfloat16":
+            message = bfloat16_warning("planner.precision", path)
+            if message is not None:
+                warnings.warn(message, RuntimeWarning, stacklevel=2)
 
     def initial_state(self, batch: int) -> LSTMState:
         """Zero LSTM state ``(h, c)``, ``(batch, hidden)`` each."""
@@ -373,11 +381,18 @@ class InferenceNet:
         return NetOutput(logits, value, state)
 
 
-def bfloat16_units() -> bool:
-    """Whether this CPU has bfloat16 matrix units (AVX512-BF16 or AMX), which make
-    ``precision="bfloat16"`` fast; without them oneDNN emulates bfloat16, slower than float32."""
-    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
-    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+def onednn_torso(torso: nn.Sequential, dtype: torch.dtype) -> nn.Module:
+    """A copy of ``torso`` on oneDNN tensors, its weights packed once in ``dtype``.
+
+    Raises:
+        RuntimeError: oneDNN cannot pack weights of ``dtype`` on this CPU.
+    """
+    with warnings.catch_warnings():
+        # torch.utils.mkldnn's modules are built on the deprecated torch.jit.script_method
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from torch.utils import mkldnn as mkldnn_utils
+
+        return mkldnn_utils.to_mkldnn(copy.deepcopy(torso), dtype=dtype)
 
 
 def num_parameters(net: nn.Module) -> int:
