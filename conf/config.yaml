@@ -14,5 +14,9 @@ defaults:
 hydra:
   job:
     name: primal2
+  callbacks:
+    # task=train: impossible budgets and a run dir that holds a run stop before Hydra writes.
+    preflight:
+      _target_: primal2.learn.preflight.PreflightCallback
   help:
     app_name: primal2

@@ -100,7 +100,8 @@ class ConventionsConfig:
     """The corridor conventions of the valid-action masks (see primal2.env.conventions)."""
 
     no_return: bool = True
-    """outside corridors, no move back to the cell occupied one step ago"""
+    """no move back to the cell occupied one step ago (the action space's rule); inside corridors
+    no_reversing replaces it when on, else it holds there too"""
     corridor_blocking: bool = True
     """no entering a corridor at an endpoint whose blocking value is 1"""
     no_reversing: bool = True
@@ -129,6 +130,13 @@ class RewardConfig:
     """to a mover that collided and stayed"""
 
 
+class PredictionAgents(str, Enum):
+    """Whose predicted paths the prediction channels count (observation.prediction_agents)."""
+
+    all = "all"
+    visible = "visible"
+
+
 @dataclass
 class ObservationConfig:
     """Which observation channels, in which order (see primal2.env.observation)."""
@@ -151,6 +159,10 @@ class ObservationConfig:
     """side of the square field of view (odd)"""
     n_pred: int = 3
     """number of A* prediction maps (future steps)"""
+    prediction_agents: PredictionAgents = PredictionAgents.all
+    """whose predicted cells the prediction maps count: all (every other agent whose prediction
+    enters the view, as the original code and the shipped models) or visible (only the agents in
+    the view, as the paper words it); a checkpoint without this key was trained with all"""
     corridor_radius: int = 2
     """corridor channels are filled only at cells within this many moves"""
     max_goal_distance: float = 60.0
@@ -232,13 +244,18 @@ class LearnerConfig:
     """a3c (RL + imitation workers on Ray), bc (behaviour cloning from `dataset`) or dagger
     (the policy acts, the expert= planner labels, on Ray)"""
     max_episodes: int = 35000
-    """stop after this many episodes (a3c: RL + IL episodes; bc: dataset episodes consumed)"""
+    """stop after this many episodes, >= 1 (a3c: RL + IL episodes; bc: optimizer steps)"""
     max_minutes: Optional[float] = None
-    """stop after this many minutes of training, earlier sittings included (None: no limit)"""
+    """stop after this many minutes of training, > 0, earlier sittings included (None: no limit)"""
     checkpoint_every: int = 100
-    """write checkpoints/latest.pt every this many episodes (and on SIGINT/SIGTERM and at the end)"""
+    """write checkpoints/latest.pt every this many episodes, >= 1 (and on SIGINT/SIGTERM and at
+    the end)"""
     resume: bool = False
     """continue from checkpoints/latest.pt in the run dir (rerun with the same hydra.run.dir)"""
+    overwrite: bool = False
+    """a fresh run (resume=false) in a run dir that holds an earlier run's checkpoints, metrics.jsonl
+    or tb/ deletes them and starts afresh; false (default): it stops with an error and touches
+    nothing"""
     init: Optional[str] = None
     """start from the weights of this checkpoint (e.g. a bc model before RL fine-tuning), a path or
     a shipped model's name (lifelong, oneshot)"""
@@ -295,7 +312,12 @@ class LearnerConfig:
     bc_lr: float = 1e-3
     """bc: NAdam learning rate"""
     bc_valid: bool = True
-    """bc: also train the valid head (loss.valid_coef times the valid loss)"""
+    """bc, dagger: also train the valid head (loss.valid_coef times the valid loss) in every
+    behaviour-cloning step"""
+    il_valid: bool = False
+    """a3c: also put loss.valid_coef times the valid loss on the imitation workers' episodes;
+    false (default): cross-entropy alone, as the original, the RL episodes carrying the valid loss
+    (the measurement behind it: docs/experiments.md)"""
     precision: Precision = Precision.float32
     """float32, or bfloat16: the network's convolutions under bfloat16 autocast in training
     (1.5-2.2x faster per step on a CPU with AMX; on one without bfloat16 units it runs, slower,
@@ -657,7 +679,9 @@ class ReplayConfig:
     spawn: bool = True
     """open the rerun viewer when a display is available (false: only write the .rrd)"""
     output: Optional[str] = None
-    """where the .rrd goes (default: beside the .mcap, same stem)"""
+    """where the .rrd goes (default: FILE.rrd beside FILE.mcap, replacing only a primal2 .rrd)"""
+    overwrite: bool = False
+    """replace an existing .rrd at the output (never the episode being replayed)"""
 
 
 @dataclass
@@ -670,6 +694,9 @@ class RecordConfig:
     """write episode.rrd beside episode.mcap"""
     out_dir: Optional[str] = None
     """where episode files go (default: the Hydra run dir)"""
+    overwrite: bool = False
+    """replace an episode.mcap / episode.rrd already in the folder (false: the rollout refuses
+    to start, naming the file)"""
 
 
 @dataclass

@@ -37,9 +37,11 @@ python -m primal2 task=train learner=dagger expert=pibt \
   learner.dagger_steps=16 ray.enabled=false task.progress=false $ORIG hydra.run.dir=$R/dagger
 
 # 4. RL fine-tuning (12 min): A3C with the valid loss, half of the episodes imitating live ODrM*
-#    (the paper's +experiment=primal2).
+#    (the paper's +experiment=primal2). The shipped models' A3C stages put the valid loss on the
+#    imitation episodes too (IL_VALID; the default is cross-entropy alone, as the original).
+IL_VALID=learner.il_valid=true
 python -m primal2 +experiment=primal2 learner.init=$R/dagger/checkpoints/final.pt \
-  learner.max_minutes=12 learner.threads=1 ray.num_cpus=2 task.progress=false $ORIG \
+  learner.max_minutes=12 learner.threads=1 ray.num_cpus=2 task.progress=false $ORIG $IL_VALID \
   hydra.run.dir=$R/a3c
 
 # 5. DAgger again (50 min), from stage 4, with two changes: PIBT labels that the conventions
@@ -62,7 +64,7 @@ python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
   learner.bc_lr=5e-4 learner.seed=2 learner.max_minutes=15 learner.threads=1 \
   ray.num_cpus=2 task.progress=false $ORIG hydra.run.dir=$R/oneshot
 python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot/checkpoints/final.pt \
-  learner.max_minutes=6 learner.threads=1 ray.num_cpus=2 task.progress=false $ORIG \
+  learner.max_minutes=6 learner.threads=1 ray.num_cpus=2 task.progress=false $ORIG $IL_VALID \
   hydra.run.dir=$R/a3c_oneshot
 
 # 7. One-shot episodes again (15 + 6 min), as in stage 6 but from the stage-5 model, with the
@@ -76,7 +78,7 @@ python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
   hydra.run.dir=$R/oneshot2
 python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot2/checkpoints/final.pt \
   learner.max_minutes=6 learner.threads=1 learner.precision=bfloat16 ray.num_cpus=2 \
-  task.progress=false $ORIG hydra.run.dir=$R/a3c_oneshot2
+  task.progress=false $ORIG $IL_VALID hydra.run.dir=$R/a3c_oneshot2
 
 # 8. The mean of weights (seconds) of four descendants of stage 4 (a model soup): stage 5,
 #    stage 6 (the one-shot model) and both steps of stage 7. It writes $R/average/averaged.pt,
@@ -94,7 +96,7 @@ python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
   hydra.run.dir=$R/oneshot3
 python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot3/checkpoints/final.pt \
   learner.seed=5 learner.max_minutes=6 learner.threads=1 learner.precision=bfloat16 \
-  ray.num_cpus=2 task.progress=false $ORIG hydra.run.dir=$R/a3c_oneshot3
+  ray.num_cpus=2 task.progress=false $ORIG $IL_VALID hydra.run.dir=$R/a3c_oneshot3
 
 # 10. The lifelong model (seconds): the mean of stage 8 and both steps of stage 9.
 python -m primal2 task=average "task.checkpoints=[$R/average/averaged.pt,\

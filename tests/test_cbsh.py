@@ -256,8 +256,23 @@ def impossible_instance():
     return grid, np.array([[1, 1], [1, 6]]), np.array([[1, 6], [1, 1]])
 
 
-def test_time_limit_raises_on_time():
-    # The bound is loose on purpose: shared CI machines stall; benchmarks/ quote the precision.
+def test_time_limit_raises():
+    grid, starts, goals = impossible_instance()
+    with pytest.raises(SolverTimeout):
+        solve_cbsh(grid, starts, goals, True, CBSOptions(), time_limit=0.05)
+
+
+def test_time_limit_ends_the_episode():
+    grid, starts, goals = impossible_instance()
+    env = Environment(grid, 2, "classic", 64, seed=0, starts=starts, goals=goals)
+    res = run_episode(env, make_planner(CBSHConfig(time_limit=0.05)))
+    assert res.timed_out and res.metrics["steps"] == 0
+
+
+@pytest.mark.slow
+def test_time_limit_is_kept_on_time():
+    # Wall-time bounds, loose on purpose (a loaded machine stalls): out of the default run.
+    # benchmarks/bench_time_limits.py prints the overshoot.
     grid, starts, goals = impossible_instance()
     warm_up()
     for limit in (0.5, 2.0):
@@ -265,14 +280,9 @@ def test_time_limit_raises_on_time():
         with pytest.raises(SolverTimeout):
             solve_cbsh(grid, starts, goals, True, CBSOptions(), time_limit=limit)
         assert limit <= time.perf_counter() - t0 < limit + 1.5
-
-
-def test_time_limit_ends_the_episode():
-    grid, starts, goals = impossible_instance()
     env = Environment(grid, 2, "classic", 64, seed=0, starts=starts, goals=goals)
     res = run_episode(env, make_planner(CBSHConfig(time_limit=1.0)))
-    assert res.timed_out and res.metrics["steps"] == 0
-    assert 1.0 <= res.step_seconds[-1] < 2.5
+    assert res.timed_out and 1.0 <= res.step_seconds[-1] < 2.5
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -198,3 +198,34 @@ def test_rollout_movingai_fixture_without_scenario(tmp_path):
 )
 def test_user_errors(tmp_path, args, needles):
     user_error(cli(tmp_path, *args, "record.rerun=false"), *needles)
+
+
+@pytest.mark.slow
+def test_a_rollout_never_replaces_an_episode_unasked(tmp_path):
+    """Rerunning a rollout into the same run dir keeps the first episode, unless
+    record.overwrite=true."""
+    args = ("task=rollout", "planner=greedy", "env.size=10", "env.num_agents=4", "env.max_steps=4")
+    check_episode(summary_of(cli(tmp_path, *args, "record.rerun=false")))
+    before = (tmp_path / "episode.mcap").read_bytes()
+    again = cli(tmp_path, *args, "record.rerun=false", "env.seed=1")
+    assert again.returncode == 2
+    assert "episode.mcap exists" in again.stderr and "record.overwrite=true" in again.stderr
+    assert (tmp_path / "episode.mcap").read_bytes() == before
+    replaced = summary_of(
+        cli(tmp_path, *args, "record.rerun=false", "env.seed=1", "record.overwrite=true")
+    )
+    assert replaced["seed"] == 1
+    assert (tmp_path / "episode.mcap").read_bytes() != before
+
+
+def test_rollout_outputs_are_checked_before_anything_runs(tmp_path):
+    from primal2.errors import ConfigError
+    from primal2.tasks.rollout import check_outputs
+
+    check_outputs(tmp_path, mcap=True, rerun=True, overwrite=False)  # an empty folder
+    (tmp_path / "episode.rrd").write_bytes(b"mine")
+    check_outputs(tmp_path, mcap=True, rerun=False, overwrite=False)  # the .rrd is not written
+    with pytest.raises(ConfigError, match=r"episode\.rrd exists.*record\.overwrite=true"):
+        check_outputs(tmp_path, mcap=True, rerun=True, overwrite=False)
+    check_outputs(tmp_path, mcap=True, rerun=True, overwrite=True)
+    assert (tmp_path / "episode.rrd").read_bytes() == b"mine"

@@ -14,6 +14,7 @@ from primal2.env.conventions import (
     deadlocked,
     valid_actions,
 )
+from primal2.env.environment import Environment
 from primal2.env.state import State
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
@@ -125,6 +126,42 @@ def test_no_return_applies_inside_corridors_without_no_reversing():
     s = make_state([[5, 3]], prev=[[5, 2]], last=[[5, 2]])
     assert mask(U_TURN, s, only(no_return=True))[0] == row("stay", "right")
     assert mask(U_TURN, s, NONE)[0] == row("stay", "left", "right")
+
+
+def composed_conventions(*overrides: str):
+    from hydra import compose, initialize
+
+    from primal2.config import register_configs
+
+    register_configs()
+    with initialize(version_base="1.3", config_path="../conf"):
+        return compose("config", overrides=list(overrides)).conventions
+
+
+def test_ablation_no_conventions_turns_back_inside_a_corridor_after_one_wait():
+    # The paper's Fig. 7 variant 1 drops the corridor conventions (Sec. V-A-1) and keeps the
+    # action space's no-return rule (Sec. IV-B), which then holds inside corridors too, as in
+    # the original's valid actions without conventions.
+    ablation = composed_conventions("+experiment=ablation_no_conventions")
+    full = composed_conventions("+experiment=primal2")
+    assert ablation.no_return and not ablation.corridor_blocking and not ablation.no_reversing
+    env = Environment(U_TURN, 1, "lifelong", starts=[[5, 2]], goals=[[1, 1]], conventions=ablation)
+    env.step(np.array([4]))  # right, along the corridor, to (5, 3)
+    assert env.valid_actions()[0].tolist() == row("stay", "right")
+    assert valid_actions(U_TURN, env.state, full)[0].tolist() == row("right")
+    # Not straight back, but after one wait: the cell one step ago is then its own.
+    env.step(np.array([0]))
+    assert env.valid_actions()[0].tolist() == row("stay", "left", "right")
+    assert valid_actions(U_TURN, env.state, full)[0].tolist() == row("right")
+    env.step(np.array([3]))  # left: back toward (5, 2), inside the corridor
+    assert env.state.positions.tolist() == [[5, 2]]
+    # conventions.no_return=false lifts the rule too (everywhere): straight back at once.
+    free = composed_conventions(
+        "+experiment=ablation_no_conventions", "conventions.no_return=false"
+    )
+    env = Environment(U_TURN, 1, "lifelong", starts=[[5, 2]], goals=[[1, 1]], conventions=free)
+    env.step(np.array([4]))
+    assert env.valid_actions()[0].tolist() == row("stay", "left", "right")
 
 
 # ------------------------------------------------------------------------------ blocking

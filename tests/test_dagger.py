@@ -268,3 +268,35 @@ def test_dagger_on_ray_trains_at_most_dagger_steps_per_episode(tmp_path, monkeyp
     assert session.episode == 3
     # two steps per collected episode, plus one episode of lead for the one worker
     assert 0 < len(calls) <= 2 * (3 + 1)
+
+
+@pytest.mark.slow
+def test_dagger_on_ray_logs_one_restart_per_killed_collector(tmp_path):
+    import os
+    import signal
+
+    import psutil
+
+    cfg = compose_cfg(
+        "ray.enabled=true", "ray.num_cpus=2", "learner.max_episodes=4", "learner.dagger_workers=1"
+    )
+    session = TrainingSession(cfg, tmp_path)
+    killed = []
+
+    class Killer:
+        """A progress object that kills the collector's process after the first episode."""
+
+        def update(self, n):
+            if killed or session.episode < 1:
+                return
+            for proc in psutil.process_iter(["pid", "cmdline"]):
+                if "ray::DaggerCollector" in " ".join(proc.info["cmdline"] or []):
+                    os.kill(proc.info["pid"], signal.SIGKILL)
+                    killed.append(proc.info["pid"])
+                    break
+
+    train_dagger(cfg, session, progress=Killer())
+    assert killed, "no collector was killed"
+    assert session.episode == 4
+    events = [r for r in read_metrics(tmp_path / "metrics.jsonl") if r["kind"] == "events"]
+    assert [e["worker_restarts"] for e in events] == [1.0]

@@ -38,7 +38,9 @@ def test_classic_success_makespan_and_sum_of_costs():
     assert res.done and res.reached.tolist() == [False, True]
     m = env.metrics()
     assert m["success"] is True and m["makespan"] == 3 and m["sum_of_costs"] == 5
-    assert m["goals_reached"] == 3 and m["steps"] == 3 and m["throughput"] == pytest.approx(1.0)
+    # Three arrivals, two agents on their goals: classic MAPF counts the agents.
+    assert env.stats.goals_reached == 3 and env.state.goals_reached.tolist() == [1, 2]
+    assert m["goals_reached"] == 2 and m["steps"] == 3 and m["throughput"] == pytest.approx(2 / 3)
     assert env.state.active.all()
 
 

@@ -171,3 +171,84 @@ def test_an_exception_finishes_the_file_as_incomplete(tmp_path):
     ep = read_episode(path)
     assert ep.meta["complete"] is False and ep.meta["steps"] == 1
     assert ep.positions[-1].tolist() == [[1, 2]] and ep.reached[1].tolist() == [True]
+
+
+def forged(path: Path, steps: list[tuple]) -> Path:
+    """An episode of two agents on the 7 x 7 open maze (walls on the border), one
+    ``(positions, goals, active, actions)`` per step."""
+    grid = generate_maze(4, 0.0, 1, seed=0)
+    with EpisodeWriter(path, grid, {**META, "num_agents": 2}) as w:
+        for t, (pos, goals, active, actions) in enumerate(steps):
+            w.write_step(t, pos, goals, active, actions, [False, False])
+    return path
+
+
+GOOD = ([[1, 1], [2, 2]], [[3, 3], [4, 4]], [True, True])
+
+
+@pytest.mark.parametrize(
+    ("step", "message"),
+    [
+        (
+            ([[1, 1], [2, 9]], [[3, 3], [4, 4]], [True, True], [0, 4]),
+            r"step 1: agent 1's position \(row=2, col=9\) is off the grid of the 7 x 7 world",
+        ),
+        (
+            ([[-1, 1], [2, 2]], [[3, 3], [4, 4]], [True, True], [1, 0]),
+            r"step 1: agent 0's position \(row=-1, col=1\) is off the grid",
+        ),
+        (
+            ([[0, 1], [2, 2]], [[3, 3], [4, 4]], [True, True], [1, 0]),
+            r"step 1: agent 0's position \(row=0, col=1\) is in a wall of the 7 x 7 world",
+        ),
+        (
+            ([[1, 1], [2, 2]], [[3, 3], [6, 6]], [True, True], [0, 0]),
+            r"step 1: agent 1's goal \(row=6, col=6\) is in a wall",
+        ),
+        (
+            ([[1, 1], [2, 2]], [[3, 3], [4, 4]], [True, True], [0, 7]),
+            r"step 1: agent 1's action 7 is not one of 0\.\.4",
+        ),
+    ],
+    ids=["off-the-right", "off-the-top", "in-a-wall", "goal-in-a-wall", "action"],
+)
+def test_forged_cells_name_the_file_and_step(tmp_path, step, message):
+    path = forged(tmp_path / "forged.mcap", [(*GOOD, None), step, (*GOOD, [0, 0])])
+    with pytest.raises(EpisodeFormatError, match=r"forged\.mcap: " + message) as info:
+        read_episode(path)
+    assert "\n" not in str(info.value)
+
+
+def test_the_first_bad_step_is_named_and_vanished_agents_goals_are_not_checked(tmp_path):
+    wall = ([[1, 1], [0, 0]], [[3, 3], [4, 4]], [True, True], [0, 0])
+    off = ([[1, 1], [9, 9]], [[3, 3], [4, 4]], [True, True], [0, 0])
+    path = forged(tmp_path / "two.mcap", [(*GOOD, None), (*GOOD, [0, 0]), off, wall])
+    with pytest.raises(EpisodeFormatError, match=r"two\.mcap: step 2: agent 1's position"):
+        read_episode(path)
+    # A vanished one-shot agent keeps its last cell; its goal is not looked at.
+    gone = ([[1, 1], [2, 2]], [[3, 3], [-5, 40]], [True, False], [0, 0])
+    ep = read_episode(forged(tmp_path / "gone.mcap", [(*GOOD, None), gone]))
+    assert ep.active[1].tolist() == [True, False]
+
+
+def test_malformed_cells_and_reached_ids(tmp_path):
+    three = ([[1, 1, 1], [2, 2, 2]], [[3, 3], [4, 4]], [True, True])
+    with pytest.raises(EpisodeFormatError, match=r"three\.mcap: /step positions are not one"):
+        read_episode(forged(tmp_path / "three.mcap", [(*three, None)]))
+    fewer = ([[1, 1], [2, 2]], [[3, 3], [4, 4]], [True])
+    with pytest.raises(EpisodeFormatError, match=r"fewer\.mcap: /step positions, goals and"):
+        read_episode(forged(tmp_path / "fewer.mcap", [(*fewer, None)]))
+    # EpisodeWriter writes ids from a mask; a negative one takes a hand-made message.
+    neg = tmp_path / "neg.mcap"
+    with open(neg, "wb") as f:
+        w = Writer(f)
+        w.start()
+        ch = w.register_channel("/world", "json", w.register_schema("primal2.World", "", b""))
+        w.add_message(ch, 0, json.dumps({"height": 1, "width": 2, "obstacles": [".."]}).encode(), 0)
+        ch = w.register_channel("/step", "json", w.register_schema("primal2.Step", "", b""))
+        step = {"t": 0, "positions": [[0, 0]], "goals": [[0, 1]], "active": [True]}
+        w.add_message(ch, 0, json.dumps({**step, "actions": [], "reached": [-1]}).encode(), 0)
+        w.add_metadata(METADATA_NAME, {"format_version": str(FORMAT_VERSION)})
+        w.finish()
+    with pytest.raises(EpisodeFormatError, match=r"neg\.mcap: step 0: negative agent id"):
+        read_episode(neg)

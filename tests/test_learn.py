@@ -195,6 +195,33 @@ def test_rl_update_episode_sends_one_gradient_per_episode():
     assert steps["segment"][0] == steps["segment"][1] == steps["episode"][1] >= 4
 
 
+@pytest.mark.parametrize(("il_valid", "bc_valid"), [(True, False), (False, True)])
+def test_a3c_imitation_episodes_follow_il_valid_not_bc_valid(il_valid, bc_valid):
+    from primal2.learn.gradients import imitation_gradient
+    from primal2.learn.rollouts import collect_imitation_episode
+    from primal2.learn.workers import IL, TrainingWorker
+    from primal2.planners.base import make_planner
+
+    cfg = compose_cfg(f"learner.il_valid={il_valid}", f"learner.bc_valid={bc_valid}")
+    worker = TrainingWorker(cfg, IL)
+    weights = {k: v.clone() for k, v in worker.net.state_dict().items()}
+    out = worker.job(weights, 0)
+    assert ("valid_loss" in out["stats"]) == il_valid
+    assert 0.0 <= out["stats"]["valid_rate"] <= 1.0
+    # The worker's gradient is the imitation gradient with the valid loss exactly when il_valid.
+    ep = collect_imitation_episode(
+        training_env(cfg, 0, cfg.learner.il_steps), make_planner(cfg.expert)
+    )
+    net = make_net(cfg.policy, cfg.observation)
+    net.load_state_dict(weights)
+    for with_valid in (True, False):
+        g, _ = imitation_gradient(net, ep, cfg.learner.loss, with_valid, cfg.learner.invalid_labels)
+        same = all(
+            np.allclose(a, b, atol=1e-6) for a, b in zip(g, out["gradients"][0], strict=True)
+        )
+        assert same == (with_valid == il_valid)
+
+
 def _net_cfg():
     cfg = compose_cfg()
     return cfg.policy, cfg.observation
@@ -299,7 +326,8 @@ def test_a3c_on_ray_survives_a_killed_worker(tmp_path):
     assert killed, "no worker was killed"
     assert session.episode == 8
     events = [r for r in read_metrics(tmp_path / "metrics.jsonl") if r["kind"] == "events"]
-    assert events and events[0]["worker_restarts"] == 1.0
+    # One killed worker is one restart, however many polls see it restarting.
+    assert [e["worker_restarts"] for e in events] == [1.0]
     assert not ray.is_initialized()
 
 

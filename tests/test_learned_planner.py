@@ -191,6 +191,29 @@ def test_observation_must_match_the_checkpoint(ckpt, maze, tmp_path):
     assert run_episode(env_of(maze, obs=PRIMAL1), planner, track_valid=True).valid_rate == 1.0
 
 
+def test_prediction_agents_follow_the_checkpoint(ckpt, maze, tmp_path):
+    visible = ObservationConfig(prediction_agents="visible")
+    # A checkpoint trained on visible neighbours' predictions runs only on that observation.
+    seen = checkpoint(tmp_path / "visible.pt", visible)
+    planner = make_planner(PolicyPlannerConfig(checkpoint=str(seen), threads=1))
+    with pytest.raises(CheckpointError, match=r"visible\.pt: observation\.prediction_agents is "):
+        planner.reset(env_of(maze))
+    assert run_episode(env_of(maze, obs=visible, steps=4), planner).metrics["steps"] == 4
+    planner = make_planner(PolicyPlannerConfig(checkpoint=str(ckpt), threads=1))
+    with pytest.raises(CheckpointError, match=r"observation\.prediction_agents is 'all'"):
+        planner.reset(env_of(maze, obs=visible))
+    # A file written before the key existed: its observation section lacks it, so it was
+    # trained on every agent's predictions, and loads as such.
+    data = torch.load(ckpt, weights_only=True)
+    del data["config"]["observation"]["prediction_agents"]
+    torch.save(data, tmp_path / "old.pt")
+    planner = make_planner(PolicyPlannerConfig(checkpoint=str(tmp_path / "old.pt"), threads=1))
+    assert planner.checkpoint.observation["prediction_agents"] == "all"
+    assert run_episode(env_of(maze, steps=4), planner).metrics["steps"] == 4
+    with pytest.raises(CheckpointError, match=r"old\.pt: observation\.prediction_agents"):
+        planner.reset(env_of(maze, obs=visible))
+
+
 def test_threads_from_config(ckpt, maze):
     before = torch.get_num_threads()
     try:

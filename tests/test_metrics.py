@@ -151,6 +151,67 @@ def test_oneshot_episode_on_a_hand_drawn_world():
     assert s.success and s.makespan == 3 and s.sum_of_costs == 9
 
 
+# Agent 0 stands on its goal (0, 2) in the only way from agent 1's start (0, 0) to its goal
+# (0, 3): it must step into the pocket (1, 2) and come back. Agent 2 steps up onto its goal.
+DETOUR = Grid.from_strings([".....", "@@.@."], name="detour")
+STAY, UP, DOWN, LEFT, RIGHT = range(5)
+DETOUR_ACTIONS = [
+    [RIGHT, STAY, UP],  # t=1: agent 0 arrives, agent 2 arrives
+    [DOWN, RIGHT, STAY],  # t=2: agent 0 leaves its goal for the pocket
+    [STAY, RIGHT, STAY],  # t=3: agent 1 passes over agent 0's goal
+    [STAY, RIGHT, STAY],  # t=4: agent 1 arrives
+    [UP, STAY, STAY],  # t=5: agent 0 is back: all three on their goals
+]
+
+
+def detour_env() -> Environment:
+    return Environment(
+        DETOUR,
+        3,
+        mode="classic",
+        max_steps=20,
+        starts=[[0, 1], [0, 0], [1, 4]],
+        goals=[[0, 2], [0, 3], [0, 4]],
+    )
+
+
+def test_classic_goals_reached_counts_agents_on_goals_not_arrivals(tmp_path):
+    from primal2.data.episode import read_episode, write_rollout
+    from primal2.tasks.rollout import summarize
+
+    env = detour_env()
+    meta = {"planner": "scripted", "mode": "classic", "map": "detour", "num_agents": 3, "seed": 0}
+    result = write_rollout(tmp_path / "detour.mcap", env, Scripted(DETOUR_ACTIONS), meta)
+    assert env.state.positions.tolist() == [[0, 2], [0, 3], [0, 4]] and env.done
+    # Four arrivals (agent 0 twice), three agents on their goals: classic MAPF counts the latter.
+    assert env.stats.goals_reached == 4
+    m = env.metrics()
+    assert m["goals_reached"] == 3 and m["steps"] == 5
+    assert m["throughput"] == pytest.approx(3 / 5)
+    assert m["success"] is True and m["makespan"] == 5 and m["sum_of_costs"] == 5 + 4 + 1
+    for s in (score_result(env, result), score_recorded(read_episode(tmp_path / "detour.mcap"))):
+        assert s.goals_reached == s.arrived == 3 and s.steps == 5
+        assert s.throughput == pytest.approx(3 / 5)
+        assert s.success and s.makespan == 5 and s.sum_of_costs == 10
+    # The episode file keeps every arrival event.
+    assert int(read_episode(tmp_path / "detour.mcap").reached.sum()) == 4
+    cfg = OmegaConf.create({"planner": {"name": "scripted"}})
+    summary = summarize(cfg, env, result, None)
+    assert summary["goals_reached"] == 3 <= summary["num_agents"]
+    assert summary["success"] is True and summary["sum_of_costs"] == 10
+
+
+def test_classic_goals_reached_before_the_end_counts_agents_on_goals_now():
+    env = detour_env()
+    env.reset()
+    for actions in DETOUR_ACTIONS[:2]:
+        env.step(np.array(actions))
+    # t=2: agent 0 arrived and left, agent 2 stays: one agent on its goal.
+    m = env.metrics()
+    assert m["goals_reached"] == 1 and m["throughput"] == pytest.approx(1 / 2)
+    assert m["success"] is False and m["makespan"] is None
+
+
 def test_95_percent_metric_one_agent_never_moves():
     env = lanes_env(n=20)
     s = score_result(env, run_episode(env, LaneRunner(stuck_rows={0})))

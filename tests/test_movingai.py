@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +115,7 @@ def test_header_without_map_line(tmp_path):
         read_map(p)
 
 
-def test_malformed_scenarios():
+def test_malformed_scenarios(tmp_path):
     g = read_map(FIXTURES / "tiny.map")
     with pytest.raises(
         MapFormatError, match=r"short\.scen: has 1 scenario rows but env\.num_agents=3"
@@ -128,7 +131,97 @@ def test_malformed_scenarios():
         read_scen(FIXTURES / "nothere.scen", 1, g)
     small = Grid.from_strings(["...."])
     with pytest.raises(MapFormatError, match=r"tiny\.scen:2: start \(x=1, y=1\) is off the map"):
-        read_scen(FIXTURES / "tiny.scen", 1, small)
+        read_scen(write_rows(tmp_path / "tiny.scen", "tiny.map\t4\t1\t1\t1\t0\t0"), 1, small)
+
+
+def write_rows(path: Path, *rows: str) -> Path:
+    """Write a ``.scen`` of the given rows after a ``version 1`` line; a row is
+    ``map\twidth\theight\tsx\tsy\tgx\tgy``."""
+    path.write_text("version 1\n" + "".join(f"0\t{r}\t1.0\n" for r in rows))
+    return path
+
+
+def test_scen_for_another_map_size_names_the_file_and_line(tmp_path):
+    g = read_map(FIXTURES / "tiny.map")
+    # The coordinates fit the 8 x 6 map; the size columns say 9 x 6.
+    rows = ("tiny.map\t8\t6\t1\t1\t6\t4", "tiny.map\t9\t6\t6\t1\t1\t4")
+    scen = write_rows(tmp_path / "other_size.scen", *rows)
+    with pytest.raises(
+        MapFormatError,
+        match=r"other_size\.scen:3: the row is for a map of width 9 and height 6, but tiny has "
+        r"width 8 and height 6",
+    ) as info:
+        read_scen(scen, 2, g)
+    assert "\n" not in str(info.value)
+    assert read_scen(scen, 1, g)[0].tolist() == [[1, 1]]
+    bad = write_rows(tmp_path / "bad_size.scen", "tiny.map\tx\t6\t1\t1\t6\t4")
+    with pytest.raises(MapFormatError, match=r"bad_size\.scen:2: non-integer map width"):
+        read_scen(bad, 1, g)
+
+
+def test_scen_naming_another_map_warns_once(tmp_path):
+    g = read_map(FIXTURES / "tiny.map")
+    rows = ["maze-32-32-2.map\t8\t6\t1\t1\t6\t4", "maze-32-32-2.map\t8\t6\t6\t1\t1\t4"]
+    scen = write_rows(tmp_path / "named.scen", *rows)
+    with pytest.warns(UserWarning) as record:
+        starts, _ = read_scen(scen, 2, g)
+    assert starts.tolist() == [[1, 1], [1, 6]]
+    assert len(record) == 1
+    assert str(record[0].message) == (
+        f"{scen}:2: the scenario names the map 'maze-32-32-2.map', but it is used with 'tiny.map'"
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_scen(FIXTURES / "tiny.scen", 3, g)  # names tiny.map: no warning
+        read_scen(scen, 2)  # no map to compare with
+
+
+def test_scen_shared_start_and_unreachable_goal_name_the_file_line_and_x_y(tmp_path):
+    g = read_map(FIXTURES / "tiny.map")
+    rows = ["tiny.map\t8\t6\t1\t1\t6\t4", "tiny.map\t8\t6\t6\t1\t1\t4"]
+    shared = write_rows(tmp_path / "shared.scen", *rows, "tiny.map\t8\t6\t1\t1\t4\t1")
+    with pytest.raises(
+        MapFormatError, match=r"shared\.scen:4: start \(x=1, y=1\) is also the start on line 2$"
+    ):
+        read_scen(shared, 3, g)
+    # x = 4 (column), y = 0 (row): the goal is in the right half, the start in the left.
+    (tmp_path / "halves.map").write_text("type octile\nheight 2\nwidth 5\nmap\n..@..\n..@..\n")
+    halves = read_map(tmp_path / "halves.map")
+    rows = ["halves.map\t5\t2\t0\t1\t1\t0", "halves.map\t5\t2\t1\t1\t4\t0"]
+    apart = write_rows(tmp_path / "apart.scen", *rows)
+    with pytest.raises(
+        MapFormatError,
+        match=r"apart\.scen:3: goal \(x=4, y=0\) is unreachable from the start \(x=1, y=1\) "
+        r"on halves$",
+    ):
+        read_scen(apart, 2, halves)
+
+
+def test_cli_refuses_a_scen_for_another_map_size(tmp_path):
+    rows = ("tiny.map\t9\t7\t1\t1\t6\t4",)
+    scen = write_rows(tmp_path / "big.scen", *rows)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "primal2",
+            "task=rollout",
+            "env=movingai",
+            f"env.map={FIXTURES / 'tiny.map'}",
+            f"env.scen={scen}",
+            "env.num_agents=1",
+            "env.max_steps=2",
+            f"hydra.run.dir={tmp_path}/run",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        f"error: {scen}:2: the row is for a map of width 9 and height 7, but tiny has width 8 "
+        "and height 6"
+    ]
 
 
 def test_scenario_checked_by_environment():

@@ -228,6 +228,38 @@ def test_predictions_in_oneshot_and_classic():
     assert nonzero(ch(obs, 0, "pred_3")) == {(2, 3): 1, (3, 2): 1, (2, 5): 1}
 
 
+# One row of 14 cells. Agent 1 at (0, 6) stands outside agent 0's 11 x 11 view (columns -5..5),
+# but its shortest path to (0, 2) enters it: (0, 5), (0, 4), (0, 3). Agent 2 at (0, 4), in view,
+# heads for (0, 1): (0, 3), (0, 2), (0, 1). Agent 0 heads away, to (0, 13).
+ROW = Grid.from_strings(["." * 14])
+UNSEEN = {"starts": [[0, 0], [0, 6], [0, 4]], "goals": [[0, 13], [0, 2], [0, 1]]}
+
+
+def row_env(**obs) -> Environment:
+    return Environment(ROW, 3, mode="classic", observation=ObservationConfig(**obs), **UNSEEN)
+
+
+def test_predictions_of_agents_out_of_view_all_or_visible():
+    # Agent 0 sees cell (0, c) at (5, c + 5).
+    every = row_env().observe()
+    assert nonzero(ch(every, 0, "agents")) == {(5, 5): 1, (5, 9): 1}  # agent 1 is not seen
+    assert nonzero(ch(every, 0, "pred_1")) == {(5, 10): 1, (5, 8): 1}
+    assert nonzero(ch(every, 0, "pred_2")) == {(5, 9): 1, (5, 7): 1}
+    assert nonzero(ch(every, 0, "pred_3")) == {(5, 8): 1, (5, 6): 1}
+    seen = row_env(prediction_agents="visible").observe()
+    assert nonzero(ch(seen, 0, "pred_1")) == {(5, 8): 1}
+    assert nonzero(ch(seen, 0, "pred_2")) == {(5, 7): 1}
+    assert nonzero(ch(seen, 0, "pred_3")) == {(5, 6): 1}
+    # Agent 1 (view: columns 1..11) sees agent 2 only, though agent 0's path (0, 1), (0, 2),
+    # (0, 3) enters its view; agent 2 (columns -1..9) sees both others.
+    assert nonzero(ch(every, 1, "pred_1")) == {(5, 0): 1, (5, 2): 1}
+    assert nonzero(ch(seen, 1, "pred_1")) == {(5, 2): 1}
+    np.testing.assert_array_equal(every.maps[2], seen.maps[2])
+    # Only the prediction maps differ.
+    first = NAMES.index("pred_1")
+    np.testing.assert_array_equal(every.maps[:, :first], seen.maps[:, :first])
+
+
 def test_channel_selections():
     full = scene_env().observe()
     cfg = ObservationConfig(
@@ -265,6 +297,7 @@ def test_inactive_agents_are_invisible():
         ({"fov": 10}, "observation.fov=10"),
         ({"n_pred": 6}, "observation.n_pred=6"),
         ({"corridor_radius": -1}, "observation.corridor_radius=-1"),
+        ({"prediction_agents": "near"}, "observation.prediction_agents='near'"),
     ],
 )
 def test_bad_observation_configs(kwargs, key):
@@ -339,6 +372,9 @@ def reference(env: Environment) -> np.ndarray:
     out = np.zeros((n, 8 + k, f, f))
     for i in act:
         r0, c0 = s.positions[i]
+        others = [m for m in act if m != i]
+        if cfg.prediction_agents == "visible":
+            others = [m for m in others if np.abs(s.positions[m] - s.positions[i]).max() <= p]
         d = bfs(grid, s.goals[i])
         raw = np.full((f, f), -1.0)
         for a in range(f):
@@ -357,7 +393,7 @@ def reference(env: Environment) -> np.ndarray:
                         out[i, 2, gr, gc] = 1
                 raw[a, b] = d[r, c]
                 for t in range(k):
-                    out[i, 8 + t, a, b] = sum((r, c) in preds[m][t] for m in act if m != i)
+                    out[i, 8 + t, a, b] = sum((r, c) in preds[m][t] for m in others)
         ga, gb = s.goals[i][0] - r0 + p, s.goals[i][1] - c0 + p
         if 0 <= ga < f and 0 <= gb < f:
             out[i, 1, ga, gb] = 1
@@ -396,6 +432,9 @@ def bfs_limited(grid, start, radius) -> dict:
 def test_reference_agrees_on_the_hand_scenes():
     for env in (scene_env(), room_env("lifelong", **PRED_SCENE), room_env("oneshot", **PRED_SCENE)):
         np.testing.assert_allclose(env.observe().maps, reference(env), atol=1e-6)
+    for whose in ("all", "visible"):
+        env = row_env(prediction_agents=whose)
+        np.testing.assert_allclose(env.observe().maps, reference(env), atol=1e-6)
 
 
 @settings(max_examples=30, deadline=None)
@@ -405,11 +444,12 @@ def test_reference_agrees_on_the_hand_scenes():
     n=st.integers(1, 24),
     steps=st.integers(0, 12),
     view=st.sampled_from([(11, 3, 2), (7, 2, 1), (13, 1, 3), (5, 0, 2)]),
+    whose=st.sampled_from(["all", "visible"]),
 )
-def test_matches_reference_on_random_scenes(seed, mode, n, steps, view):
+def test_matches_reference_on_random_scenes(seed, mode, n, steps, view, whose):
     grid = generate_maze(14, 0.5, 6, seed=seed % 7)
     fov, n_pred, radius = view
-    cfg = ObservationConfig(fov=fov, n_pred=n_pred, corridor_radius=radius)
+    cfg = ObservationConfig(fov=fov, n_pred=n_pred, corridor_radius=radius, prediction_agents=whose)
     env = Environment(grid, n, mode=mode, seed=seed, max_steps=100, observation=cfg)
     rng = np.random.default_rng(seed)
     for _ in range(steps):
@@ -420,12 +460,15 @@ def test_matches_reference_on_random_scenes(seed, mode, n, steps, view):
     np.testing.assert_allclose(env.observe().maps, reference(env), atol=1e-6)
 
 
-@pytest.mark.parametrize("mode", list(Mode))
-def test_parallel_and_single_thread_rendering_agree(monkeypatch, mode):
+@pytest.mark.parametrize(
+    ("mode", "whose"), [*((m, "all") for m in Mode), (Mode.lifelong, "visible")]
+)
+def test_parallel_and_single_thread_rendering_agree(monkeypatch, mode, whose):
     # The reference tests use small teams, which render on one thread: large teams may take the
     # parallel path, which must give the same maps.
     grid = generate_maze(40, 0.4, 8, seed=3)
-    env = Environment(grid, 400, mode=mode, seed=1)
+    obs = ObservationConfig(prediction_agents=whose)
+    env = Environment(grid, 400, mode=mode, seed=1, observation=obs)
     rng = np.random.default_rng(0)
     for _ in range(15):
         m = env.valid_actions()

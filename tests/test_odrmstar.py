@@ -240,10 +240,9 @@ def test_solutions_are_deterministic():
 # ------------------------------------------------------------------------------ failure modes
 def test_unreachable_goal_is_no_solution_at_once():
     grid = Grid.from_strings(["..@..", "..@..", "..@.."])
-    t0 = time.perf_counter()
+    # A deadline already past: the answer comes before any search (which would time out).
     with pytest.raises(NoSolution, match="unreachable"):
-        solve(grid, [(0, 0), (2, 4)], [(0, 4), (2, 3)], 1.0, time.perf_counter() + 30)
-    assert time.perf_counter() - t0 < 5.0
+        solve(grid, [(0, 0), (2, 4)], [(0, 4), (2, 3)], 1.0, time.perf_counter() - 1)
 
 
 def test_jointly_unsolvable_instance_is_no_solution():
@@ -255,11 +254,23 @@ def test_jointly_unsolvable_instance_is_no_solution():
         solve(grid, [(1, 1), (1, 5)], [(1, 3), (1, 3)], 1.0)
 
 
-def test_time_limit_is_honoured():
-    # Loose on purpose: shared CI machines stall; benchmarks/ quote the precision.
-    # 8 agents in a 23x23 maze: optimal (ε = 1) ODrM* needs far more than 0.5 s here.
+def hard_instance():
+    """8 agents in a 23x23 maze: optimal (ε = 1) ODrM* needs far more than 0.5 s here."""
     grid = generate_maze(20, 0.3, 10, seed=12)
-    starts, goals = place_agents(grid, 8, 12)
+    return grid, *place_agents(grid, 8, 12)
+
+
+def test_time_limit_raises():
+    grid, starts, goals = hard_instance()
+    with pytest.raises(SolverTimeout):
+        solve(grid, starts, goals, 1.0, time.perf_counter() + 0.05)
+
+
+@pytest.mark.slow
+def test_time_limit_is_honoured():
+    # Wall-time bounds, loose on purpose (a loaded machine stalls): out of the default run.
+    # benchmarks/bench_time_limits.py prints the overshoot.
+    grid, starts, goals = hard_instance()
     for limit in (0.5, 1.0):
         t0 = time.perf_counter()
         with pytest.raises(SolverTimeout):

@@ -168,10 +168,29 @@ def test_lifelong_64_agents_1000_steps_collision_free(world):
     assert m["throughput"] > 0.3
 
 
+def crowded_warehouse() -> Environment:
+    """2048 agents in the warehouse: a first plan takes 15-25 s here."""
+    return Environment(generate_warehouse(), 2048, "lifelong", 8, seed=0)
+
+
+def test_time_limit_raises():
+    env = crowded_warehouse()
+    warm_up()
+    low, grid, s = SpaceTimeAStar(env.grid), env.grid, env.state
+    with pytest.raises(SolverTimeout):
+        WindowedPBS(
+            low, grid.flat(s.positions), grid.flat(s.goals), False, 5, time.perf_counter() + 0.05
+        ).solve()
+    res = run_episode(env, make_planner(PBSConfig(time_limit=0.05)))
+    assert res.timed_out and res.metrics["steps"] == 0
+
+
+@pytest.mark.slow
 def test_time_limit_raises_on_time():
-    # Loose on purpose: shared CI machines stall; benchmarks/ quote the precision.
-    grid = generate_warehouse()
-    env = Environment(grid, 2048, "lifelong", 8, seed=0)  # a first plan takes ~15 s here
+    # Wall-time bounds, loose on purpose (a loaded machine stalls): out of the default run.
+    # benchmarks/bench_time_limits.py prints the overshoot.
+    env = crowded_warehouse()
+    grid = env.grid
     warm_up()
     low = SpaceTimeAStar(grid)
     s = env.state

@@ -110,6 +110,19 @@ def test_classic_terminates_the_team_when_all_stand_on_goals():
     assert rew == {"agent_0": 0.0, "agent_1": pytest.approx(5.0)}
 
 
+def test_classic_throughput_counts_agents_on_goals():
+    grid = Grid.from_strings(ROOM)
+    inner = Environment(grid, 2, "classic", 10, starts=[[1, 1], [2, 4]], goals=[[1, 2], [2, 3]])
+    pz = Primal2ParallelEnv(inner)
+    pz.reset()
+    pz.step({"agent_0": 4, "agent_1": 0})  # agent_0 arrives
+    pz.step({"agent_0": 3, "agent_1": 0})  # and leaves
+    *_, infos = pz.step({"agent_0": 4, "agent_1": 0})  # and comes back
+    assert infos["agent_0"]["goals_reached"] == 2  # its own arrivals
+    assert infos["agent_0"]["throughput"] == pytest.approx(1 / 3)  # one agent on its goal
+    assert infos["agent_0"]["throughput"] == pz.env.metrics()["throughput"]
+
+
 def test_render_and_state():
     grid = Grid.from_strings(ROOM)
     inner = Environment(grid, 2, "classic", 10, starts=[[1, 1], [2, 4]], goals=[[1, 2], [2, 3]])

@@ -345,7 +345,7 @@ def test_corrupt_missing_and_foreign_files(tmp_path):
         load_checkpoint(cut)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"\x00not a checkpoint" * 10)
-    with pytest.raises(CheckpointError, match=r"junk\.pt: not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match=r"junk\.pt: not a primal2 checkpoint"):
         load_checkpoint(junk)
     with pytest.raises(CheckpointError, match=r"none\.pt: no such checkpoint file"):
         load_checkpoint(tmp_path / "none.pt")

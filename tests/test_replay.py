@@ -112,3 +112,87 @@ def test_replay_cli_reports_a_corrupt_file_on_one_line(episode, tmp_path):
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {bad}: not a readable MCAP file")
+
+
+def foreign_rrd(path: Path) -> bytes:
+    """A rerun recording made by another application at ``path``; returns its bytes."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("someone_else")
+    rec.save(path)
+    rec.log("note", rr.TextDocument("mine"))
+    rec.flush()
+    rec.disconnect()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("overwrite", [False, True])
+def test_replay_never_writes_over_the_episode(episode, overwrite):
+    before = episode.read_bytes()
+    keys = [f"path={episode}", f"replay.output={episode}", "replay.spawn=false"]
+    if overwrite:
+        keys.append("replay.overwrite=true")
+    with pytest.raises(ConfigError, match="is the episode being replayed") as info:
+        replay.run(cfg(*keys))
+    assert str(info.value) == (
+        f"replay.output={episode} is the episode being replayed ({episode}); give another "
+        "replay.output"
+    )
+    # through a link too
+    link = episode.with_name("link.rrd")
+    link.symlink_to(episode)
+    with pytest.raises(ConfigError, match=r"link\.rrd is the episode being replayed"):
+        replay.run(cfg(f"path={episode}", f"replay.output={link}", *keys[2:]))
+    assert episode.read_bytes() == before
+
+
+def test_replay_refuses_an_existing_output_unless_asked(episode, tmp_path):
+    mine = tmp_path / "mine.rrd"
+    mine.write_bytes(b"a user's file")
+    keys = [f"path={episode}", f"replay.output={mine}", "replay.spawn=false"]
+    with pytest.raises(ConfigError) as info:
+        replay.run(cfg(*keys))
+    assert str(info.value) == (
+        f"replay.output={mine} exists; pass replay.overwrite=true to replace it, or another "
+        "replay.output"
+    )
+    assert mine.read_bytes() == b"a user's file"
+    out = replay.run(cfg(*keys, "replay.overwrite=true"))
+    assert out["rrd"] == str(mine) and replay.rrd_application(mine) == "primal2"
+    with pytest.raises(ConfigError, match=r"is a folder"):
+        replay.run(cfg(f"path={episode}", f"replay.output={tmp_path}", "replay.spawn=false"))
+
+
+def test_the_default_output_replaces_only_a_primal2_recording(episode):
+    keys = [f"path={episode}", "replay.spawn=false"]
+    rrd = episode.with_suffix(".rrd")
+    replay.run(cfg(*keys))
+    first = rrd.read_bytes()
+    replay.run(cfg(*keys))  # re-replaying replaces the earlier recording
+    assert replay.rrd_application(rrd) == "primal2" and rrd.read_bytes() != first
+    for theirs in (b"notes that happen to end in .rrd", foreign_rrd(rrd)):
+        rrd.write_bytes(theirs)
+        with pytest.raises(ConfigError) as info:
+            replay.run(cfg(*keys))
+        assert str(info.value) == (
+            f"{rrd} (the default replay.output) exists and is not a primal2 recording; pass "
+            "replay.output=OTHER.rrd, or replay.overwrite=true to replace it"
+        )
+        assert rrd.read_bytes() == theirs
+    replay.run(cfg(*keys, "replay.overwrite=true"))
+    assert replay.rrd_application(rrd) == "primal2"
+
+
+def test_a_failed_conversion_leaves_the_output_untouched(episode, tmp_path, monkeypatch):
+    target = tmp_path / "view.rrd"
+    target.write_bytes(b"the previous recording")
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr("primal2.viz.rerun_log._log_agents", fail)
+    keys = [f"path={episode}", f"replay.output={target}", "replay.overwrite=true"]
+    with pytest.raises(RuntimeError, match="disk full"):
+        replay.run(cfg(*keys, "replay.spawn=false"))
+    assert target.read_bytes() == b"the previous recording"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "view.rrd"]

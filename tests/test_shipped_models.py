@@ -22,6 +22,11 @@ def test_shipped_model_loads_small_and_runnable(name):
     assert path.is_file() and path.stat().st_size <= 20 * 2**20
     ck = load_checkpoint(path, observation=ObservationConfig())
     assert ck.optimizer_state is None  # shipped for inference only
+    # Trained on every agent's predictions (their files predate the key): they refuse the
+    # paper's visible-neighbours variant.
+    assert ck.observation["prediction_agents"] == "all"
+    with pytest.raises(CheckpointError, match=r"observation\.prediction_agents is 'all'"):
+        load_checkpoint(path, observation=ObservationConfig(prediction_agents="visible"))
     assert ck.extra["model_card"]["name"] == name
     assert ck.config["learner"]["mode"] == ("lifelong" if name == "lifelong" else "oneshot")
 

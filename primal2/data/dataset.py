@@ -358,24 +358,34 @@ def ray_session(ray_cfg: Any) -> Iterator[int]:
     ``ray.object_store_memory`` bytes, no dashboard) or join ``ray.address``; shut it down at the
     end unless it was already running. Yields the number of CPUs available to tasks.
 
+    An address that nothing answers is a :class:`ConfigError` within seconds, not minutes of
+    Ray's retries. A local cluster ends with the driver, even one killed with SIGKILL (see
+    :mod:`primal2.data.ray_guard`).
+
     Ray's core installs its own SIGTERM handler, which aborts the process; the Python handlers
     of SIGINT and SIGTERM in place before ``ray.init`` (a training session's, which stop the run
     and checkpoint it) are put back after it."""
     import ray
+
+    from primal2.data.ray_guard import Reaper, probe_address, short_join_timeouts
 
     owned = not ray.is_initialized()
     main = threading.current_thread() is threading.main_thread()
     handlers = (
         {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main else {}
     )
+    reaper = None
     if owned:
         kwargs: dict[str, Any] = {
             "include_dashboard": False,
             "logging_level": logging.WARNING,
             "configure_logging": True,
         }
-        if ray_cfg.address:
-            kwargs["address"] = ray_cfg.address
+        address = ray_cfg.address if ray_cfg.address != "local" else None
+        if address:
+            probe_address(address)
+            kwargs["address"] = address
+            timeouts = short_join_timeouts()
         else:
             if ray_cfg.num_cpus < 1:
                 raise ConfigError(f"ray.num_cpus={ray_cfg.num_cpus} must be >= 1")
@@ -383,19 +393,33 @@ def ray_session(ray_cfg: Any) -> Iterator[int]:
                 num_cpus=int(ray_cfg.num_cpus),
                 object_store_memory=int(ray_cfg.object_store_memory),
             )
+            timeouts = contextlib.nullcontext()
+            # The reaper reads /proc to find the session's processes.
+            reaper = Reaper() if sys.platform.startswith("linux") else None
         try:
-            ray.init(**kwargs)
-        except (ConnectionError, ValueError, RuntimeError) as e:
-            where = ray_cfg.address or "a local cluster"
+            with timeouts:
+                context = ray.init(**kwargs)
+        except BaseException as e:
+            if reaper is not None:
+                reaper.close()
+            if not isinstance(e, (ConnectionError, ValueError, RuntimeError)):
+                raise
+            where = address or "a local cluster"
             raise ConfigError(f"ray: cannot start or join {where} ({e})") from None
+        if reaper is not None:
+            reaper.watch(context.address_info["session_dir"])
         for sig, handler in handlers.items():
             if handler is not None:
                 signal.signal(sig, handler)
     try:
         yield max(1, int(ray.cluster_resources().get("CPU", 1)))
     finally:
-        if owned:
-            ray.shutdown()
+        try:
+            if owned:
+                ray.shutdown()
+        finally:
+            if reaper is not None:
+                reaper.close()
 
 
 # ----------------------------------------------------------------------------------- recording

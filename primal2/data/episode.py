@@ -274,12 +274,55 @@ def read_metadata(path: str | Path) -> dict:
     raise EpisodeFormatError(f"{path}: no '{METADATA_NAME}' metadata (not a primal2 episode?)")
 
 
+def _cells(path: Path, steps: list[dict], key: str) -> np.ndarray:
+    """``(T + 1, N, 2)`` int64: every step's ``key`` list of ``[row, col]`` cells."""
+    cells = np.array([m[key] for m in steps], dtype=np.int64)
+    if cells.size == 0:  # no agents: np.array gives (T + 1, 0)
+        cells = cells.reshape(len(steps), 0, 2)
+    if cells.ndim != 3 or cells.shape[2] != 2:
+        raise EpisodeFormatError(f"{path}: /step {key} are not one [row, col] pair per agent")
+    return cells
+
+
+def _check_moves(
+    path: Path,
+    grid: Grid,
+    positions: np.ndarray,
+    goals: np.ndarray,
+    active: np.ndarray,
+    actions: np.ndarray,
+) -> None:
+    """Raise :class:`EpisodeFormatError` at the first step where an agent stands, or an active
+    agent's goal lies, off the grid or in a wall, or an action is not one of 0..4.
+
+    ``positions``, ``goals``: ``(T + 1, N, 2)``; ``active``: ``(T + 1, N)``; ``actions``:
+    ``(T, N)``. Vanished one-shot agents keep their last cell and goal, so only the goals of
+    inactive agents go unchecked.
+    """
+    bad = np.stack([~grid.is_free(positions), ~grid.is_free(goals) & active], axis=-1)
+    if bad.any():
+        t, a, k = np.argwhere(bad)[0]  # the first step, then agent, position before goal
+        what, (r, c) = ("position", positions[t, a]) if k == 0 else ("goal", goals[t, a])
+        where = "off the grid" if not grid.in_bounds(np.array([r, c])) else "in a wall"
+        raise EpisodeFormatError(
+            f"{path}: step {t}: agent {a}'s {what} (row={r}, col={c}) is {where} of the "
+            f"{grid.height} x {grid.width} world"
+        )
+    wrong = np.argwhere((actions < 0) | (actions > 4))
+    if wrong.size:
+        t, a = wrong[0]
+        raise EpisodeFormatError(
+            f"{path}: step {t + 1}: agent {a}'s action {actions[t, a]} is not one of 0..4"
+        )
+
+
 def read_episode(path: str | Path) -> Episode:
     """Read an episode file written by :class:`EpisodeWriter`.
 
     Raises:
-        EpisodeFormatError: a missing, truncated or corrupt file, another format version, or
-            messages that disagree with the format, naming the file.
+        EpisodeFormatError: a missing, truncated or corrupt file, another format version,
+            messages that disagree with the format, or an agent off the grid or in a wall,
+            naming the file (and the step).
     """
     path = Path(path)
     meta = read_metadata(path)
@@ -314,22 +357,30 @@ def read_episode(path: str | Path) -> Episode:
         ts = [m["t"] for m in steps]
         if ts != list(range(len(ts))):
             raise EpisodeFormatError(f"{path}: /step times are not 0..T (got {ts[:5]}...)")
-        positions = np.array([m["positions"] for m in steps], dtype=np.int64)
-        goals = np.array([m["goals"] for m in steps], dtype=np.int64)
+        positions = _cells(path, steps, "positions")
+        goals = _cells(path, steps, "goals")
         active = np.array([m["active"] for m in steps], dtype=bool)
         n = positions.shape[1]
+        if goals.shape != positions.shape or active.shape != positions.shape[:2]:
+            raise EpisodeFormatError(
+                f"{path}: /step positions, goals and active disagree on the number of agents"
+            )
         actions = np.array([m["actions"] for m in steps[1:]], dtype=np.int64).reshape(-1, n)
         reached = np.zeros(active.shape, dtype=bool)
         for t, m in enumerate(steps):
-            reached[t, m["reached"]] = True
+            ids = np.asarray(m["reached"], dtype=np.int64)
+            if (ids < 0).any():  # a negative id would silently mark an agent from the end
+                raise EpisodeFormatError(f"{path}: step {t}: negative agent id in 'reached'")
+            reached[t, ids] = True
     except EpisodeFormatError:
         raise
-    except (KeyError, ValueError, IndexError, TypeError) as e:
+    except (KeyError, ValueError, IndexError, TypeError, OverflowError) as e:
         raise EpisodeFormatError(
             f"{path}: messages do not match the episode format ({e})"
         ) from None
     if (grid.height, grid.width) != (world.get("height"), world.get("width")):
         raise EpisodeFormatError(f"{path}: /world size disagrees with its obstacle rows")
+    _check_moves(path, grid, positions, goals, active, actions)
     return Episode(
         meta=meta,
         grid=grid,

@@ -203,21 +203,24 @@ def render(
     radius: int,
     counts: np.ndarray,
     pred: np.ndarray,
+    visible_only: bool,
 ) -> None:
     """Fill ``out (N, C, F, F)`` (zeroed by the caller) for every active agent.
 
     ``slots`` holds the channel index of each family, -1 when absent, in the order agents,
     own_goal, others_goals, obstacles, path_length, blocking, delta_x, delta_y, predictions (the
     first of ``k`` consecutive channels). Maps are flat ``(H*W,)``; ``occupant`` holds agent ids
-    (-1 free); ``counts (H*W, k)`` the global predictions and ``pred (N, k, M)`` each agent's own
-    predicted cells (-1 padded), which are subtracted.
+    (-1 free); ``pred (N, k, M)`` every agent's predicted cells (-1 padded). The prediction maps
+    read ``counts (H*W, k)``, the global predictions, less the agent's own; with
+    ``visible_only`` they sum instead the predictions of the other agents in the view (``counts``
+    is unused).
     """
     n = positions.shape[0]
     f = out.shape[2]
     p = f // 2
     s_agents, s_own, s_others, s_obst = slots[0], slots[1], slots[2], slots[3]
     s_path, s_block, s_dx, s_dy, s_pred = slots[4], slots[5], slots[6], slots[7], slots[8]
-    k = counts.shape[1] if s_pred >= 0 else 0
+    k = pred.shape[1] if s_pred >= 0 else 0
     mp = pred.shape[2]
     sz = 2 * radius + 1
     for chunk in numba.prange((n + CHUNK - 1) // CHUNK):
@@ -252,14 +255,26 @@ def render(
                             gr = min(max(goals[j, 0] - r0, -p), p) + p
                             gc = min(max(goals[j, 1] - c0, -p), p) + p
                             out[i, s_others, gr, gc] = 1.0
+                        if visible_only and j != i:
+                            # A neighbour in view: its predicted cells that fall in the view.
+                            for t in range(k):
+                                for q in range(mp):
+                                    pc = pred[j, t, q]
+                                    if pc < 0:
+                                        break
+                                    pa = pc // width - r0 + p
+                                    pb = pc % width - c0 + p
+                                    if 0 <= pa < f and 0 <= pb < f:
+                                        out[i, s_pred + t, pa, pb] += 1.0
                     if s_path >= 0 and not obstacles[cell]:
                         v = table[goal_slot[i], cell]
                         if v != unreachable:
                             raw[a, b] = v
-                    for t in range(k):
-                        cnt = counts[cell, t]
-                        if cnt != 0.0:
-                            out[i, s_pred + t, a, b] = cnt
+                    if not visible_only:
+                        for t in range(k):
+                            cnt = counts[cell, t]
+                            if cnt != 0.0:
+                                out[i, s_pred + t, a, b] = cnt
             if s_own >= 0:
                 gr = goals[i, 0] - r0 + p
                 gc = goals[i, 1] - c0 + p
@@ -267,7 +282,7 @@ def render(
                     out[i, s_own, gr, gc] = 1.0
             if s_path >= 0:
                 _dense_rank(raw, out[i, s_path], scratch)
-            for t in range(k):
+            for t in range(0 if visible_only else k):  # the global counts include its own
                 for q in range(mp):
                     cell = pred[i, t, q]
                     if cell < 0:

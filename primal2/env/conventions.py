@@ -5,8 +5,10 @@ switchable (``conventions.*`` in the config), add:
 
 - ``no_following``: no move into a cell another agent holds now (the original's rule, on by
   default). Switched off, following an agent into the cell it leaves is valid, as the env allows.
-- ``no_return``: outside corridors, no move back to the cell occupied one step ago. Staying is
-  always valid there.
+- ``no_return``: no move back to the cell occupied one step ago (the paper's action-space rule,
+  Sec. IV-B). Inside a corridor ``no_reversing``, when on, replaces it; with ``no_reversing`` off
+  it holds inside corridors too (as in the original's valid actions without conventions), so an
+  agent turns back there only after a wait. Staying is always valid outside corridors.
 - ``corridor_blocking``: no entering a corridor at an endpoint whose blocking value is 1, that is,
   while an agent inside moves toward that endpoint (or is on it, or has not moved yet).
 - ``no_reversing``: inside a corridor, no move back to the previous cell, and no waiting unless

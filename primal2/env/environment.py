@@ -300,20 +300,34 @@ class Environment:
         return StepResult(rewards=rewards, reached=reached, collided=collided, done=self.done)
 
     # ---------------------------------------------------------------------------------- metrics
+    def goals_done(self) -> int:
+        """The team's goals reached so far, as the metrics count them.
+
+        Lifelong and one-shot: every arrival (a one-shot agent arrives once). Classic: the agents
+        standing on their goals now, at most ``num_agents``; an agent that leaves its goal and
+        comes back counts once, as standard MAPF counts it (``stats.goals_reached`` keeps every
+        arrival).
+        """
+        if self.mode == Mode.classic:
+            return int(self.state.on_goal().sum())
+        return self.stats.goals_reached
+
     def metrics(self) -> dict:
         """Episode metrics so far: throughput, success, makespan, sum of costs.
 
-        - throughput: goals reached per step (lifelong's objective);
+        - goals_reached: :meth:`goals_done` (classic: the agents on their goals now);
+        - throughput: ``goals_reached`` per step (lifelong's objective);
         - success: one-shot, all agents arrived; classic, all on their goals; lifelong, None;
         - makespan: the step of the last arrival (None unless successful);
         - sum_of_costs: the sum of arrival steps (None unless successful).
         """
         s = self.state
         steps = s.t
+        done = self.goals_done()
         out = {
             "steps": steps,
-            "goals_reached": self.stats.goals_reached,
-            "throughput": self.stats.goals_reached / steps if steps else 0.0,
+            "goals_reached": done,
+            "throughput": done / steps if steps else 0.0,
             "collisions": self.stats.collisions,
             "success": None,
             "makespan": None,

@@ -22,6 +22,11 @@ a goal vector. Channels, in the original implementation's order, selected by
                          to the next goal after an arrival)
 =====  ================  ======================================================================
 
+``observation.prediction_agents`` says whose predictions count: ``all`` (the default) counts every
+other agent whose predicted cells enter the view, wherever it stands, as the original code does
+and the shipped models were trained; ``visible`` counts only the agents standing in the view (the
+paper's "visible neighbouring agents").
+
 Channels 6-8 are filled only at cells within ``corridor_radius`` (2) moves of the agent and never
 for the corridor the agent is in (as in the original). PRIMAL (v1) uses channels 1-4.
 
@@ -72,6 +77,9 @@ CHANNEL_FAMILIES = (
     "predictions",
 )
 
+#: The values of ``observation.prediction_agents``.
+PREDICTION_AGENTS = ("all", "visible")
+
 
 def channel_names(cfg: ObservationConfig) -> list[str]:
     """The names of the ``C`` channels, with ``predictions`` expanded to ``pred_1..pred_n``."""
@@ -101,6 +109,11 @@ def validate(cfg: ObservationConfig) -> None:
         )
     if cfg.corridor_radius < 0:
         raise ConfigError(f"observation.corridor_radius={cfg.corridor_radius} must be >= 0")
+    if cfg.prediction_agents not in PREDICTION_AGENTS:
+        raise ConfigError(
+            f"observation.prediction_agents={str(cfg.prediction_agents)!r} must be one of "
+            f"{', '.join(PREDICTION_AGENTS)}"
+        )
 
 
 @dataclass
@@ -126,6 +139,7 @@ class Observer:
         self.mode = Mode(mode)
         self.names = channel_names(cfg)
         self.num_channels = len(self.names)
+        self.visible_only = cfg.prediction_agents == "visible"
         self._obstacles = np.ascontiguousarray(grid.obstacles.ravel())
         index = {fam: -1 for fam in CHANNEL_FAMILIES}
         c = 0
@@ -192,7 +206,9 @@ class Observer:
                 d_next[need_next] = dist.table[all_slots[n:], goal_cells[need_next]]
         table = dist.table if (want_path or k) else np.zeros((1, 1), dtype=dist.dtype)
         pred = np.full((n, k, _render.max_predicted_cells(k)), -1, dtype=np.int64)
-        counts = np.zeros((grid.num_cells, k), dtype=np.float32)
+        # Visible neighbours only: the kernel sums their own lists, no global counts are needed.
+        visible = self.visible_only
+        counts = np.zeros((1 if visible else grid.num_cells, k), dtype=np.float32)
         if k:
             mode = {
                 Mode.lifelong: _render.LIFELONG,
@@ -213,7 +229,8 @@ class Observer:
                 mode,
                 pred,
             )
-            _render.count_predictions(pred, counts)
+            if not visible:
+                _render.count_predictions(pred, counts)
         corridor = any(c in cfg.channels for c in ("blocking", "delta_x", "delta_y"))
         if corridor and blocking is None:
             blocking = blocking_map(grid, state)
@@ -241,6 +258,7 @@ class Observer:
             cfg.corridor_radius if corridor else 0,
             counts,
             pred,
+            visible,
         )
         return Observation(maps=maps, goal_vector=self.goal_vector(state))
 

@@ -17,8 +17,9 @@ Actions are ``Discrete(5)`` in our order, which is POGEMA's: 0 stay, 1 up, 2 dow
 off goal, +5 on arrival, -2 for a collision). ``terminations``: one-shot agents on arrival (they
 vanish and leave ``agents``), every agent when a classic team stands on its goals; lifelong agents
 never terminate. ``truncations``: every remaining agent at ``max_steps``. ``infos`` per agent:
-``throughput`` (team goals per step so far), ``goals_reached`` (the agent's own count),
-``reached`` and ``collided`` (this step).
+``throughput`` (team goals per step so far, as ``Environment.metrics`` counts them: in classic
+mode the agents on their goals now), ``goals_reached`` (the agent's own arrivals), ``reached`` and
+``collided`` (this step).
 
 ``state()`` is a global view for centralized critics: ``(3, H, W)`` float32 with obstacles, the
 active agents' cells, and their goals.
@@ -208,7 +209,7 @@ class Primal2ParallelEnv(ParallelEnv):
 
     def _infos(self, agents: list[str], reached: np.ndarray, collided: np.ndarray) -> dict:
         s = self.env.state
-        throughput = self.env.stats.goals_reached / s.t if s.t else 0.0
+        throughput = self.env.goals_done() / s.t if s.t else 0.0
         return {
             a: {
                 "throughput": throughput,

@@ -11,6 +11,12 @@ One-shot MAPF (Sec. VI-A; also classic MAPF):
 - ``makespan`` (the step of the last arrival) and ``sum_of_costs`` (the sum of arrival steps), for
   successful episodes.
 
+In classic MAPF (agents stay on their goals) ``goals_reached`` is the number of agents on their
+goals at the end, at most ``N`` and equal to ``arrived``: an agent that leaves its goal and comes
+back counts once, and its cost counts from its last arrival. ``throughput`` follows it: agents on
+their goals per step. (One-shot agents arrive once, so there too ``goals_reached`` is
+``arrived``.)
+
 Lifelong MAPF (Sec. VI-B):
 
 - ``throughput``: goals reached per step. A planning call over the time limit (60 s per
@@ -82,7 +88,7 @@ class EpisodeScore:
         mode: the env mode.
         num_agents: team size.
         steps: joint moves made (up to a timeout, if any).
-        goals_reached: goals reached in those steps.
+        goals_reached: goals reached in those steps (classic: agents on their goals at the end).
         throughput: ``goals_reached / steps`` (None when no step was made).
         arrived: one-shot/classic: agents that arrived (classic: on their goals at the end).
         success: one-shot/classic: all arrived (None in lifelong mode).
@@ -129,7 +135,8 @@ def score_episode(
     Args:
         mode: lifelong, oneshot or classic.
         steps: joint moves made.
-        goals_reached: goals reached in total.
+        goals_reached: goals reached in total (classic: agents on their goals at the end, the
+            count of ``arrival_time >= 0``).
         arrival_time: ``(N,)`` int, the step each agent arrived (one-shot: vanished; classic: since
             when it has stood on its goal), -1 if it has not. Unused in lifelong mode.
         step_seconds: planning time of every step.
@@ -177,7 +184,7 @@ def score_result(
     return score_episode(
         env.mode,
         steps=s.t,
-        goals_reached=env.stats.goals_reached,
+        goals_reached=env.goals_done(),
         arrival_time=s.arrival_time,
         step_seconds=result.step_seconds,
         timed_out=result.timed_out,
@@ -205,17 +212,19 @@ def score_recorded(
     reached = np.asarray(episode.reached, dtype=bool)
     steps = int(reached.shape[0]) - 1
     t_last = np.where(reached.any(axis=0), reached.shape[0] - 1 - reached[::-1].argmax(axis=0), -1)
+    goals_reached = int(reached.sum())
     if mode == Mode.oneshot:
         arrival = np.where(reached.any(axis=0), reached.argmax(axis=0), -1)
     elif mode == Mode.classic:
         on_goal = (episode.positions[-1] == episode.goals[-1]).all(axis=1)
         arrival = np.where(on_goal, np.maximum(t_last, 0), -1)
+        goals_reached = int(on_goal.sum())  # agents on goals, not arrivals
     else:
         arrival = np.full(reached.shape[1], -1)
     return score_episode(
         mode,
         steps=steps,
-        goals_reached=int(reached.sum()),
+        goals_reached=goals_reached,
         arrival_time=arrival,
         step_seconds=step_seconds,
         timed_out=timed_out,

@@ -55,11 +55,8 @@ def train_a3c(cfg: Any, session: TrainingSession, progress=None) -> TrainingSess
     """Run A3C + imitation until the budget is spent (see the module docstring)."""
     learner = cfg.learner
     plain = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else cfg
+    # At least one worker: TrainingSession checked the counts (primal2.learn.preflight).
     kinds = [RL] * int(learner.rl_workers) + [IL] * int(learner.il_workers)
-    if not kinds:
-        from primal2.errors import ConfigError
-
-        raise ConfigError("learner.rl_workers + learner.il_workers must be >= 1")
     stats = _Stats()
     next_episode = session.episode
     session.install_signal_handlers()

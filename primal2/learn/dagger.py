@@ -20,6 +20,7 @@ of the budget is one collected episode.
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,10 @@ class DaggerCollector:
         self.net = make_training_net(self.cfg)
         self.expert = make_planner(self.cfg.expert)
         self.worker_id = worker_id
+
+    def pid(self) -> int:
+        """The collector's process id (the job pool probes a restarting actor with it)."""
+        return os.getpid()
 
     def collect(self, weights: dict, episode: int, beta: float) -> tuple[ImitationEpisode, dict]:
         """Episode ``episode`` with the policy of ``weights``; returns its labelled sequences."""

@@ -129,8 +129,10 @@ def imitation_gradient(
     invalid_labels: Any = "keep",
 ) -> tuple[Gradient, dict]:
     """The behaviour-cloning gradient of a team's expert episode (all agents unrolled together,
-    inactive steps left out), optionally with the valid loss; expert actions the conventions
-    forbid are treated by ``invalid_labels`` (:func:`primal2.policy.losses.imitation_targets`)."""
+    inactive steps left out), with the valid loss when ``with_valid`` (``learner.il_valid``);
+    expert actions the conventions forbid are treated by ``invalid_labels``
+    (:func:`primal2.policy.losses.imitation_targets`). Its stats: the imitation loss, the
+    argmax's accuracy and valid rate, and the valid loss when it is trained."""
     net.zero_grad(set_to_none=True)
     out = net.unroll(torch.from_numpy(ep.maps), torch.from_numpy(ep.goal_vector))
     mask = torch.from_numpy(ep.mask)
@@ -149,6 +151,9 @@ def imitation_gradient(
     with torch.no_grad():
         hits = (logits_i.argmax(dim=-1) == actions).float()
         stats["imitation_accuracy"] = float(hits.mean()) if hits.numel() else 0.0
+        # The argmax's validity on the expert's states, with or without the valid loss.
+        best_valid = valid.gather(-1, logits.argmax(dim=-1, keepdim=True)).float()
+        stats["valid_rate"] = float(best_valid.mean()) if best_valid.numel() else 1.0
     return _collect(net), stats
 
 

@@ -6,6 +6,9 @@ on SIGINT/SIGTERM and at the end (``final.pt`` too). ``learner.resume=true`` con
 ``latest.pt`` of the same run dir: the network, the optimizer state, the episode count and the
 training time spent so far, so that the budgets and the learning-rate schedule continue exactly. A
 run killed with SIGKILL resumes from its last periodic checkpoint.
+
+A fresh run refuses a run dir that holds an earlier run's outputs unless ``learner.overwrite=true``
+(:mod:`primal2.learn.preflight`); the checks come before anything is written.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from omegaconf import OmegaConf
 
 from primal2.errors import ConfigError
 from primal2.learn.metrics import MetricsLog, plot_curves
+from primal2.learn.preflight import check_learner, check_run_dir, clear_outputs
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
 from primal2.policy.losses import make_optimizer
 from primal2.policy.net import make_training_net
@@ -31,12 +35,18 @@ class TrainingSession:
         cfg: the full config (``learner``, ``policy``, ``observation``, ...).
         out_dir: the run dir.
         optimizer_factory: builds the optimizer for a network (default: the A3C NAdam schedule).
+
+    Raises:
+        ConfigError: an impossible budget, or a fresh run in a run dir that holds an earlier
+            run (:mod:`primal2.learn.preflight`); nothing has been written then.
     """
 
     def __init__(self, cfg: Any, out_dir: str | Path, optimizer_factory=None):
         self.cfg = cfg
         self.learner = cfg.learner
         self.dir = Path(out_dir)
+        check_learner(self.learner)
+        earlier = check_run_dir(self.dir, self.learner)
         self.ckpt_dir = self.dir / "checkpoints"
         # The initial weights follow learner.seed, as the worlds and the sampling do.
         torch.manual_seed(int(self.learner.seed))
@@ -67,6 +77,8 @@ class TrainingSession:
                 ck = load_checkpoint(init, cfg.observation, cfg.policy)
                 self.net.load_state_dict(ck.net_state)
             self.optimizer = make_opt(self.net)
+        # learner.overwrite=true: the earlier run goes only once this one could start.
+        clear_outputs(earlier)
         self.metrics = MetricsLog(
             self.dir, tensorboard=self.learner.tensorboard, start_time=elapsed
         )
@@ -109,6 +121,13 @@ class TrainingSession:
         return save_checkpoint(
             self.ckpt_dir / f"{name}.pt", self.net, self.optimizer, self.episode, cfg, extra
         )
+
+    def close(self, keep: bool) -> None:
+        """End a run that failed: write ``latest.pt`` if ``keep`` (it trained something), and
+        close the metrics; no ``final.pt``."""
+        if keep:
+            self.checkpoint("latest")
+        self.metrics.close()
 
     def finish(self, plot: bool = True) -> Path:
         """Write ``latest.pt`` and ``final.pt``, close the metrics, draw the curves."""

@@ -68,7 +68,7 @@ class TrainingWorker:
                 )
 
     def pid(self) -> int:
-        """The worker's process id (tests kill it to check that training survives)."""
+        """The worker's process id (the job pool probes a restarting actor; tests kill it)."""
         return os.getpid()
 
     def job(self, weights: dict, episode: int) -> dict:
@@ -122,7 +122,7 @@ class TrainingWorker:
                 "stats": {"expert_timed_out": 1.0},
             }
         g, stats = imitation_gradient(
-            self.net, ep, loss_cfg, learner.bc_valid, learner.invalid_labels
+            self.net, ep, loss_cfg, learner.il_valid, learner.invalid_labels
         )
         return {"kind": IL, "episode": episode, "gradients": [g], "stats": {**ep.stats, **stats}}
 
@@ -134,28 +134,31 @@ def run_job_pool(
     on_result: Callable[[Any], None],
     limit: int,
     idle: Callable[[], bool] | None = None,
+    probe: Callable[[Any], Any] = lambda actor: actor.pid.remote(),
 ) -> None:
     """Keep every Ray actor busy with one episode at a time until ``limit`` episodes have been
     handed out or the session's budget (:class:`primal2.learn.session.TrainingSession`) is spent.
 
     ``call(actor, episode)`` submits episode ``episode`` and returns its object ref;
     ``on_result(result)`` takes each finished one in the learner, after which the actor gets the
-    next episode. An actor that dies (Ray restarts it) gets its episode again, logged as a
-    ``worker_restarts`` event; results that arrive past the budget are dropped. ``idle()``, if
-    given, runs whenever nothing has finished and returns whether it did any work (if not, the
-    pool waits up to a second). The actors are killed at the end, which also ends any job still
-    running.
+    next episode. An actor that dies is logged as one ``worker_restarts`` event; while Ray
+    restarts it, ``probe(actor)`` (its ``pid()``) is sent until it answers, and every probe that
+    fails meanwhile belongs to the same restart. Once it answers, it gets its episode again.
+    Results that arrive past the budget are dropped. ``idle()``, if given, runs whenever nothing
+    has finished and returns whether it did any work (if not, the pool waits up to a second). The
+    actors are killed at the end, which also ends any job still running.
     """
     import ray
 
     died = (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError)
     next_episode = session.episode
+    # ref -> (actor, its episode, whether the ref is a probe of a restarting actor)
     pending: dict = {}
 
     def submit(actor) -> None:
         nonlocal next_episode
         if next_episode < limit and not session.out_of_budget():
-            pending[call(actor, next_episode)] = (actor, next_episode)
+            pending[call(actor, next_episode)] = (actor, next_episode, False)
             next_episode += 1
 
     for actor in actors:
@@ -166,12 +169,18 @@ def run_job_pool(
             done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
         if not done:
             continue
-        actor, episode = pending.pop(done[0])
+        actor, episode, probing = pending.pop(done[0])
         try:
             result = ray.get(done[0])
         except died:
-            session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
-            pending[call(actor, episode)] = (actor, episode)
+            if not probing:
+                session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
+            pending[probe(actor)] = (actor, episode, True)
+            continue
+        if probing:
+            # Restarted: its lost episode again, unless the budget ran out meanwhile.
+            if not session.out_of_budget():
+                pending[call(actor, episode)] = (actor, episode, False)
             continue
         if session.out_of_budget():
             continue

@@ -10,14 +10,21 @@ A checkpoint is a ``torch.save`` dict (readable with ``weights_only=True``)::
 The ``observation`` section (channels, fov, n_pred, ...) and the ``policy`` widths
 (``conv_channels``, ``hidden``, ``goal_fc``) fix the network's shape; :func:`load_checkpoint`
 checks them against the requested ones and raises a :class:`CheckpointError` that names the file
-and the first key that differs. Files are written to a temporary file beside the target and
-renamed, so a crash never leaves half a checkpoint under the real name.
+and the first key that differs; an entry of the wrong type, a damaged archive (its CRCs are
+checked) or a file that is not a checkpoint at all gives one too. Files are written to a
+temporary file beside the target and renamed, so a crash never leaves half a checkpoint under
+the real name.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import os
+import pickle
+import re
+import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +201,102 @@ def save_checkpoint(
     return path
 
 
+#: torch.save's archives are zip files.
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def _read(path: Path) -> Any:
+    """``torch.load`` (tensors and plain data only), with one-line errors that tell a damaged
+    checkpoint from a file that is not one (without torch's advice to load it unsafely)."""
+    with open(path, "rb") as f:
+        head = f.read(len(_ZIP_MAGIC))
+    if head != _ZIP_MAGIC:
+        what = "an empty file" if not head else "not a torch.save zip archive"
+        raise CheckpointError(f"{path}: not a primal2 checkpoint ({what})")
+    # A whole zip without torch's data.pkl is another kind of archive; a zip cut short (no
+    # central directory) is left to torch, which names what is missing. torch.load does not
+    # check the CRCs, so damaged weights would load silently.
+    if zipfile.is_zipfile(path):
+        try:
+            with zipfile.ZipFile(path) as z:
+                names, damaged = z.namelist(), z.testzip()
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError):
+            names, damaged = None, None
+        if names is not None and not any(n.endswith("data.pkl") for n in names):
+            raise CheckpointError(
+                f"{path}: not a primal2 checkpoint (a zip archive, but not one written by "
+                "torch.save)"
+            )
+        if damaged is not None:
+            raise CheckpointError(
+                f"{path}: not a readable checkpoint (damaged: {damaged} fails its CRC check)"
+            )
+    try:
+        with warnings.catch_warnings():
+            # torch warns about the pickle protocol of files it did not write.
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(e))
+        if found:
+            raise CheckpointError(
+                f"{path}: not a primal2 checkpoint (it holds a {found.group(1)} object; "
+                "a primal2 checkpoint holds only tensors and plain data)"
+            ) from None
+        raise CheckpointError(f"{path}: not a readable checkpoint (damaged pickle data)") from None
+    except Exception as e:  # torch raises many kinds on a damaged file
+        first = (str(e).strip().splitlines() or [""])[0][:200]
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(e).__name__}: {first})"
+        ) from None
+
+
+def _whole(value: Any) -> bool:
+    """Whether ``value`` is an integer (not a bool)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _kind(value: Any) -> str:
+    """A short description of a bad entry: its type and (shortened) value."""
+    if value is None:
+        return "None"
+    text = repr(value)
+    return f"{type(value).__name__} {text if len(text) <= 40 else text[:37] + '...'}"
+
+
+def _check_entries(path: Path, data: dict) -> None:
+    """Raise :class:`CheckpointError` naming the first entry of a loaded checkpoint dict that
+    does not have the type :func:`save_checkpoint` writes."""
+
+    def bad(key: str, value: Any, want: str) -> CheckpointError:
+        return CheckpointError(f"{path}: the checkpoint's {key!r} entry is {_kind(value)}, {want}")
+
+    net = data["net"]
+    if not isinstance(net, dict):
+        raise bad("net", net, "not the network's state_dict (a dict of tensors)")
+    for name, value in net.items():
+        if not isinstance(name, str) or not isinstance(value, torch.Tensor):
+            raise bad(f"net.{name}", value, "not a tensor")
+    opt = data["optimizer"]
+    if opt is not None and not (
+        isinstance(opt, dict)
+        and isinstance(opt.get("state"), dict)
+        and isinstance(opt.get("param_groups"), list)
+    ):
+        raise bad("optimizer", opt, "neither None nor an optimizer's state_dict")
+    episode = data["episode"]
+    if not _whole(episode) or episode < 0:
+        raise bad("episode", episode, "not a whole number of episodes >= 0")
+    config = data["config"]
+    if not isinstance(config, dict):
+        raise bad("config", config, "not a dict")
+    for key in ("observation", "policy"):
+        if not isinstance(config[key], dict):
+            raise bad(f"config.{key}", config[key], "not a dict")
+    if data["extra"] is not None and not isinstance(data["extra"], dict):
+        raise bad("extra", data["extra"], "not a dict")
+
+
 def load_checkpoint(
     path: str | os.PathLike, observation: Any = None, policy: Any = None
 ) -> Checkpoint:
@@ -214,17 +317,11 @@ def load_checkpoint(
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many kinds on a damaged file
-        first = (str(e).strip().splitlines() or [""])[0][:200]
-        raise CheckpointError(
-            f"{path}: not a readable checkpoint ({type(e).__name__}: {first})"
-        ) from None
+    data = _read(path)
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a primal2 checkpoint (no 'format: {FORMAT}' entry)")
     version = data.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
+    if not _whole(version) or not 1 <= version <= FORMAT_VERSION:
         raise CheckpointError(
             f"{path}: checkpoint format_version {version!r} is not supported (at most "
             f"{FORMAT_VERSION})"
@@ -235,11 +332,13 @@ def load_checkpoint(
         missing = [f"config.{k}" for k in ("observation", "policy") if k not in config]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks the entry {missing[0]!r}")
-    try:
-        config["observation"] = _complete(ObservationConfig, config["observation"])
-        config["policy"] = _complete(PolicyConfig, config["policy"])
-    except Exception as e:
-        raise CheckpointError(f"{path}: malformed config in the checkpoint ({e})") from None
+    _check_entries(path, data)
+    for key, schema in (("observation", ObservationConfig), ("policy", PolicyConfig)):
+        try:
+            config[key] = _complete(schema, config[key])
+        except Exception as e:  # OmegaConf's errors: unknown keys, wrong types
+            first = (str(e).strip().splitlines() or [""])[0][:200]
+            raise CheckpointError(f"{path}: malformed config.{key} entry ({first})") from None
     ckpt = Checkpoint(
         path=path,
         net_state=data["net"],

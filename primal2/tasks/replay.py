@@ -6,6 +6,12 @@
 Without a display, view the file elsewhere with ``rerun FILE.rrd``, or in a browser with
 ``rerun --web-viewer FILE.rrd``.
 
+Nothing is written over what it must not be: never over the episode itself; an existing
+``replay.output`` only with ``replay.overwrite=true``; and the default ``FILE.rrd``, which is
+derived from ``FILE.mcap``, is replaced when it is a primal2 recording (an earlier replay or the
+rollout's own), while any other file there is refused unless ``replay.overwrite=true``. The
+recording is written to a temporary file and renamed, so a failed conversion leaves nothing.
+
 The LAST stdout line is one JSON object: ``path``, ``rrd``, ``converted``, ``spawned``.
 """
 
@@ -41,6 +47,56 @@ def check_rrd(path: Path) -> None:
         raise EpisodeFormatError(f"{path}: not a readable rerun recording ({e})") from None
 
 
+def rrd_application(path: Path) -> str | None:
+    """The application id of the rerun recording ``path``, or None if it is not one."""
+    from rerun.chunk import RrdReader
+
+    try:
+        recordings = RrdReader(str(path)).recordings()
+    except (OSError, ValueError, RuntimeError):
+        return None
+    return str(recordings[0].application_id) if recordings else None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one file (through links too)."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def output_path(src: Path, output: str | None, overwrite: bool) -> Path:
+    """Where the recording of the episode ``src`` goes (see the module docstring).
+
+    Raises:
+        ConfigError: the output is the episode itself, a folder, or a file it may not replace;
+            the message names both paths or the key that allows it.
+    """
+    rrd = Path(output) if output else src.with_suffix(".rrd")
+    key = f"replay.output={rrd}" if output else f"{rrd} (the default replay.output)"
+    if _same_file(rrd, src):
+        raise ConfigError(
+            f"{key} is the episode being replayed ({src}); give another replay.output"
+        )
+    if rrd.is_dir():
+        raise ConfigError(f"{key} is a folder; give a .rrd file")
+    if not rrd.exists() or overwrite:
+        return rrd
+    if output:
+        raise ConfigError(
+            f"{key} exists; pass replay.overwrite=true to replace it, or another replay.output"
+        )
+    if rrd_application(rrd) != "primal2":
+        raise ConfigError(
+            f"{key} exists and is not a primal2 recording; pass replay.output=OTHER.rrd, or "
+            "replay.overwrite=true to replace it"
+        )
+    return rrd
+
+
 def spawn_viewer(path: Path) -> subprocess.Popen:
     """Start the rerun viewer on ``path`` in its own session (it outlives this process)."""
     return subprocess.Popen(
@@ -64,7 +120,7 @@ def run(cfg: Any) -> dict:
         rrd = src
         check_rrd(rrd)
     elif src.suffix == ".mcap":
-        rrd = Path(cfg.replay.output) if cfg.replay.output else src.with_suffix(".rrd")
+        rrd = output_path(src, cfg.replay.output, bool(cfg.replay.overwrite))
         log_episode(read_episode(src), rrd, cfg.viz)
         converted = True
     else:

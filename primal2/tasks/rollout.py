@@ -4,6 +4,10 @@ The LAST stdout line is one JSON object with at least: ``planner``, ``mode``, ``
 ``num_agents``, ``steps``, ``goals_reached``, ``throughput``, ``success``, ``makespan``,
 ``sum_of_costs``, ``mean_step_seconds``, ``max_step_seconds``, ``episode`` (the MCAP path), and
 ``rrd`` (the rerun recording written beside it unless ``record.rerun=false``).
+
+``goals_reached`` counts arrivals in lifelong and one-shot mode; in classic mode it is the number
+of agents on their goals at the end (at most ``num_agents``, all of them when ``success``), and
+``throughput`` is ``goals_reached / steps`` in every mode.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from typing import Any
 
 from primal2.data.episode import read_episode, write_rollout
 from primal2.env.factory import make_env, world_meta
+from primal2.errors import ConfigError
 from primal2.eval.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.tasks.common import run_dir
@@ -80,10 +85,26 @@ def readable(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def check_outputs(out_dir: Path, mcap: bool, rerun: bool, overwrite: bool) -> None:
+    """Refuse to write over an episode already in ``out_dir`` unless ``overwrite``.
+
+    Raises:
+        ConfigError: naming the file and the ways out.
+    """
+    names = [n for n, on in (("episode.mcap", mcap), ("episode.rrd", rerun)) if on]
+    present = [out_dir / n for n in names if (out_dir / n).exists()]
+    if present and not overwrite:
+        raise ConfigError(
+            f"{present[0]} exists: this rollout would replace it; choose another hydra.run.dir "
+            "(or record.out_dir), or pass record.overwrite=true"
+        )
+
+
 def run(cfg: Any) -> dict:
+    out_dir = Path(cfg.record.out_dir) if cfg.record.out_dir else run_dir()
+    check_outputs(out_dir, cfg.record.mcap, cfg.record.rerun, cfg.record.overwrite)
     env = make_env(cfg)
     planner = make_planner(cfg.planner)
-    out_dir = Path(cfg.record.out_dir) if cfg.record.out_dir else run_dir()
     episode_path = mcap_path = None
     scratch = None
     if cfg.record.mcap or cfg.record.rerun:

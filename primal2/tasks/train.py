@@ -2,7 +2,9 @@
 
 The ``+experiment=NAME`` files select this task. The run dir receives ``checkpoints/*.pt``,
 ``metrics.jsonl``, TensorBoard events (``tb/``) and ``training_curves.png``; the last stdout line is
-a JSON summary.
+a JSON summary. A run dir that already holds a run is continued with ``learner.resume=true`` or
+replaced with ``learner.overwrite=true``; otherwise the run stops before writing anything
+(:mod:`primal2.learn.preflight`), as it does for an impossible budget.
 """
 
 from __future__ import annotations
@@ -51,12 +53,18 @@ def run(cfg: Any) -> dict:
             unit="ep",
             dynamic_ncols=True,
         )
+    finished = False
     try:
         train(cfg, session, progress=progress)
+        finished = True
     finally:
         if progress is not None:
             progress.close()
-        final = session.finish(plot=cfg.task.plot)
+        if finished:
+            final = session.finish(plot=cfg.task.plot)
+        else:
+            # A run that failed keeps what it trained in latest.pt, but writes no final.pt.
+            session.close(keep=session.episode > start)
     summary = {
         "learner": learner.name,
         "episodes": session.episode,

@@ -123,7 +123,7 @@ def log_episode(
 
     Args:
         episode: the episode (as read by :func:`primal2.data.episode.read_episode`).
-        path: the ``.rrd`` file to write (atomically, through ``PATH.tmp``).
+        path: the ``.rrd`` file to write (atomically: a temporary file beside it, renamed).
         viz: a :class:`primal2.config.VizConfig` node (default: its defaults).
         step_seconds: ``(T,)`` planning time of each step; default: the file's
             ``step_seconds`` metadata, if any.
@@ -134,7 +134,6 @@ def log_episode(
     viz = viz or VizConfig()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     grid = episode.grid
     pos, goals, active, reached = episode.positions, episode.goals, episode.active, episode.reached
     t1 = active.shape[0]
@@ -149,15 +148,21 @@ def log_episode(
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
     name = str(episode.meta.get("map", grid.name))
-    rec.save(tmp, default_blueprint=episode_blueprint(name, one_shot, timing is not None))
+    # A fresh hidden name beside the target (never a user's file), removed if anything fails, so
+    # the target is either untouched or the whole recording.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
-        _log_static(rec, episode, viz)
-        _log_agents(rec, pos, goals, active, viz)
-        _log_metrics(rec, reached, active, timing, one_shot)
-        rec.flush()
+        rec.save(tmp, default_blueprint=episode_blueprint(name, one_shot, timing is not None))
+        try:
+            _log_static(rec, episode, viz)
+            _log_agents(rec, pos, goals, active, viz)
+            _log_metrics(rec, reached, active, timing, one_shot)
+            rec.flush()
+        finally:
+            rec.disconnect()
+        os.replace(tmp, path)
     finally:
-        rec.disconnect()
-    os.replace(tmp, path)
+        tmp.unlink(missing_ok=True)
     return path
 
 

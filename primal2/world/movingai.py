@@ -10,6 +10,7 @@ start_y, goal_x, goal_y, optimal_length`` with x = column and y = row. The lengt
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -87,12 +88,19 @@ def read_scen(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Read the first ``num_agents`` rows of a ``.scen`` file.
 
+    With ``grid`` (the map the scenario is for), every row's width and height columns must be the
+    map's, each start and goal a free cell, no two starts the same, and each goal reachable from
+    its start; a row naming another map file than ``grid``'s (``grid.meta["map"]``) gives one
+    ``UserWarning``.
+
     Returns:
         ``(starts, goals)``, each ``(num_agents, 2)`` int64 in ``(row, col)``.
 
     Raises:
         MapFormatError: a missing file, a bad row, fewer rows than ``num_agents``, or (when
-            ``grid`` is given) a start or goal off the map or in a wall, naming the file and line.
+            ``grid`` is given) another map size, a start or goal off the map or in a wall, a
+            shared start or an unreachable goal, naming the file and line (cells as the file's
+            ``x`` = column and ``y`` = row).
     """
     path = Path(path)
     try:
@@ -110,26 +118,96 @@ def read_scen(
         )
     starts = np.zeros((num_agents, 2), dtype=np.int64)
     goals = np.zeros((num_agents, 2), dtype=np.int64)
+    sizes = np.zeros((num_agents, 2), dtype=np.int64)  # (width, height) columns
+    linenos = np.array([lineno for lineno, _ in body[:num_agents]], dtype=np.int64)
+    map_names = []
     for k, (lineno, line) in enumerate(body[:num_agents]):
         parts = line.split("\t") if "\t" in line else line.split()
         if len(parts) < 8:
             raise MapFormatError(
                 f"{path}:{lineno}: expected 9 tab-separated fields, got {len(parts)}"
             )
+        # OverflowError: a number too large for int64.
+        try:
+            sizes[k] = [int(p) for p in parts[2:4]]
+        except (ValueError, OverflowError):
+            raise MapFormatError(
+                f"{path}:{lineno}: non-integer map width or height in {line!r}"
+            ) from None
         try:
             sx, sy, gx, gy = (int(p) for p in parts[4:8])
-        except ValueError:
+            starts[k] = (sy, sx)
+            goals[k] = (gy, gx)
+        except (ValueError, OverflowError):
             raise MapFormatError(f"{path}:{lineno}: non-integer coordinates in {line!r}") from None
-        starts[k] = (sy, sx)
-        goals[k] = (gy, gx)
-        if grid is not None:
-            for what, rc in (("start", starts[k]), ("goal", goals[k])):
-                if not grid.is_free(rc):
-                    raise MapFormatError(
-                        f"{path}:{lineno}: {what} (x={rc[1]}, y={rc[0]}) is "
-                        f"{'off the map' if not grid.in_bounds(rc) else 'in a wall'} of {grid.name}"
-                    )
+        map_names.append(parts[1].strip())
+    if grid is not None:
+        _check_scen(path, grid, starts, goals, sizes, linenos, map_names)
     return starts, goals
+
+
+def _xy(rc: np.ndarray) -> str:
+    """A ``(row, col)`` cell in the ``.scen`` file's own terms."""
+    return f"(x={int(rc[1])}, y={int(rc[0])})"
+
+
+def _check_scen(
+    path: Path,
+    grid: Grid,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    sizes: np.ndarray,
+    linenos: np.ndarray,
+    map_names: list[str],
+) -> None:
+    """Raise :class:`MapFormatError` at the first bad row (see :func:`read_scen`).
+
+    ``starts``, ``goals``: ``(N, 2)`` ``(row, col)``; ``sizes``: ``(N, 2)`` the rows' (width,
+    height) columns; ``linenos``: ``(N,)`` each row's line in the file.
+    """
+    other = np.flatnonzero((sizes != (grid.width, grid.height)).any(axis=1))
+    if other.size:
+        k = other[0]
+        raise MapFormatError(
+            f"{path}:{linenos[k]}: the row is for a map of width {sizes[k, 0]} and height "
+            f"{sizes[k, 1]}, but {grid.name} has width {grid.width} and height {grid.height}"
+        )
+    start_ok, goal_ok = grid.is_free(starts), grid.is_free(goals)
+    bad = np.flatnonzero(~(start_ok & goal_ok))
+    if bad.size:
+        k = bad[0]
+        what, rc = ("start", starts[k]) if not start_ok[k] else ("goal", goals[k])
+        where = "off the map" if not grid.in_bounds(rc) else "in a wall"
+        raise MapFormatError(f"{path}:{linenos[k]}: {what} {_xy(rc)} is {where} of {grid.name}")
+    flat = grid.flat(starts)
+    _, first = np.unique(flat, return_index=True)
+    repeated = np.setdiff1d(np.arange(flat.size), first)
+    if repeated.size:
+        k = repeated[0]
+        earlier = np.flatnonzero(flat == flat[k])[0]
+        raise MapFormatError(
+            f"{path}:{linenos[k]}: start {_xy(starts[k])} is also the start on line "
+            f"{linenos[earlier]}"
+        )
+    comp = grid.components
+    apart = np.flatnonzero(comp[starts[:, 0], starts[:, 1]] != comp[goals[:, 0], goals[:, 1]])
+    if apart.size:
+        k = apart[0]
+        raise MapFormatError(
+            f"{path}:{linenos[k]}: goal {_xy(goals[k])} is unreachable from the start "
+            f"{_xy(starts[k])} on {grid.name}"
+        )
+    map_file = grid.meta.get("map")
+    if map_file is not None:
+        named = [k for k, m in enumerate(map_names) if Path(m).name != Path(map_file).name]
+        if named:
+            k = named[0]
+            warnings.warn(
+                f"{path}:{linenos[k]}: the scenario names the map {map_names[k]!r}, but it is "
+                f"used with {Path(map_file).name!r}",
+                UserWarning,
+                stacklevel=3,
+            )
 
 
 def write_scen(
