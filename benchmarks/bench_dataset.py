@@ -27,9 +27,11 @@ from pathlib import Path
 import numba
 from omegaconf import OmegaConf
 
-from primal2.config import DatasetConfig, ObservationConfig, RayConfig
+from primal2.data.config import DatasetConfig
 from primal2.data.dataset import record_dataset
 from primal2.data.reader import AgentStepDataset, DatasetReader, DemonstrationDataset
+from primal2.env.config import ObservationConfig
+from primal2.parallel import RayConfig
 
 
 def expert_cfg(name: str):

@@ -19,6 +19,7 @@ from scipy.sparse.csgraph import shortest_path
 
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
+from primal2.world.distance import distance_fields
 
 
 def adjacency(grid) -> tuple[csr_matrix, np.ndarray]:
@@ -46,7 +47,7 @@ def median_ms_per_field(fn, sources: np.ndarray, reps: int) -> float:
 
 def bench(name: str, grid, n_sources: int, reps: int) -> None:
     rng = np.random.default_rng(0)
-    df = grid.distances
+    df = distance_fields(grid)
     adj, free = adjacency(grid)
     pick = rng.choice(free.size, size=n_sources, replace=False)
     goals = free[pick]
@@ -74,7 +75,7 @@ def main() -> None:
     args = ap.parse_args()
     n_sources, reps = (16, 3) if args.quick else (64, 7)
     maze = generate_maze(160, 0.3, 10, seed=0)
-    maze.distances.compute(maze.free_flat[:1])  # load the compiled kernel
+    distance_fields(maze).compute(maze.free_flat[:1])  # load the compiled kernel
     print(f"median CPU ms per BFS field over {reps} repetitions of {n_sources} sources")
     print(
         f"{'world':<28} {'cells':<9} {'free':>7} {'compiled':>10} {'scipy':>10} "

@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from primal2.config import ConventionsConfig
 from primal2.env import observation
+from primal2.env.config import ConventionsConfig
 from primal2.env.conventions import valid_actions
 from primal2.env.environment import Environment
 from primal2.world.maze import generate_maze

@@ -59,10 +59,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from primal2.config import ObservationConfig, PolicyConfig, PolicyPlannerConfig
+from primal2.env.config import ObservationConfig
 from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
+from primal2.planners.config import PolicyPlannerConfig
 from primal2.policy.checkpoint import save_checkpoint
+from primal2.policy.config import PolicyConfig
 from primal2.policy.losses import sample_actions
 from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net
 from primal2.policy.precision import cpu_features

@@ -5,7 +5,7 @@ Prints medians over repeats, and ratios against a baseline measured in the same 
 - expanding ``paper_lifelong`` (8100 scenarios) and ``movingai``;
 - building a scenario's environment with a cold world vs the per-process world cache;
 - one scenario through :func:`primal2.eval.runner.evaluate_scenario` vs a bare
-  :func:`primal2.eval.episode.run_episode` of the same environment (the harness's overhead);
+  :func:`primal2.planners.episode.run_episode` of the same environment (the harness's overhead);
 - a batch of scenarios in this process vs on a local Ray cluster (``--workers``; Ray start-up
   reported apart);
 - the report (tables and plots) of the batch's records.
@@ -25,7 +25,7 @@ from hydra import compose, initialize_config_dir
 
 import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.eval import scenarios as scenario_mod
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.eval.report import write_report
 from primal2.eval.runner import _planner, evaluate_scenario, job_config, run_scenarios
 from primal2.eval.scenarios import build_env

@@ -23,12 +23,12 @@ from collections.abc import Callable
 import numpy as np
 from omegaconf import OmegaConf
 
-from primal2.config import CBSHConfig, ODrMStarConfig, PBSConfig
 from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.planners.cbsh import CBSOptions, solve_cbsh
+from primal2.planners.config import CBSHConfig, ODrMStarConfig, PBSConfig
 from primal2.planners.driver import SolverTimeout
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.planners.odrmstar import solve as solve_odrmstar

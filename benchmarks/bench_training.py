@@ -25,7 +25,8 @@ import time
 import torch
 from omegaconf import OmegaConf
 
-from primal2.config import LossConfig, ObservationConfig, PolicyConfig
+from primal2.env.config import ObservationConfig
+from primal2.policy.config import LossConfig, PolicyConfig
 from primal2.policy.losses import convention_imitation_loss, make_optimizer, valid_loss
 from primal2.policy.net import make_training_net
 from primal2.policy.precision import cpu_features

@@ -65,7 +65,7 @@ def with_main_job(argv: list[str], conf_dir: str | Path = CONF_DIR) -> list[str]
     """
     from dataclasses import fields
 
-    from primal2.config import WarehouseEnvConfig
+    from primal2.env.config import WarehouseEnvConfig
 
     if "--shell-completion" in argv or "-sc" in argv:
         return argv

@@ -8,10 +8,11 @@ import pytest
 import torch
 from helpers.config import compose_config
 
-from primal2.config import ObservationConfig, PolicyConfig
+from primal2.env.config import ObservationConfig
 from primal2.errors import CheckpointError, ConfigError
 from primal2.policy.averaging import mixing_weights, write_average
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
+from primal2.policy.config import PolicyConfig
 from primal2.policy.net import make_net
 from primal2.tasks import run_task
 

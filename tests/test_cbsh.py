@@ -15,11 +15,10 @@ import numpy as np
 import pytest
 from helpers.joint_astar import joint_astar, plan_violations, true_soc
 
-from primal2.config import CBSHConfig
 from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
 from primal2.errors import ConfigError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.planners.cbsh import (
     CBSOptions,
@@ -28,6 +27,7 @@ from primal2.planners.cbsh import (
     paths_to_plan,
     solve_cbsh,
 )
+from primal2.planners.config import CBSHConfig
 from primal2.planners.driver import SolverTimeout
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.world.grid import Grid

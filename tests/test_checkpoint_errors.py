@@ -14,9 +14,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from primal2.config import ObservationConfig, PolicyConfig
+from primal2.env.config import ObservationConfig
 from primal2.errors import CheckpointError
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
+from primal2.policy.config import PolicyConfig
 from primal2.policy.net import make_net
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from primal2.data.episode import read_episode
+from primal2.data.episode_file import read_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).parent / "fixtures"

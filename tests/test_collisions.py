@@ -201,7 +201,7 @@ def test_rewards_of_arrival_and_waiting():
 
 
 def test_idle_reward_option():
-    from primal2.config import RewardConfig
+    from primal2.env.config import RewardConfig
 
     env = Environment(
         OPEN, 1, starts=[[1, 1]], goals=[[4, 4]], rewards=RewardConfig(idle=-0.5), max_steps=5

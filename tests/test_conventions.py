@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from primal2.config import ConventionsConfig
+from primal2.env.config import ConventionsConfig
 from primal2.env.conventions import (
     blocking_map,
     corridor_headings,
@@ -19,6 +19,7 @@ from primal2.env.state import State
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
+from primal2.world.corridors import corridors
 
 # One two-ended corridor, indices 0..9 from A (3, 1) to B (3, 6):
 #   (3,1) (4,1) (5,1) (5,2) (5,3) (5,4) (5,5) (5,6) (4,6) (3,6)
@@ -432,7 +433,7 @@ def reference_headings(grid: Grid, state: State) -> tuple[np.ndarray, np.ndarray
         outside), and whether it moves toward endpoint A / B. An agent with no known direction (it
         has not moved since it was placed) counts as heading both ways, as in the original.
     """
-    cor = grid.corridors
+    cor = corridors(grid)
     pos = state.positions
     cid = np.where(state.active, cor.corridor_id[pos[:, 0], pos[:, 1]], -1)
     idx = cor.index[pos[:, 0], pos[:, 1]]
@@ -465,7 +466,7 @@ def reference_blocking(grid: Grid, state: State) -> np.ndarray:
     An endpoint is blocked when an agent inside its corridor moves toward it, stands on it, or has
     no known direction yet. The endpoint of a dead end is blocked when any agent is inside.
     """
-    cor = grid.corridors
+    cor = corridors(grid)
     out = np.zeros(grid.shape, dtype=bool)
     if cor.num_corridors == 0:
         return out
@@ -493,7 +494,7 @@ def reference_blocking(grid: Grid, state: State) -> np.ndarray:
 def reference_deadlocked(grid: Grid, state: State, mask: np.ndarray | None = None) -> np.ndarray:
     """The yielding queues of ``reverse_in_deadlock``, corridor by corridor (see
     :func:`primal2.env.conventions.deadlocked`)."""
-    cor = grid.corridors
+    cor = corridors(grid)
     n = state.num_agents
     out = np.zeros(n, dtype=bool)
     cid, toward_a, toward_b = reference_headings(grid, state)
@@ -578,7 +579,7 @@ def _reference_masks(grid, state, conventions, blocking, may_reverse) -> np.ndar
     n = state.num_agents
     if may_reverse is None:
         may_reverse = np.zeros(n, dtype=bool)
-    cor = grid.corridors
+    cor = corridors(grid)
     cells = grid.flat(state.positions)
     active = state.active
     nbr = grid.neighbors[cells]  # (N, 5); column 0 is the cell itself
@@ -687,7 +688,7 @@ def test_in_a_deadlock_only_turning_back_is_added(world, seed, fill):
     assert (on == reference_valid_actions(grid, s, ALL)).all()
     assert on.any(axis=1).all()
     changed = np.flatnonzero((on != off).any(axis=1))
-    inside = grid.corridors.corridor_id.ravel()[cells] >= 0
+    inside = corridors(grid).corridor_id.ravel()[cells] >= 0
     assert inside[changed].all()
     for i in changed:
         added = np.flatnonzero(on[i, 1:] & ~off[i, 1:]) + 1

@@ -7,6 +7,7 @@ import numpy as np
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
+from primal2.world.corridors import corridors
 
 # A two-ended corridor (10 cells) that leaves an open room at (3, 1) and comes back at (3, 6).
 U_TURN = [
@@ -46,7 +47,7 @@ def cells(mask: np.ndarray) -> list[list[int]]:
 
 def test_two_ended_corridor():
     g = Grid.from_strings(U_TURN)
-    c = g.corridors
+    c = corridors(g)
     assert c.num_corridors == 1
     path = [[3, 1], [4, 1], [5, 1], [5, 2], [5, 3], [5, 4], [5, 5], [5, 6], [4, 6], [3, 6]]
     # Ordered from endpoint A (the lower flat index) to endpoint B.
@@ -73,7 +74,7 @@ def test_two_ended_corridor():
 
 def test_t_junction_of_dead_ends():
     g = Grid.from_strings(T_JUNCTION)
-    c = g.corridors
+    c = corridors(g)
     assert c.num_corridors == 3
     # Corridor ids follow the raster order of their first cell.
     assert c.corridor_cells(0).tolist() == [[3, 3], [2, 3], [1, 3]]
@@ -107,7 +108,7 @@ def test_t_junction_of_through_corridors():
             "@@@@@@@@@",
         ]
     )
-    c = g.corridors
+    c = corridors(g)
     assert g.degree[5, 4] == 3 and c.is_decision_point[5, 4] and c.corridor_id[5, 4] == -1
     up, left, right = c.corridor_id[3, 4], c.corridor_id[5, 3], c.corridor_id[5, 5]
     assert len({up, left, right}) == 3 and min(up, left, right) >= 0
@@ -129,7 +130,7 @@ def test_t_junction_of_through_corridors():
 
 def test_no_corridors():
     g = Grid.from_strings(OPEN_ROOM)
-    c = g.corridors
+    c = corridors(g)
     assert c.num_corridors == 0
     assert c.cells.shape == (0, 2) and c.offsets.tolist() == [0]
     assert (c.corridor_id == -1).all() and not c.is_endpoint.any()
@@ -146,7 +147,7 @@ def test_isolated_runs_and_loops_have_no_endpoints():
             "@@@@@@@@@",
         ]
     )
-    c = g.corridors
+    c = corridors(g)
     pocket, ring = c.corridor_id[1, 1], c.corridor_id[1, 4]
     assert pocket >= 0 and ring >= 0 and pocket != ring
     assert c.num_endpoints[pocket] == 0 and c.num_endpoints[ring] == 0
@@ -170,7 +171,7 @@ def test_loop_with_a_shared_decision_point():
             "@@@@@@@",
         ]
     )
-    c = g.corridors
+    c = corridors(g)
     loop, stub = c.corridor_id[5, 2], c.corridor_id[4, 3]
     assert c.endpoint_a[loop].tolist() == [5, 2] and c.endpoint_b[loop].tolist() == [5, 4]
     assert c.decision_a[loop].tolist() == [5, 3] and c.decision_b[loop].tolist() == [5, 3]
@@ -181,7 +182,7 @@ def test_loop_with_a_shared_decision_point():
 
 def test_warehouse_gaps_and_aisles():
     g = generate_warehouse()
-    c = g.corridors
+    c = corridors(g)
     # 20 shelf rows x 9 two-cell gaps, and 21 aisle rows x 10 one-wide aisle segments.
     assert c.num_corridors == 390
     assert sorted(set(c.length.tolist())) == [2, 10]
@@ -202,7 +203,7 @@ def test_warehouse_gaps_and_aisles():
 def test_corridor_invariants_on_random_mazes():
     for seed in range(4):
         g = generate_maze(30, 0.5, 12, seed=seed)
-        c = g.corridors
+        c = corridors(g)
         cid = c.corridor_id
         inside = cid >= 0
         assert (g.degree[inside] <= 2).all() and (g.degree[inside] >= 1).all()

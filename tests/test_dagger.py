@@ -13,7 +13,7 @@ import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.errors import ConfigError
 from primal2.learn.bc import _Sequences, bc_step
 from primal2.learn.dagger import DaggerCollector, _Ring, mix, train_dagger
-from primal2.learn.metrics import read_metrics
+from primal2.learn.training_log import read_metrics
 from primal2.learn.rollouts import ImitationEpisode
 from primal2.learn.session import TrainingSession
 from primal2.policy.losses import imitation_loss, imitation_targets

@@ -14,14 +14,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from primal2.config import (
-    DatasetConfig,
-    GreedyPlannerConfig,
-    ODrMStarConfig,
-    PIBTConfig,
-    RandomPlannerConfig,
-    RayConfig,
-)
+from primal2.data.config import DatasetConfig
 from primal2.data.dataset import (
     MANIFEST_NAME,
     DatasetError,
@@ -31,8 +24,15 @@ from primal2.data.dataset import (
     record_dataset,
     sha256_file,
 )
-from primal2.data.episode import read_episode, read_metadata
+from primal2.data.episode_file import read_episode, read_metadata
 from primal2.errors import ConfigError
+from primal2.parallel import RayConfig
+from primal2.planners.config import (
+    GreedyPlannerConfig,
+    ODrMStarConfig,
+    PIBTConfig,
+    RandomPlannerConfig,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -121,3 +121,18 @@ def test_a_failing_block_reports_its_output(tmp_path):
     outcome = doccheck.run_block(block)
     assert outcome.status == "failed" and "exit code 1" in outcome.detail
     assert "to-stdout" in outcome.detail and "never" not in outcome.detail
+
+
+@pytest.mark.slow
+def test_the_observation_figure_script_draws_its_figure(tmp_path):
+    import subprocess
+
+    out = tmp_path / "observation.png"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "observation_figure.py"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from primal2.config import GreedyPlannerConfig, PIBTConfig
 from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
+from primal2.planners.config import GreedyPlannerConfig, PIBTConfig
 from primal2.planners.driver import (
     NoSolution,
     OneShotPlanner,
@@ -23,6 +23,7 @@ from primal2.planners.driver import (
 from primal2.tasks.rollout import summarize
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
+from primal2.world.distance import distance_fields
 
 # Three lanes, each its own connected component: every lifelong goal of an agent stays in its lane,
 # so independent shortest paths never collide and every agent off its goal moves at every step.
@@ -84,7 +85,7 @@ class LaneSolver(OneShotPlanner):
             raise NoSolution
         g = grid.flat(goals)
         cells = grid.flat(starts)
-        dist = grid.distances
+        dist = distance_fields(grid)
         rows = [cells]
         while True:
             nbr = grid.neighbors[cells]  # (M, 5)
@@ -111,7 +112,7 @@ def lane_env(mode="lifelong", max_steps=60, seed=3) -> Environment:
 
 def run(env, planner, time_limit=None):
     """Run an episode and record, per step, the actions and which agents reached a goal."""
-    from primal2.eval.episode import run_episode
+    from primal2.planners.episode import run_episode
 
     log = {"actions": [], "reached": [], "on_goal_before": [], "t": []}
     prev_on_goal = []
@@ -141,7 +142,7 @@ def ideal_goals_reached(env: Environment, steps: int) -> np.ndarray:
     for a in range(env.num_agents):
         cell, goal, k, t = STARTS[a], GOALS[a], 0, 0
         while True:
-            t += int(grid.distances.lookup(grid.flat(goal)[None], grid.flat(cell)[None])[0])
+            t += int(distance_fields(grid).lookup(grid.flat(goal)[None], grid.flat(cell)[None])[0])
             if t > steps:
                 break
             out[a] += 1
@@ -304,7 +305,7 @@ def goal_log(env, planner) -> dict[tuple[int, int], tuple[int, int]]:
             seen[(a, int(s.goal_index[a]))] = tuple(int(x) for x in s.goals[a])
             seen[(a, int(s.goal_index[a]) + 1)] = tuple(int(x) for x in s.next_goals[a])
 
-    from primal2.eval.episode import run_episode
+    from primal2.planners.episode import run_episode
 
     run_episode(env, planner, on_step=on_step)
     return seen

@@ -5,13 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from primal2.env.config import Mode
 from primal2.env.environment import Environment
 from primal2.env.goals import GoalSequences, place_agents
-from primal2.env.state import Mode
 from primal2.errors import ConfigError, Primal2Error
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
+from primal2.world.corridors import corridors
+from primal2.world.distance import distance_fields
 
 STAY, UP, DOWN, LEFT, RIGHT = range(5)
 LINE = Grid.from_strings(["......"])
@@ -160,7 +162,7 @@ def test_placement_rules(seed):
     assert (np.hypot(*(starts - goals).T) >= 2).all()
     comp = grid.components
     assert (comp[starts[:, 0], starts[:, 1]] == comp[goals[:, 0], goals[:, 1]]).all()
-    cid = grid.corridors.corridor_id[starts[:, 0], starts[:, 1]]
+    cid = corridors(grid).corridor_id[starts[:, 0], starts[:, 1]]
     inside = cid[cid >= 0]
     assert np.unique(inside).size == inside.size  # at most one agent per corridor
     again = place_agents(grid, n, seed)
@@ -170,11 +172,11 @@ def test_placement_rules(seed):
 def test_placement_without_the_corridor_rule_may_crowd_corridors():
     grid = generate_warehouse()
     starts, _ = place_agents(grid, 2000, 0, corridor_rule=False)
-    cid = grid.corridors.corridor_id[starts[:, 0], starts[:, 1]]
+    cid = corridors(grid).corridor_id[starts[:, 0], starts[:, 1]]
     inside = cid[cid >= 0]
     assert np.unique(inside).size < inside.size
     starts, _ = place_agents(grid, 600, 0)
-    cid = grid.corridors.corridor_id[starts[:, 0], starts[:, 1]]
+    cid = corridors(grid).corridor_id[starts[:, 0], starts[:, 1]]
     inside = cid[cid >= 0]
     assert np.unique(inside).size == inside.size
 
@@ -187,7 +189,7 @@ def test_too_many_agents():
         Environment(g, 0)
     # A single corridor holds one start only.
     line = Grid.from_strings(["@@@@@@@@", "@......@", "@@@@@@@@"])
-    assert line.corridors.num_corridors == 1
+    assert corridors(line).num_corridors == 1
     with pytest.raises(ConfigError, match=r"cannot place env\.num_agents=2 .*corridor_placement"):
         Environment(line, 2)
     env = Environment(line, 2, corridor_placement=False)
@@ -244,6 +246,6 @@ def test_warm_up_fills_the_distance_cache():
     grid = generate_maze(10, 0.3, 3, seed=0)
     env = Environment(grid, 5, seed=0)
     env.warm_up()
-    before = grid.distances.computed
+    before = distance_fields(grid).computed
     env.observe()
-    assert grid.distances.computed == before
+    assert distance_fields(grid).computed == before

@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from primal2.data.episode import (
+from primal2.data.episode_file import (
     FORMAT_VERSION,
     METADATA_NAME,
     STEP_SCHEMA,

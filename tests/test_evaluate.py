@@ -13,7 +13,7 @@ import pytest
 from hydra import compose, initialize
 
 import primal2.config  # noqa: F401  (registers the schemas)
-from primal2.data.episode import read_episode
+from primal2.data.episode_file import read_episode
 from primal2.errors import ConfigError
 from primal2.eval.metrics import score_recorded
 from primal2.eval.report import load_results

@@ -9,13 +9,13 @@ import sys
 import numpy as np
 import pytest
 
-from primal2.config import GreedyPlannerConfig, PIBTConfig, RandomPlannerConfig
-from primal2.data.episode import read_episode
+from primal2.data.episode_file import read_episode
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError, MapFormatError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
-from primal2.world.exchange import (
+from primal2.planners.config import GreedyPlannerConfig, PIBTConfig, RandomPlannerConfig
+from primal2.env.exchange import (
     FileGoalSequences,
     GoalsExhausted,
     export_scenario,

@@ -10,6 +10,7 @@ from scipy.sparse import csgraph, csr_matrix
 
 from primal2.world.grid import ACTION_DELTAS, OPPOSITE_ACTION, Grid
 from primal2.world.maze import generate_maze
+from primal2.world.distance import bound_cache, distance_fields
 
 ROOM = [
     "@@@@@@",
@@ -142,8 +143,8 @@ def test_distance_fields_match_bfs_oracle():
     goals = g.free_flat[:: max(1, g.num_free // 7)][:7]
     for goal in goals:
         ref = bfs(g, tuple(g.unflat(goal)))
-        got = g.distances.field(int(goal)).astype(np.int64)
-        got[got == g.distances.unreachable] = -1
+        got = distance_fields(g).field(int(goal)).astype(np.int64)
+        got[got == distance_fields(g).unreachable] = -1
         assert (got == ref).all()
 
 
@@ -159,14 +160,14 @@ def test_distance_fields_match_scipy():
     adj = csr_matrix((np.ones(ok.sum()), (rows[ok], cols[ok])), shape=(free.size, free.size))
     src = np.array([0, free.size // 2, free.size - 1])
     ref = csgraph.shortest_path(adj, unweighted=True, indices=src)
-    got = g.distances.compute(free[src])[:, free].astype(np.float64)
-    got[got == g.distances.unreachable] = np.inf
+    got = distance_fields(g).compute(free[src])[:, free].astype(np.float64)
+    got[got == distance_fields(g).unreachable] = np.inf
     assert (got == ref).all()
 
 
 def test_unreachable_and_lookup():
     g = Grid.from_strings(["..@..", "..@..", "..@.."])
-    df = g.distances
+    df = distance_fields(g)
     assert df.dtype == np.uint16 and df.unreachable == 65535
     goal = int(g.flat(np.array([0, 0])))
     f = df.field(goal)
@@ -181,8 +182,8 @@ def test_unreachable_and_lookup():
 def test_distance_cache_is_lru_and_bounded():
     g = generate_maze(10, 0.2, 3, seed=0)
     row = g.num_cells * 2
-    g.set_distance_cache_bytes(4 * row)
-    df = g.distances
+    bound_cache(g, 4 * row)
+    df = distance_fields(g)
     free = g.free_flat
     df.slots(free[:4])
     assert df.capacity == 4 and df.computed == 4
@@ -205,14 +206,14 @@ def test_distance_cache_is_lru_and_bounded():
 
 def test_repeated_goals_in_one_request():
     g = Grid.from_strings(["....", "...."])
-    s = g.distances.slots(np.array([[1, 1], [2, 1]]))
+    s = distance_fields(g).slots(np.array([[1, 1], [2, 1]]))
     assert s[0, 0] == s[0, 1] == s[1, 1] and s[1, 0] != s[0, 0]
-    assert g.distances.computed == 2
+    assert distance_fields(g).computed == 2
 
 
 def test_large_grid_uses_int32():
     g = Grid(np.zeros((300, 300), dtype=bool))
-    df = g.distances
+    df = distance_fields(g)
     assert df.dtype == np.int32
     assert df.field(0)[299, 299] == 598
 

@@ -18,7 +18,7 @@ from helpers.config import TINY_TRAINING, compose_config
 import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.learn.a3c import train_a3c
 from primal2.learn.bc import train_bc
-from primal2.learn.metrics import read_metrics
+from primal2.learn.training_log import read_metrics
 from primal2.learn.randomization import training_env
 from primal2.learn.rollouts import collect_rl_episode, sample_valid
 from primal2.learn.session import TrainingSession

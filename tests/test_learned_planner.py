@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from primal2.config import ObservationConfig, PolicyConfig, PolicyPlannerConfig
+from primal2.env.config import Mode, ObservationConfig
 from primal2.env.environment import Environment
-from primal2.env.state import Mode
 from primal2.errors import CheckpointError, ConfigError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner, planner_names
+from primal2.planners.config import PolicyPlannerConfig
 from primal2.planners.learned import LearnedPlanner, PrimalPlanner
 from primal2.policy.checkpoint import save_checkpoint
+from primal2.policy.config import PolicyConfig
 from primal2.policy.net import InferenceNet, make_net
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch import nn
 
-from primal2.config import LossConfig
+from primal2.policy.config import LossConfig
 from primal2.policy.losses import (
     a3c_loss,
     advantages,

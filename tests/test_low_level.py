@@ -17,6 +17,7 @@ from primal2.planners.low_level import (
 )
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
+from primal2.world.distance import distance_fields
 
 LINE = Grid.from_strings([".........."])  # 1 x 10
 SQUARE = Grid.from_strings(["..", ".."])
@@ -40,7 +41,7 @@ def test_shortest_paths_follow_the_distance_field():
     for s, g in rng.choice(free, size=(20, 2)):
         res = low.search(int(s), int(g))
         assert res.found
-        assert res.cost == grid.distances.lookup(np.array([g]), np.array([s]))[0]
+        assert res.cost == distance_fields(grid).lookup(np.array([g]), np.array([s]))[0]
         assert res.path[0] == s and res.path[-1] == g and res.path.size == res.cost + 1
         step = np.abs(np.diff(grid.unflat(res.path), axis=0)).sum(axis=1)
         assert (step == 1).all()

@@ -10,9 +10,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from primal2.data.episode import Episode
+from primal2.data.episode_file import Episode
 from primal2.env.environment import Environment
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.eval.metrics import (
     agent_subsets,
     aggregate,
@@ -176,7 +176,7 @@ def detour_env() -> Environment:
 
 
 def test_classic_goals_reached_counts_agents_on_goals_not_arrivals(tmp_path):
-    from primal2.data.episode import read_episode, write_rollout
+    from primal2.data.episode_file import read_episode, write_rollout
     from primal2.tasks.rollout import summarize
 
     env = detour_env()

@@ -14,15 +14,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from primal2.config import ObservationConfig
 from primal2.env import observation
+from primal2.env.config import Mode, ObservationConfig
 from primal2.env.conventions import blocking_map
 from primal2.env.environment import Environment
 from primal2.env.observation import Observer, channel_names
-from primal2.env.state import Mode
 from primal2.errors import ConfigError
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
+from primal2.world.corridors import corridors
 
 # Corridors: L (3,1) (4,1) (5,1) (5,2) (5,3), endpoints (3,1), (5,3), deltas -2,-2 / 2,2;
 #            R (3,7) (4,7) (5,7) (5,6) (5,5), endpoints (3,7), (5,5), deltas 2,-2 / -2,2;
@@ -361,7 +361,7 @@ def reference(env: Environment) -> np.ndarray:
     grid, s, cfg = env.grid, env.state, env.observation_cfg
     f, k, radius = cfg.fov, cfg.n_pred, cfg.corridor_radius
     p = f // 2
-    cor = grid.corridors
+    cor = corridors(grid)
     block = blocking_map(grid, s)
     n = s.num_agents
     act = np.flatnonzero(s.active)

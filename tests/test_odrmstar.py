@@ -17,14 +17,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from primal2.config import ODrMStarConfig
 from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
 from primal2.errors import ConfigError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners import low_level
 from primal2.planners.base import make_planner
 from primal2.planners.cbsh import CBSOptions, CBSSearch
+from primal2.planners.config import ODrMStarConfig
 from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.odrmstar import solve, warm_up
 from primal2.world.grid import Grid

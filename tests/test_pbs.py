@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from primal2.config import PBSConfig
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
+from primal2.planners.config import PBSConfig
 from primal2.planners.driver import SolverTimeout
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.planners.pbs import WindowedPBS, _first_conflict, resolve_first_step

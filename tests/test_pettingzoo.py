@@ -11,7 +11,7 @@ pytest.importorskip("pettingzoo")
 
 from pettingzoo.test import parallel_api_test
 
-from primal2.config import ObservationConfig
+from primal2.env.config import ObservationConfig
 from primal2.env.environment import Environment
 from primal2.env.pettingzoo import Primal2ParallelEnv, parallel_env
 from primal2.world.grid import Grid

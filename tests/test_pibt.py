@@ -13,17 +13,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from primal2.config import PIBTConfig
 from primal2.env.collisions import resolve_moves
+from primal2.env.config import Mode
 from primal2.env.environment import Environment
-from primal2.env.state import Mode
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners._pibt import pibt_step
 from primal2.planners.base import make_planner, planner_names
+from primal2.planners.config import PIBTConfig
 from primal2.planners.pibt import PIBTPlanner
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
+from primal2.world.distance import distance_fields
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,14 +34,14 @@ def kernel(grid: Grid, positions, goals, order, active=None, noise=None) -> np.n
     positions = np.asarray(positions)
     n = positions.shape[0]
     cells = grid.flat(positions)
-    slots = grid.distances.slots(grid.flat(np.asarray(goals)))
+    slots = distance_fields(grid).slots(grid.flat(np.asarray(goals)))
     active = np.ones(n, dtype=bool) if active is None else np.asarray(active)
     noise = np.zeros((n, 5)) if noise is None else noise
     occ_now = np.full(grid.num_cells, -1, dtype=np.int64)
     occ_next = np.full(grid.num_cells, -1, dtype=np.int64)
     nxt = np.empty(n, dtype=np.int64)
     pibt_step(
-        grid.neighbors, grid.distances.table, slots, cells, active,
+        grid.neighbors, distance_fields(grid).table, slots, cells, active,
         np.asarray(order, dtype=np.int64), noise, occ_now, occ_next, nxt,
         np.ones((n, 5), dtype=bool), np.zeros((n, 5)),
     )  # fmt: skip
@@ -227,7 +228,7 @@ def test_oneshot_success_on_small_mazes(seed):
     result = run_episode(env, make_planner(PIBTConfig()))
     m = result.metrics
     assert m["success"] is True and m["collisions"] == 0
-    lower = env.grid.distances.lookup(env.grid.flat(env._first_goals), env.grid.flat(env._starts))
+    lower = distance_fields(env.grid).lookup(env.grid.flat(env._first_goals), env.grid.flat(env._starts))
     assert m["sum_of_costs"] >= lower.sum() and m["makespan"] >= lower.max()
 
 

@@ -8,9 +8,10 @@ from hydra import compose, initialize
 from torch import nn
 
 import primal2.config  # noqa: F401  (registers the schemas)
-from primal2.config import LossConfig, ObservationConfig, PolicyConfig
+from primal2.env.config import ObservationConfig
 from primal2.errors import CheckpointError, ConfigError
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint, strip_checkpoint
+from primal2.policy.config import LossConfig, PolicyConfig
 from primal2.policy.losses import make_optimizer, valid_loss
 from primal2.policy.net import (
     InferenceNet,

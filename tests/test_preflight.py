@@ -15,7 +15,7 @@ from helpers.config import TINY_TRAINING, compose_config
 import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.errors import ConfigError, Primal2Error
 from primal2.learn.a3c import train_a3c
-from primal2.learn.metrics import read_metrics
+from primal2.learn.training_log import read_metrics
 from primal2.learn.preflight import check_learner, training_outputs
 from primal2.learn.session import TrainingSession
 from primal2.policy.checkpoint import load_checkpoint

@@ -13,9 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from primal2.config import ConventionsConfig
+from primal2.env.config import ConventionsConfig, Mode
 from primal2.env.environment import Environment
-from primal2.env.state import Mode
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse

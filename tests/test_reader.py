@@ -16,16 +16,9 @@ from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
 import primal2.config  # noqa: F401  (registers the structured configs)
-from primal2.config import (
-    ConventionsConfig,
-    DatasetConfig,
-    GreedyPlannerConfig,
-    PIBTConfig,
-    RandomPlannerConfig,
-    RayConfig,
-)
+from primal2.data.config import DatasetConfig
 from primal2.data.dataset import MANIFEST_NAME, DatasetError, record_dataset
-from primal2.data.episode import EpisodeWriter, read_episode, write_rollout
+from primal2.data.episode_file import EpisodeWriter, read_episode, write_rollout
 from primal2.data.reader import (
     AgentStepDataset,
     DatasetReader,
@@ -36,10 +29,13 @@ from primal2.data.reader import (
     read_states,
 )
 from primal2.data.replay_state import EpisodeStates
+from primal2.env.config import ConventionsConfig
 from primal2.env.environment import Environment
 from primal2.env.state import State
 from primal2.errors import EpisodeFormatError
+from primal2.parallel import RayConfig
 from primal2.planners.base import make_planner
+from primal2.planners.config import GreedyPlannerConfig, PIBTConfig, RandomPlannerConfig
 from primal2.world.maze import generate_maze
 
 STATE_FIELDS = [

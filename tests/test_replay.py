@@ -12,11 +12,11 @@ from hydra import compose, initialize
 from omegaconf import OmegaConf
 
 import primal2.config  # noqa: F401  (registers the structured configs)
-from primal2.config import RandomPlannerConfig
-from primal2.data.episode import write_rollout
+from primal2.data.episode_file import write_rollout
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError, EpisodeFormatError
 from primal2.planners.base import make_planner
+from primal2.planners.config import RandomPlannerConfig
 from primal2.tasks import replay
 from primal2.world.maze import generate_maze
 

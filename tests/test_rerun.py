@@ -14,13 +14,15 @@ from omegaconf import OmegaConf
 from rerun.chunk import RrdReader
 
 import primal2.config  # noqa: F401  (registers the structured configs)
-from primal2.config import PIBTConfig, RandomPlannerConfig, VizConfig
-from primal2.data.episode import read_episode, write_rollout
+from primal2.data.episode_file import read_episode, write_rollout
 from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
+from primal2.planners.config import PIBTConfig, RandomPlannerConfig
 from primal2.tasks import rollout
+from primal2.viz.config import VizConfig
 from primal2.viz.rerun_log import AGENT_CLASS, agent_colors, cell_centers, log_episode
 from primal2.world.maze import generate_maze
+from primal2.world.corridors import corridors
 
 RERUN = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
 
@@ -82,7 +84,7 @@ def test_an_episode_recording_holds_the_world_agents_goals_and_metrics(tmp_path)
     image = columns(rrd, "/world/grid", "SegmentationImage:buffer")[-1][0]
     classes = np.array(image, dtype=np.uint8).reshape(ep.grid.shape)
     assert np.array_equal(classes == 1, ep.grid.obstacles)
-    assert np.array_equal(classes == 2, ep.grid.corridors.corridor_id >= 0)
+    assert np.array_equal(classes == 2, corridors(ep.grid).corridor_id >= 0)
     throughput = columns(rrd, "/metrics/throughput", "Scalars:scalars")
     done = np.cumsum(ep.reached.sum(axis=1))
     assert np.isclose(throughput[30][0], done[30] / 30)

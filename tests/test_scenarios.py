@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 
 import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.errors import ConfigError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.eval.scenarios import (
     Scenario,
     build_env,

@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from primal2.config import ObservationConfig, PolicyConfig, PolicyPlannerConfig
+from primal2.env.config import ObservationConfig
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
+from primal2.planners.config import PolicyPlannerConfig
 from primal2.planners.learned import LearnedPlanner
 from primal2.policy.checkpoint import save_checkpoint
+from primal2.policy.config import PolicyConfig
 from primal2.policy.net import make_net
 from primal2.world.warehouse import generate_warehouse
 

@@ -8,10 +8,11 @@ import pytest
 from hydra import compose, initialize
 
 import primal2.models as models
-from primal2.config import ObservationConfig, PolicyPlannerConfig
+from primal2.env.config import ObservationConfig
 from primal2.env.environment import Environment
 from primal2.errors import CheckpointError
 from primal2.planners.base import make_planner
+from primal2.planners.config import PolicyPlannerConfig
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.world.maze import generate_maze
 

@@ -3,4 +3,5 @@
 defaults:
   - primal2
 learner:
-  mode: oneshot
+  worlds:
+    mode: oneshot

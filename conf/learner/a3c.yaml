@@ -1,4 +1,3 @@
 # Ray-distributed A3C with the valid loss and imitation (the paper's Sec. V).
 defaults:
-  - base_learner
-name: a3c
+  - base_a3c

@@ -6,7 +6,7 @@ defaults:
 name: movingai
 world: movingai
 mode: lifelong
-num_agents: [4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048]
+team_sizes: [4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048]
 maps: [maze-32-32-2, maze-32-32-4, warehouse-10-20-10-2-1]
 starts: random
 scenarios_per_cell: 25

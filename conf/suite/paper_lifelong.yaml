@@ -5,7 +5,7 @@ defaults:
 name: paper_lifelong
 world: maze
 mode: lifelong
-num_agents: [4, 8, 16, 32, 64, 128, 256, 512, 1024]
+team_sizes: [4, 8, 16, 32, 64, 128, 256, 512, 1024]
 sizes: [20, 40, 80, 160]
 densities: [0.3, 0.65]
 corridor_lengths: [1, 10, 20]

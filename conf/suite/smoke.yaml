@@ -5,7 +5,7 @@ defaults:
   - base_suite
 name: smoke
 world: maze
-num_agents: [4, 8]
+team_sizes: [4, 8]
 sizes: [10]
 scenarios_per_cell: 2
 max_steps: 64

@@ -1,6 +1,6 @@
 """Expert-demonstration datasets: recording on Ray workers, the manifest, and resuming.
 
-A dataset is a folder ``ROOT/NAME/`` of episode files (the format of :mod:`primal2.data.episode`,
+A dataset is a folder ``ROOT/NAME/`` of episode files (the format of :mod:`primal2.data.episode_file`,
 with the expert as ``planner``), one per episode, ``episode_000000.mcap`` ..., and a
 ``manifest.json``:
 
@@ -52,14 +52,14 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from primal2.config import (
+from primal2.data.episode_file import FORMAT_VERSION, write_rollout
+from primal2.env.config import (
     ConventionsConfig,
     MazeEnvConfig,
+    Mode,
     ObservationConfig,
     RewardConfig,
 )
-from primal2.data.episode import FORMAT_VERSION, write_rollout
-from primal2.env.state import Mode
 from primal2.errors import ConfigError, Primal2Error
 
 MANIFEST_NAME = "manifest.json"

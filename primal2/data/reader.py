@@ -36,10 +36,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, IterableDataset, get_worker_info
 
-from primal2.config import ConventionsConfig, ObservationConfig
 from primal2.data.dataset import MANIFEST_NAME, DatasetError, Manifest
-from primal2.data.episode import FORMAT_VERSION, Episode, read_episode, read_metadata
+from primal2.data.episode_file import FORMAT_VERSION, Episode, read_episode, read_metadata
 from primal2.data.replay_state import EpisodeStates
+from primal2.env.config import ConventionsConfig, ObservationConfig
 from primal2.env.conventions import blocking_map, valid_actions
 from primal2.env.observation import Observer
 from primal2.errors import EpisodeFormatError

@@ -1,7 +1,7 @@
 """The full environment :class:`State` at every step of a recorded episode.
 
 An episode file stores, per step, positions, goals, active flags, actions and arrivals (see
-:mod:`primal2.data.episode`). Everything else an observation or a valid-action mask needs is
+:mod:`primal2.data.episode_file`). Everything else an observation or a valid-action mask needs is
 rebuilt here, for all steps at once:
 
 - ``prev_positions``: the positions one step earlier (the positions themselves at t = 0);
@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from primal2.data.episode import Episode
+from primal2.data.episode_file import Episode
+from primal2.env.config import Mode
 from primal2.env.goals import GoalSequences
-from primal2.env.state import Mode, State
+from primal2.env.state import State
 from primal2.errors import EpisodeFormatError
 
 #: ``new_goal_distance`` of files that do not record it (the env default).
@@ -33,7 +34,7 @@ class EpisodeStates:
     """The states ``t = 0..T`` of one episode. ``T`` steps, ``N`` agents.
 
     Args:
-        episode: an episode read by :func:`primal2.data.episode.read_episode`.
+        episode: an episode read by :func:`primal2.data.episode_file.read_episode`.
 
     Attributes:
         episode: the episode (``grid``, ``actions (T, N)``, ``meta``).

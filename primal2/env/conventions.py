@@ -44,8 +44,10 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 
+from primal2.world.corridors import corridors
+
 if TYPE_CHECKING:
-    from primal2.config import ConventionsConfig
+    from primal2.env.config import ConventionsConfig
     from primal2.env.state import State
     from primal2.world.grid import Grid
 
@@ -101,7 +103,7 @@ def corridor_headings(grid: Grid, state: State) -> tuple[np.ndarray, np.ndarray,
         outside), and whether it moves toward endpoint A / B. An agent with no known direction (it
         has not moved since it was placed) counts as heading both ways, as in the original.
     """
-    cor = grid.corridors
+    cor = corridors(grid)
     n = state.num_agents
     cid = np.empty(n, dtype=np.int32)
     toward_a = np.empty(n, dtype=bool)
@@ -154,7 +156,7 @@ def blocking_map(grid: Grid, state: State) -> np.ndarray:
     An endpoint is blocked when an agent inside its corridor moves toward it, stands on it, or has
     no known direction yet. The endpoint of a dead end is blocked when any agent is inside.
     """
-    cor = grid.corridors
+    cor = corridors(grid)
     out = np.zeros(grid.num_cells, dtype=bool)
     if cor.num_corridors == 0:
         return out.reshape(grid.shape)
@@ -315,7 +317,7 @@ def deadlocked(
     Returns:
         ``(N,)`` bool, True for the agents of the yielding queues.
     """
-    cor = grid.corridors
+    cor = corridors(grid)
     out = np.zeros(state.num_agents, dtype=bool)
     if cor.num_corridors == 0 or state.num_agents == 0:
         return out
@@ -331,7 +333,7 @@ def _queue_args(
 ) -> tuple:
     """The arguments the queue kernels share: agent cells, headings, corridor layout, and the
     ``(H*W,)`` index of the agent inside a corridor on each cell (-1 elsewhere)."""
-    cor = grid.corridors
+    cor = corridors(grid)
     cid, toward_a, toward_b = headings or corridor_headings(grid, state)
     cells = grid.flat(state.positions)
     at = np.full(grid.num_cells, -1, dtype=np.int64)
@@ -418,7 +420,7 @@ def valid_actions(
     if blocking is None:
         blocking = np.zeros(grid.shape, dtype=bool)
     unlock = bool(conventions.no_reversing and getattr(conventions, "reverse_in_deadlock", True))
-    if not unlock or grid.corridors.num_corridors == 0:
+    if not unlock or corridors(grid).num_corridors == 0:
         return _masks(grid, state, conventions, blocking, np.zeros(state.num_agents, dtype=bool))
     args = _queue_args(grid, state, None)
     yields = np.zeros(state.num_agents, dtype=bool)
@@ -440,7 +442,7 @@ def _masks(
 ) -> np.ndarray:
     """``(N, 5)`` the masks of :func:`valid_actions`, with ``may_reverse (N,)`` exempt from the
     no-reversing rule."""
-    cor = grid.corridors
+    cor = corridors(grid)
     mask = np.empty((state.num_agents, 5), dtype=bool)
     _valid(
         grid.neighbors,

@@ -13,26 +13,25 @@ Every mode also ends at ``max_steps``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from primal2.config import ConventionsConfig, ObservationConfig, RewardConfig
 from primal2.env.collisions import resolve_moves
+from primal2.env.config import (
+    ConventionsConfig,
+    EnvConfig,
+    Mode,
+    ObservationConfig,
+    RewardConfig,
+)
 from primal2.env.conventions import blocking_map, valid_actions
 from primal2.env.goals import GoalSequences, place_agents
 from primal2.env.observation import Observation, Observer
-from primal2.env.state import Mode, State
+from primal2.env.state import State
 from primal2.errors import ConfigError, Primal2Error
+from primal2.world.distance import distance_fields
 from primal2.world.grid import Grid
-
-
-def _plain(schema: type, node: object | None):
-    """A ``schema`` dataclass holding the values of ``node`` (a config node, a dataclass or
-    None for the defaults)."""
-    if node is None:
-        return schema()
-    return schema(**{f.name: getattr(node, f.name) for f in fields(schema)})
 
 
 @dataclass
@@ -75,24 +74,24 @@ class Environment:
         conventions: which conventions :meth:`valid_actions` applies.
         rewards: the reward constants.
         corridor_placement: at most one agent starts inside any corridor.
-        start_goal_distance, new_goal_distance: see :class:`primal2.config.EnvConfig`.
+        start_goal_distance, new_goal_distance: see :class:`primal2.env.config.EnvConfig`.
     """
 
     def __init__(
         self,
         grid: Grid,
         num_agents: int,
-        mode: Mode | str = Mode.lifelong,
-        max_steps: int = 256,
-        seed: int = 0,
+        mode: Mode | str = EnvConfig.mode,
+        max_steps: int = EnvConfig.max_steps,
+        seed: int = EnvConfig.seed,
         starts: np.ndarray | None = None,
         goals: np.ndarray | None = None,
         observation: ObservationConfig | None = None,
         conventions: ConventionsConfig | None = None,
         rewards: RewardConfig | None = None,
-        corridor_placement: bool = True,
-        start_goal_distance: float = 2.0,
-        new_goal_distance: int = 3,
+        corridor_placement: bool = EnvConfig.corridor_placement,
+        start_goal_distance: float = EnvConfig.start_goal_distance,
+        new_goal_distance: int = EnvConfig.new_goal_distance,
     ):
         self.grid = grid
         self.num_agents = int(num_agents)
@@ -102,9 +101,8 @@ class Environment:
         if self.max_steps < 1:
             raise ConfigError(f"env.max_steps={max_steps} must be >= 1")
         self.observation_cfg = observation or ObservationConfig()
-        # Plain dataclass copies: config nodes are slow to read on every step.
-        self.conventions = _plain(ConventionsConfig, conventions)
-        self.rewards = _plain(RewardConfig, rewards)
+        self.conventions = conventions or ConventionsConfig()
+        self.rewards = rewards or RewardConfig()
         self.corridor_placement = corridor_placement
         self.start_goal_distance = start_goal_distance
         self.goal_sequences = GoalSequences(grid, seed, new_goal_distance=new_goal_distance)
@@ -178,7 +176,7 @@ class Environment:
         """Compute the distance fields of the current and next goals (and load the compiled
         kernels) so that the first planning step is not charged for them."""
         s = self.state
-        self.grid.distances.slots(self.grid.flat(np.concatenate([s.goals, s.next_goals])))
+        distance_fields(self.grid).slots(self.grid.flat(np.concatenate([s.goals, s.next_goals])))
 
     # ---------------------------------------------------------------------------------- views
     @property

@@ -1,91 +1,98 @@
-"""Building worlds and environments from the ``env`` config node."""
+"""Building worlds and environments from the env layer's configs: the one place where an
+``env`` config becomes a :class:`~primal2.world.grid.Grid` and an
+:class:`~primal2.env.environment.Environment`."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
+from primal2.env.config import (
+    ConventionsConfig,
+    EnvConfig,
+    MazeEnvConfig,
+    MovingAIEnvConfig,
+    ObservationConfig,
+    RewardConfig,
+    WarehouseEnvConfig,
+)
 from primal2.env.environment import Environment
-from primal2.env.state import Mode
+from primal2.env.exchange import use_goals_file
 from primal2.errors import ConfigError
-from primal2.world.exchange import use_goals_file
+from primal2.world.distance import bound_cache
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.movingai import read_map, read_scen
 from primal2.world.warehouse import generate_warehouse
 
 
-def make_grid(env_cfg: Any) -> tuple[Grid, np.ndarray | None, np.ndarray | None]:
+def make_grid(env: EnvConfig) -> tuple[Grid, np.ndarray | None, np.ndarray | None]:
     """The world of an ``env`` config, and the scenario's starts and goals if one is given.
 
     Returns:
         ``(grid, starts, goals)``; starts and goals are ``(N, 2)`` or None (drawn from the seed).
     """
-    kind = env_cfg.kind
     starts = goals = None
-    if kind == "maze":
+    if isinstance(env, MazeEnvConfig):
         grid = generate_maze(
-            env_cfg.size,
-            env_cfg.density,
-            env_cfg.corridor_length,
-            seed=env_cfg.seed,
-            go_straight=env_cfg.go_straight,
+            env.size, env.density, env.corridor_length, seed=env.seed, go_straight=env.go_straight
         )
-    elif kind == "movingai":
-        grid = read_map(env_cfg.map)
-        if env_cfg.scen:
-            starts, goals = read_scen(env_cfg.scen, env_cfg.num_agents, grid)
-    elif kind == "warehouse":
+    elif isinstance(env, MovingAIEnvConfig):
+        grid = read_map(env.map)
+        if env.scen:
+            starts, goals = read_scen(env.scen, env.num_agents, grid)
+    elif isinstance(env, WarehouseEnvConfig):
         grid = generate_warehouse(
-            env_cfg.shelf_width,
-            env_cfg.shelf_height,
-            env_cfg.shelves_per_row,
-            env_cfg.shelf_rows,
-            env_cfg.aisle_width,
-            env_cfg.margin,
-            name=env_cfg.name,
+            env.shelf_width,
+            env.shelf_height,
+            env.shelves_per_row,
+            env.shelf_rows,
+            env.aisle_width,
+            env.margin,
+            name=env.name,
         )
     else:
-        raise ConfigError(f"env.kind={kind!r}: expected maze, movingai or warehouse")
-    grid.set_distance_cache_bytes(int(env_cfg.distance_cache_mb) * 2**20)
+        raise ConfigError(f"env.kind={env.kind!r}: expected maze, movingai or warehouse")
+    bound_cache(grid, int(env.distance_cache_mb) * 2**20)
     return grid, starts, goals
 
 
 def make_env(
-    cfg: Any,
+    env: EnvConfig,
+    observation: ObservationConfig | None = None,
+    conventions: ConventionsConfig | None = None,
+    rewards: RewardConfig | None = None,
+    *,
     grid: Grid | None = None,
     starts: np.ndarray | None = None,
     goals: np.ndarray | None = None,
 ) -> Environment:
-    """An :class:`Environment` from a full config (``env``, ``observation``, ``conventions``,
-    ``rewards``). A prebuilt ``grid`` (with its scenario's ``starts`` and ``goals``, if any) skips
-    the world construction."""
-    e = cfg.env
+    """The :class:`Environment` of an ``env`` config, observed, masked and rewarded by the other
+    three (their defaults where None). A prebuilt ``grid`` (with its scenario's ``starts`` and
+    ``goals``, if any) skips the world construction."""
     if grid is None:
-        grid, starts, goals = make_grid(e)
-    env = Environment(
+        grid, starts, goals = make_grid(env)
+    out = Environment(
         grid,
-        num_agents=e.num_agents,
-        mode=Mode(e.mode.value if hasattr(e.mode, "value") else e.mode),
-        max_steps=e.max_steps,
-        seed=e.seed,
+        num_agents=env.num_agents,
+        mode=env.mode,
+        max_steps=env.max_steps,
+        seed=env.seed,
         starts=starts,
         goals=goals,
-        observation=cfg.observation,
-        conventions=cfg.conventions,
-        rewards=cfg.rewards,
-        corridor_placement=e.corridor_placement,
-        start_goal_distance=e.start_goal_distance,
-        new_goal_distance=e.new_goal_distance,
+        observation=observation,
+        conventions=conventions,
+        rewards=rewards,
+        corridor_placement=env.corridor_placement,
+        start_goal_distance=env.start_goal_distance,
+        new_goal_distance=env.new_goal_distance,
     )
-    if getattr(e, "goals_file", None):
+    if isinstance(env, MovingAIEnvConfig) and env.goals_file:
         # An imported scenario: the lifelong goals come from the file, not from the seed.
-        use_goals_file(env, e.goals_file)
-    return env
+        use_goals_file(out, env.goals_file)
+    return out
 
 
-def world_meta(env: Environment, env_cfg: Any) -> dict:
+def world_meta(env: Environment, env_cfg: EnvConfig) -> dict:
     """Metadata describing an episode's world for episode files and summaries."""
     meta = {
         "map": env.grid.name,
@@ -97,7 +104,7 @@ def world_meta(env: Environment, env_cfg: Any) -> dict:
         "width": env.grid.width,
         "obstacle_fraction": env.grid.obstacle_fraction,
     }
-    if env_cfg.kind == "maze":
+    if isinstance(env_cfg, MazeEnvConfig):
         meta.update(
             size=env_cfg.size,
             density=env_cfg.density,
@@ -105,10 +112,10 @@ def world_meta(env: Environment, env_cfg: Any) -> dict:
             go_straight=env_cfg.go_straight,
             interior_obstacle_fraction=env.grid.meta.get("interior_obstacle_fraction"),
         )
-    elif env_cfg.kind == "movingai":
+    elif isinstance(env_cfg, MovingAIEnvConfig):
         meta.update(
             map_path=str(env_cfg.map),
             scen=None if env_cfg.scen is None else str(env_cfg.scen),
-            goals_file=getattr(env_cfg, "goals_file", None),
+            goals_file=env_cfg.goals_file,
         )
     return meta

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from primal2.errors import ConfigError
+from primal2.world.corridors import corridors
 from primal2.world.grid import Grid
 
 _MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
@@ -87,9 +88,9 @@ def place_agents(
         raise ConfigError(f"env.num_agents={num_agents} must be >= 1")
     goals = rng.choice(eligible, size=num_agents, replace=False)
     goal_comp = comps.component[goals]
-    cid = grid.corridors.corridor_id.ravel()
+    cid = corridors(grid).corridor_id.ravel()
     taken = np.zeros(grid.num_cells, dtype=bool)
-    corridor_used = np.zeros(grid.corridors.num_corridors + 1, dtype=bool)  # last slot: outside
+    corridor_used = np.zeros(corridors(grid).num_corridors + 1, dtype=bool)  # last slot: outside
     starts = np.full(num_agents, -1, dtype=np.int64)
     min_d2 = float(start_goal_distance) ** 2
     gr, gc = np.divmod(goals, grid.width)

@@ -47,12 +47,13 @@ import numba
 import numpy as np
 
 from primal2.env import _render
+from primal2.env.config import Channel, Mode, ObservationConfig, PredictionAgents
 from primal2.env.conventions import blocking_map
-from primal2.env.state import Mode, State
-from primal2.errors import ConfigError
+from primal2.env.state import State
+from primal2.world.corridors import corridors
+from primal2.world.distance import distance_fields
 
 if TYPE_CHECKING:
-    from primal2.config import ObservationConfig
     from primal2.world.grid import Grid
 
 #: Teams smaller than this always render on the calling thread: for them the parallel kernels'
@@ -64,56 +65,15 @@ PARALLEL_MIN_AGENTS = 256
 #: threads render a 1024-agent team about 1.5x faster.
 RENDER_THREADS = numba.config.NUMBA_NUM_THREADS if "NUMBA_NUM_THREADS" in os.environ else 1
 
-#: Every channel family, in the canonical order.
-CHANNEL_FAMILIES = (
-    "agents",
-    "own_goal",
-    "others_goals",
-    "obstacles",
-    "path_length",
-    "blocking",
-    "delta_x",
-    "delta_y",
-    "predictions",
-)
-
-#: The values of ``observation.prediction_agents``.
-PREDICTION_AGENTS = ("all", "visible")
-
-
 def channel_names(cfg: ObservationConfig) -> list[str]:
     """The names of the ``C`` channels, with ``predictions`` expanded to ``pred_1..pred_n``."""
     names = []
     for fam in cfg.channels:
-        if fam == "predictions":
+        if fam == Channel.predictions:
             names += [f"pred_{t}" for t in range(1, cfg.n_pred + 1)]
         else:
-            names.append(fam)
+            names.append(fam.value)
     return names
-
-
-def validate(cfg: ObservationConfig) -> None:
-    """Raise a :class:`ConfigError` naming the key of an impossible observation config."""
-    unknown = [c for c in cfg.channels if c not in CHANNEL_FAMILIES]
-    if unknown:
-        raise ConfigError(
-            f"observation.channels: unknown channel {unknown[0]!r}; known: {', '.join(CHANNEL_FAMILIES)}"
-        )
-    if len(set(cfg.channels)) != len(cfg.channels):
-        raise ConfigError("observation.channels: a channel appears twice")
-    if cfg.fov < 1 or cfg.fov % 2 == 0:
-        raise ConfigError(f"observation.fov={cfg.fov} must be odd and positive")
-    if not 0 <= cfg.n_pred <= cfg.fov // 2:
-        raise ConfigError(
-            f"observation.n_pred={cfg.n_pred} must be in [0, fov // 2 = {cfg.fov // 2}]"
-        )
-    if cfg.corridor_radius < 0:
-        raise ConfigError(f"observation.corridor_radius={cfg.corridor_radius} must be >= 0")
-    if cfg.prediction_agents not in PREDICTION_AGENTS:
-        raise ConfigError(
-            f"observation.prediction_agents={str(cfg.prediction_agents)!r} must be one of "
-            f"{', '.join(PREDICTION_AGENTS)}"
-        )
 
 
 @dataclass
@@ -133,21 +93,21 @@ class Observer:
     """Renders observations of every agent for one grid and one observation config."""
 
     def __init__(self, grid: Grid, cfg: ObservationConfig, mode: Mode = Mode.lifelong):
-        validate(cfg)
         self.grid = grid
         self.cfg = cfg
         self.mode = Mode(mode)
         self.names = channel_names(cfg)
         self.num_channels = len(self.names)
-        self.visible_only = cfg.prediction_agents == "visible"
+        self.visible_only = cfg.prediction_agents == PredictionAgents.visible
         self._obstacles = np.ascontiguousarray(grid.obstacles.ravel())
-        index = {fam: -1 for fam in CHANNEL_FAMILIES}
+        index = {fam: -1 for fam in Channel}
         c = 0
         for fam in cfg.channels:
             index[fam] = c
-            c += cfg.n_pred if fam == "predictions" else 1
-        self._slots = np.array([index[fam] for fam in CHANNEL_FAMILIES], dtype=np.int64)
-        cor = grid.corridors
+            c += cfg.n_pred if fam == Channel.predictions else 1
+        # The renderer's channel slots, in Channel's order (-1: not rendered).
+        self._slots = np.array([index[fam] for fam in Channel], dtype=np.int64)
+        cor = corridors(grid)
         self._endpoint = cor.is_endpoint.ravel()
         self._cid = cor.corridor_id.ravel()
         self._dx = cor.delta_x.ravel().astype(np.float32)
@@ -185,7 +145,7 @@ class Observer:
         goals = np.ascontiguousarray(state.goals, dtype=np.int64)
         occupant = np.full(grid.num_cells, -1, dtype=np.int64)
         occupant[grid.flat(pos[active])] = np.flatnonzero(active)
-        dist = grid.distances
+        dist = distance_fields(grid)
         k = cfg.n_pred if "predictions" in cfg.channels else 0
         want_path = "path_length" in cfg.channels
         goal_cells = grid.flat(goals)

@@ -41,8 +41,8 @@ except ImportError as e:  # pragma: no cover - depends on the installed extras
         "primal2.env.pettingzoo needs PettingZoo: pip install -e '.[pettingzoo]'"
     ) from e
 
+from primal2.env.config import Mode
 from primal2.env.environment import Environment
-from primal2.env.state import Mode
 from primal2.errors import Primal2Error
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"

@@ -3,24 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
-from enum import Enum
 
 import numpy as np
-
-
-class Mode(str, Enum):
-    """The MAPF variant an environment plays.
-
-    - ``lifelong``: a new goal on every arrival; the episode runs ``max_steps`` steps.
-    - ``oneshot``: the paper's variant; an agent vanishes on arrival and frees its cell, and the
-      episode ends when all are gone.
-    - ``classic``: standard MAPF; agents stay on their goals, and success is all of them there at
-      the same time.
-    """
-
-    lifelong = "lifelong"
-    oneshot = "oneshot"
-    classic = "classic"
 
 
 @dataclass

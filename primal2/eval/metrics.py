@@ -38,12 +38,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from primal2.env.state import Mode
+from primal2.env.config import Mode
 
 if TYPE_CHECKING:
-    from primal2.data.episode import Episode
+    from primal2.data.episode_file import Episode
     from primal2.env.environment import Environment
-    from primal2.eval.episode import EpisodeResult
+    from primal2.planners.episode import EpisodeResult
 
 SUCCESS_FRACTION = 0.95
 """the paper's relaxed success metric: 95 % of the team arrives"""
@@ -179,7 +179,7 @@ def score_episode(
 def score_result(
     env: Environment, result: EpisodeResult, fraction: float = SUCCESS_FRACTION
 ) -> EpisodeScore:
-    """Score an environment after :func:`primal2.eval.episode.run_episode`."""
+    """Score an environment after :func:`primal2.planners.episode.run_episode`."""
     s = env.state
     return score_episode(
         env.mode,
@@ -200,7 +200,7 @@ def score_recorded(
     timed_out: bool = False,
     fraction: float = SUCCESS_FRACTION,
 ) -> EpisodeScore:
-    """Score a recorded episode (:func:`primal2.data.episode.read_episode`) from its states.
+    """Score a recorded episode (:func:`primal2.data.episode_file.read_episode`) from its states.
 
     Args:
         episode: the trajectory: ``positions``/``goals`` ``(T + 1, N, 2)``, ``active`` and

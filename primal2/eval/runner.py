@@ -1,7 +1,7 @@
 """Running a planner on scenarios, in parallel on Ray, into a resumable ``results.jsonl``.
 
 Each scenario is one task (:func:`evaluate_scenario`): build its environment, play one episode
-(:func:`primal2.eval.episode.run_episode`, with the planner's time limit per planning call),
+(:func:`primal2.planners.episode.run_episode`, with the planner's time limit per planning call),
 score it (:mod:`primal2.eval.metrics`) and, for a centralized planner in one-shot mode that
 failed, play the 95 % subsets. Tasks run on Ray workers (``ray.enabled``: a local cluster of
 ``ray.num_cpus`` CPUs, or the cluster at ``ray.address``), or one after another in this process.
@@ -43,12 +43,12 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from primal2.data.dataset import ray_session, to_plain
-from primal2.data.episode import read_episode, write_rollout
+from primal2.data.episode_file import read_episode, write_rollout
+from primal2.env.config import Mode
 from primal2.env.environment import Environment
 from primal2.env.factory import world_meta
-from primal2.env.state import Mode
 from primal2.errors import ConfigError, Primal2Error
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.eval.metrics import EpisodeScore, agent_subsets, score_result
 from primal2.eval.scenarios import Scenario, build_env, env_config, env_digest
 from primal2.planners.base import Planner, make_planner

@@ -35,17 +35,17 @@ from typing import Any
 import numpy as np
 from omegaconf import OmegaConf
 
-from primal2.config import (
+from primal2.env.config import (
     ConventionsConfig,
     EnvConfig,
     MazeEnvConfig,
+    Mode,
     MovingAIEnvConfig,
     ObservationConfig,
     RewardConfig,
 )
 from primal2.env.environment import Environment
 from primal2.env.factory import make_env, make_grid
-from primal2.env.state import Mode
 from primal2.errors import ConfigError
 from primal2.world.grid import Grid
 

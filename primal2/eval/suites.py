@@ -46,7 +46,7 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from primal2.env.state import Mode
+from primal2.env.config import Mode
 from primal2.errors import ConfigError
 from primal2.eval.scenarios import Scenario, read_scenarios, scenario_env
 from primal2.world.maze import maze_side

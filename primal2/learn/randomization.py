@@ -15,11 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from primal2.config import MazeEnvConfig
 from primal2.data.dataset import EpisodeSpec, episode_spec
+from primal2.env.config import MazeEnvConfig, Mode
 from primal2.env.environment import Environment
 from primal2.env.factory import make_env
-from primal2.env.state import Mode
 from primal2.errors import Primal2Error
 from primal2.world.warehouse import generate_warehouse
 

@@ -21,7 +21,7 @@ import torch
 from omegaconf import OmegaConf
 
 from primal2.errors import ConfigError
-from primal2.learn.metrics import MetricsLog, plot_curves
+from primal2.learn.training_log import MetricsLog, plot_curves
 from primal2.learn.preflight import check_learner, check_run_dir, clear_outputs
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
 from primal2.policy.losses import make_optimizer

@@ -5,20 +5,22 @@ current state: positions, goals, next goals where known) and a time budget, what
 action ``(N,)``? Planners read ``env.grid`` and ``env.state`` (and, if learned,
 ``env.observe()`` / ``env.valid_actions()``) and never change the environment.
 
-A planner registers itself under a name with :func:`register_planner`; ``planner=NAME`` in the
-config picks it, and ``planner.*`` keys reach its constructor as its config node.
+A planner registers itself under a name with :func:`register_planner`, with its schema (a
+:class:`~primal2.planners.config.PlannerConfig` subclass); ``planner=NAME`` in the config picks it,
+and the ``planner.*`` keys reach its constructor as that dataclass.
 """
 
 from __future__ import annotations
 
 import importlib
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from primal2.env.state import Mode
+from primal2.env.config import Mode
 from primal2.errors import ConfigError
+from primal2.planners.config import PlannerConfig
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
@@ -38,10 +40,18 @@ class Planner(ABC):
     """
 
     name: ClassVar[str] = ""
+    schema: ClassVar[type[PlannerConfig]] = PlannerConfig
     modes: ClassVar[frozenset[Mode]] = frozenset(Mode)
     centralized: ClassVar[bool] = False
 
-    def __init__(self, cfg: Any = None):
+    def __init__(self, cfg: PlannerConfig | None = None):
+        """``cfg``: the planner's config (its :attr:`schema`'s defaults if None)."""
+        if cfg is None:
+            cfg = self.schema(name=self.name)
+        elif not isinstance(cfg, self.schema):
+            raise ConfigError(
+                f"planner={self.name} takes a {self.schema.__name__}, not a {type(cfg).__name__}"
+            )
         self.cfg = cfg
         self.last_info: dict = {}
 
@@ -72,11 +82,12 @@ class Planner(ABC):
         """
 
 
-def register_planner(name: str):
-    """Class decorator: make a planner available as ``planner=name``."""
+def register_planner(name: str, schema: type[PlannerConfig]):
+    """Class decorator: make a planner available as ``planner=name``, configured by ``schema``."""
 
     def deco(cls: type[Planner]) -> type[Planner]:
         cls.name = name
+        cls.schema = schema
         _REGISTRY[name] = cls
         return cls
 
@@ -102,9 +113,9 @@ def planner_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make_planner(cfg: Any) -> Planner:
+def make_planner(cfg: PlannerConfig) -> Planner:
     """Build the planner named by ``cfg.name``, raising a clear error for an unknown name."""
-    name = cfg.name if hasattr(cfg, "name") else str(cfg)
+    name = cfg.name
     if name not in _REGISTRY and name in BUILTIN:
         importlib.import_module(f"primal2.planners.{BUILTIN[name]}")
     if name not in _REGISTRY:

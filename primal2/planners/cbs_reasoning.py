@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from primal2.planners.low_level import INF
+from primal2.world.corridors import corridors
 
 CARDINAL, SEMI, NON, UNKNOWN = 0, 1, 2, 3
 PRIORITY_NAMES = ("cardinal", "semi-cardinal", "non-cardinal", "unknown")
@@ -229,7 +230,7 @@ class CorridorGeometry:
 
     @classmethod
     def of(cls, grid) -> CorridorGeometry:
-        cor = grid.corridors
+        cor = corridors(grid)
         k = cor.num_corridors
         cid = np.full(grid.num_cells, -1, dtype=np.int64)
         ends = np.full((k, 2), -1, dtype=np.int64)

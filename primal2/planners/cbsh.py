@@ -26,20 +26,21 @@ A search that passes its deadline raises :class:`SolverTimeout`.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import itertools
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from primal2.env.state import Mode
-from primal2.errors import ConfigError
+from primal2.env.config import Mode
 from primal2.planners import cbs_reasoning as rs
 from primal2.planners.base import register_planner
 from primal2.planners.cbs_reasoning import CARDINAL, NON, SEMI, Conflict
+from primal2.planners.config import CBSHConfig, Heuristic
 from primal2.planners.driver import NoSolution, OneShotPlanner, Plan, SolverTimeout
 from primal2.planners.low_level import INF, MDD, AgentConstraints, SpaceTimeAStar, warm_up
 
@@ -47,56 +48,15 @@ if TYPE_CHECKING:
     from primal2.env.environment import Environment
     from primal2.world.grid import Grid
 
-HEURISTICS = ("none", "cg", "dg", "wdg")
-
-
-@dataclass
-class CBSOptions:
-    """Which CBSH-RCT techniques a search uses (the ``planner.*`` keys of :class:`CBSHConfig`)."""
-
-    prioritize_conflicts: bool = True
-    bypass: bool = True
-    heuristic: str = "wdg"
-    rectangle: bool = True
-    corridor: bool = True
-    target: bool = True
-    wdg_node_limit: int = 10
-    """expansions of each two-agent CBS behind a WDG edge weight"""
-
-    @classmethod
-    def plain(cls) -> CBSOptions:
-        """Plain CBS: every technique off."""
-        return cls(False, False, "none", False, False, False)
-
-    @classmethod
-    def from_cfg(cls, cfg: Any) -> CBSOptions:
-        get = (lambda k, d: getattr(cfg, k, d)) if cfg is not None else (lambda k, d: d)
-        base = cls()
-        opts = cls(
-            prioritize_conflicts=bool(get("prioritize_conflicts", base.prioritize_conflicts)),
-            bypass=bool(get("bypass", base.bypass)),
-            heuristic=str(get("heuristic", base.heuristic)),
-            rectangle=bool(get("rectangle", base.rectangle)),
-            corridor=bool(get("corridor", base.corridor)),
-            target=bool(get("target", base.target)),
-            wdg_node_limit=int(get("wdg_node_limit", base.wdg_node_limit)),
-        )
-        if opts.heuristic not in HEURISTICS:
-            raise ConfigError(
-                f"planner.heuristic={opts.heuristic!r}: expected one of {', '.join(HEURISTICS)}"
-            )
-        return opts
-
-    @property
-    def classify(self) -> bool:
-        """Whether conflicts need MDD classification at all."""
-        return (
-            self.prioritize_conflicts
-            or self.heuristic != "none"
-            or self.rectangle
-            or self.corridor
-            or self.target
-        )
+def classifies(opt: CBSHConfig) -> bool:
+    """Whether a search under ``opt`` needs the MDD classification of its conflicts at all."""
+    return (
+        opt.prioritize_conflicts
+        or opt.heuristic != Heuristic.none
+        or opt.rectangle
+        or opt.corridor
+        or opt.target
+    )
 
 
 @dataclass
@@ -228,7 +188,7 @@ class CBSSearch:
         starts: np.ndarray,
         goals: np.ndarray,
         stay: bool,
-        options: CBSOptions | None = None,
+        options: CBSHConfig | None = None,
         deadline: float | None = None,
         max_expansions: int | None = None,
         base: list[frozenset] | None = None,
@@ -242,7 +202,7 @@ class CBSSearch:
         self.goals = np.asarray(goals, dtype=np.int64)
         self.m = int(self.starts.size)
         self.stay = bool(stay)
-        self.opt = options or CBSOptions()
+        self.opt = options or CBSHConfig()
         self.deadline = deadline
         self.max_expansions = max_expansions
         self.base = base or [frozenset()] * self.m
@@ -410,7 +370,7 @@ class CBSSearch:
 
     def _classify_one(self, node: CBSNode, c: Conflict) -> None:
         opt = self.opt
-        if not opt.classify:
+        if not classifies(opt):
             c.priority = NON
             rs.standard_branches(c, self.nbr)
             return
@@ -600,13 +560,8 @@ class CBSSearch:
         )
         v = self.caches.pair_cost.get(ck)
         if v is None:
-            sub_opts = CBSOptions(
-                prioritize_conflicts=True,
-                bypass=self.opt.bypass,
-                heuristic="cg",
-                rectangle=self.opt.rectangle,
-                corridor=self.opt.corridor,
-                target=self.opt.target,
+            sub_opts = dataclasses.replace(
+                self.opt, prioritize_conflicts=True, heuristic=Heuristic.cg
             )
             sub = CBSSearch(
                 self.low,
@@ -656,7 +611,7 @@ class CBSSearch:
                 _, _, _, node = heapq.heappop(self._open)
                 if not node.conflicts:
                     return self._result(True, node, node.g, t0)
-                if not node.classified and self.opt.classify:
+                if not node.classified and classifies(self.opt):
                     self._classify(node)
                 if not node.h_done:
                     node.h_done = True
@@ -707,7 +662,7 @@ class CBSSearch:
             if not node.conflicts:
                 self._push(node)
                 return
-            if self.opt.classify:
+            if classifies(self.opt):
                 self._classify(node)
 
     def _result(self, solved: bool, node: CBSNode | None, bound: int, t0: float) -> CBSResult:
@@ -732,7 +687,7 @@ def solve_cbsh(
     starts: np.ndarray,
     goals: np.ndarray,
     stay: bool = True,
-    options: CBSOptions | None = None,
+    options: CBSHConfig | None = None,
     time_limit: float | None = None,
     low: SpaceTimeAStar | None = None,
 ) -> CBSResult:
@@ -753,16 +708,18 @@ def solve_cbsh(
     return search.solve()
 
 
-@register_planner("cbsh")
+@register_planner("cbsh", CBSHConfig)
 class CBSHPlanner(OneShotPlanner):
     """CBSH-RCT (optimal) run through the lifelong driver; see the module docstring.
 
     ``last_stats`` holds the :class:`CBSStats` of the latest search.
     """
 
+    cfg: CBSHConfig
+
     def reset(self, env: Environment) -> None:
         super().reset(env)
-        self.options = CBSOptions.from_cfg(self.cfg)
+        self.options = self.cfg
         warm_up()
         self._low = SpaceTimeAStar(env.grid)
         self.last_stats: CBSStats | None = None

@@ -44,6 +44,7 @@ import torch
 from primal2.errors import ConfigError
 from primal2.models import resolve_checkpoint
 from primal2.planners.base import Planner, register_planner
+from primal2.planners.config import PIBTConfig, PolicyPlannerConfig, Shield
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.policy.losses import sample_actions
 from primal2.policy.net import InferenceNet
@@ -52,55 +53,44 @@ if TYPE_CHECKING:
     from primal2.env.environment import Environment
 
 
-@register_planner("primal2")
+@register_planner("primal2", PolicyPlannerConfig)
 class LearnedPlanner(Planner):
     """A trained PRIMAL2-style policy, run decentralized (see the module docstring).
 
-    Config keys: :class:`primal2.config.PolicyPlannerConfig` (``checkpoint``, ``greedy``,
-    ``mask_invalid``, ``temperature``, ``threads``, ``precision``, ``shield``, ``seed``).
+    Config keys: :class:`primal2.planners.config.PolicyPlannerConfig` (``checkpoint``,
+    ``greedy``, ``mask_invalid``, ``temperature``, ``threads``, ``precision``, ``shield``,
+    ``seed``).
     """
 
-    def __init__(self, cfg=None):
+    cfg: PolicyPlannerConfig
+
+    def __init__(self, cfg: PolicyPlannerConfig | None = None):
         super().__init__(cfg)
-        path = getattr(cfg, "checkpoint", None)
-        if not path:
+        cfg = self.cfg
+        if not cfg.checkpoint:
             raise ConfigError(
                 f"planner={self.name} needs a trained policy: pass planner.checkpoint=PATH.pt"
             )
-        self.checkpoint = load_checkpoint(resolve_checkpoint(str(path)))
-        precision = getattr(cfg, "precision", "float32")
-        self.net = InferenceNet(self.checkpoint.build_net(), precision=precision)
-        self.greedy = bool(getattr(cfg, "greedy", False))
-        self.mask_invalid = bool(getattr(cfg, "mask_invalid", True))
-        self.temperature = float(getattr(cfg, "temperature", 1.0))
-        if not self.temperature > 0:
-            raise ConfigError(f"planner.temperature={self.temperature} must be > 0")
-        self.threads = int(getattr(cfg, "threads", 2))
-        if self.threads < 1:
-            raise ConfigError(f"planner.threads={self.threads} must be >= 1")
+        self.checkpoint = load_checkpoint(resolve_checkpoint(cfg.checkpoint))
+        self.net = InferenceNet(self.checkpoint.build_net(), precision=cfg.precision)
+        self.greedy = cfg.greedy
+        self.mask_invalid = cfg.mask_invalid
+        self.temperature = cfg.temperature
         self.state: tuple[torch.Tensor, torch.Tensor] | None = None
-        self.shield = getattr(cfg, "shield", None) or None
         self._pibt = None
-        if self.shield is not None:
-            if self.shield != "pibt":
-                raise ConfigError(f"planner.shield={self.shield!r}: expected pibt or null")
-            from types import SimpleNamespace
-
+        if cfg.shield == Shield.pibt:
             from primal2.planners.pibt import PIBTPlanner
 
-            self._pibt = PIBTPlanner(
-                SimpleNamespace(name="pibt", seed=int(getattr(cfg, "seed", 0)))
-            )
+            self._pibt = PIBTPlanner(PIBTConfig(seed=cfg.seed))
 
     def reset(self, env: Environment) -> None:
         super().reset(env)
         if self._pibt is not None:
             self._pibt.reset(env)
         self.checkpoint.check(observation=env.observation_cfg)
-        torch.set_num_threads(self.threads)
+        torch.set_num_threads(self.cfg.threads)
         self.state = self.net.initial_state(env.num_agents)
-        seed = int(getattr(self.cfg, "seed", 0))
-        words = np.random.SeedSequence([seed, env.seed]).generate_state(2, dtype=np.uint32)
+        words = np.random.SeedSequence([self.cfg.seed, env.seed]).generate_state(2, dtype=np.uint32)
         self.generator = torch.Generator().manual_seed(int(words[0]) << 32 | int(words[1]))
 
     def act(self, env: Environment, budget: float) -> np.ndarray:
@@ -156,7 +146,7 @@ class LearnedPlanner(Planner):
         )
 
 
-@register_planner("primal")
+@register_planner("primal", PolicyPlannerConfig)
 class PrimalPlanner(LearnedPlanner):
     """PRIMAL (v1) as a planner: the same decentralized policy, run on a checkpoint trained on
     the 4-map ``primal1`` observation (``conf/planner/primal.yaml`` selects it)."""

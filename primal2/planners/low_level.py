@@ -16,7 +16,7 @@ Two goal semantics, as the environment plays them:
 - *vanish* (the paper's one-shot MAPF, and lifelong replanning, which replans at every arrival):
   the agent disappears on its first visit to the goal, and the cost is that arrival time.
 
-The heuristic is the agent's BFS distance field (``grid.distances``). Beyond the last constrained
+The heuristic is the agent's BFS distance field (``distance_fields(grid)``). Beyond the last constrained
 timestep the search is time-invariant, so states ``(cell, t >= T_cap)`` share one slot: the
 state space is bounded by ``(T_cap + 1) * H * W`` and the search always terminates.
 
@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from primal2.world.distance import distance_fields
 from primal2.world.grid import Grid
 
 #: "For ever" as a time: the upper end of open-ended ranges, and "no length bound".
@@ -773,7 +774,7 @@ class SpaceTimeAStar:
         self.grid = grid
         self.nbr = np.ascontiguousarray(grid.neighbors)
         self.num_cells = grid.num_cells
-        self.unreachable = int(grid.distances.unreachable)
+        self.unreachable = int(distance_fields(grid).unreachable)
         self._stamp = np.zeros(0, dtype=np.int32)
         self._best_t = np.zeros(0, dtype=np.int64)
         self._best_c = np.zeros(0, dtype=np.int64)
@@ -788,7 +789,7 @@ class SpaceTimeAStar:
         """``(C,)`` BFS distances to ``goal`` (a flat cell), cached."""
         h = self._h.get(goal)
         if h is None:
-            d = self.grid.distances
+            d = distance_fields(self.grid)
             slot = d.slots(np.array([goal]))[0]
             h = d.table[slot].copy()
             self._h[goal] = h

@@ -4,7 +4,7 @@ The paper's expert (ε = 2 for imitation demonstrations) and a centralized basel
 lifelong tests, ε = 10 one-shot, 60 s per call). Subdimensional expansion (Wagner & Choset 2015):
 
 - every agent has an individually optimal policy: a step down its BFS distance field
-  (``grid.distances``); agents outside the collision set of a search node follow it, and only
+  (``distance_fields(grid)``); agents outside the collision set of a search node follow it, and only
   the agents in the set branch over all their moves;
 - a collision met below a node adds the colliding agents to the node's collision set and is
   back-propagated to every ancestor, reopening those whose set grew;
@@ -37,15 +37,17 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from primal2.env.state import Mode
+from primal2.env.config import Mode
 from primal2.errors import ConfigError
 from primal2.planners import _mstar
 from primal2.planners.base import register_planner
+from primal2.planners.config import ODrMStarConfig
 from primal2.planners.driver import NoSolution, OneShotPlanner, Plan, SolverTimeout
+from primal2.world.distance import distance_fields
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
@@ -57,12 +59,10 @@ INITIAL_NODES = 1 << 14
 COST_MODELS = {"classic": _mstar.CLASSIC, "vanish": _mstar.VANISH, "free_wait": _mstar.FREE_WAIT}
 
 
-def check_settings(inflation: float, time_limit: float | None, prefix: str = "planner.") -> None:
-    """Raise a :class:`ConfigError` naming the key for ε < 1 or a time limit <= 0."""
+def _check_inflation(inflation: float) -> None:
+    """Raise a :class:`ConfigError` for ε < 1 (the planner's config checks its own keys)."""
     if not (isinstance(inflation, int | float) and math.isfinite(inflation) and inflation >= 1):
-        raise ConfigError(f"{prefix}inflation={inflation} must be a number >= 1")
-    if time_limit is not None and not time_limit > 0:
-        raise ConfigError(f"{prefix}time_limit={time_limit} must be > 0 seconds")
+        raise ConfigError(f"inflation={inflation} must be a number >= 1")
 
 
 def solve(
@@ -76,7 +76,7 @@ def solve(
     operator_decomposition: bool = True,
     col_set_memory: bool = True,
     costs: str = "classic",
-    max_nodes: int = 1 << 23,
+    max_nodes: int = ODrMStarConfig.max_nodes,
     initial_nodes: int = INITIAL_NODES,
     stats: dict | None = None,
 ) -> np.ndarray:
@@ -112,7 +112,7 @@ def solve(
         NoSolution: a goal is unreachable, goals collide (classic), or the search space is
             exhausted.
     """
-    check_settings(inflation, None, prefix="")
+    _check_inflation(inflation)
     if costs not in COST_MODELS:
         raise ValueError(f"costs={costs!r}: expected one of {', '.join(COST_MODELS)}")
     model = COST_MODELS[costs]
@@ -135,7 +135,7 @@ def solve(
         raise ValueError("two agents share a start cell")
     if not vanish and np.unique(g_flat).size != m:
         raise NoSolution("two agents share a goal cell")
-    fields = grid.distances
+    fields = distance_fields(grid)
     slots = fields.slots(g_flat)
     table = fields.table[slots]
     unreachable = table[np.arange(m), s_flat] == fields.unreachable
@@ -225,28 +225,22 @@ def _grow_node_pools(caps: np.ndarray, max_nodes: int) -> None:
         caps[q] = int(caps[q] * factor)
 
 
-@register_planner("odrmstar")
+@register_planner("odrmstar", ODrMStarConfig)
 class ODrMStarPlanner(OneShotPlanner):
     """ODrM* through the lifelong driver (lifelong, one-shot), or one plan (classic).
 
-    Config keys (``primal2.config.ODrMStarConfig``): ``inflation`` (ε), ``time_limit`` (seconds
-    per call), ``recursive``, ``operator_decomposition``, ``col_set_memory``, ``max_nodes``.
+    Config keys (:class:`primal2.planners.config.ODrMStarConfig`): ``inflation`` (ε),
+    ``time_limit`` (seconds per call), ``recursive``, ``operator_decomposition``,
+    ``col_set_memory``, ``max_nodes``.
 
     Attributes:
         stats: the search statistics of the latest call (see :func:`solve`).
     """
 
-    def __init__(self, cfg: Any = None):
+    cfg: ODrMStarConfig
+
+    def __init__(self, cfg: ODrMStarConfig | None = None):
         super().__init__(cfg)
-        self.inflation = float(_get(cfg, "inflation", 2.0))
-        time_limit = _get(cfg, "time_limit", 60.0)
-        check_settings(self.inflation, time_limit)
-        self.recursive = bool(_get(cfg, "recursive", True))
-        self.operator_decomposition = bool(_get(cfg, "operator_decomposition", True))
-        self.col_set_memory = bool(_get(cfg, "col_set_memory", True))
-        self.max_nodes = int(_get(cfg, "max_nodes", 1 << 23))
-        if self.max_nodes < 16:
-            raise ConfigError(f"planner.max_nodes={self.max_nodes} must be >= 16")
         self.stats: dict = {}
         self._capacity = INITIAL_NODES
 
@@ -263,13 +257,13 @@ class ODrMStarPlanner(OneShotPlanner):
             grid,
             starts,
             goals,
-            self.inflation,
+            self.cfg.inflation,
             deadline,
-            recursive=self.recursive,
-            operator_decomposition=self.operator_decomposition,
-            col_set_memory=self.col_set_memory,
+            recursive=self.cfg.recursive,
+            operator_decomposition=self.cfg.operator_decomposition,
+            col_set_memory=self.cfg.col_set_memory,
             costs=self._costs,
-            max_nodes=self.max_nodes,
+            max_nodes=self.cfg.max_nodes,
             initial_nodes=self._capacity,
             stats=self.stats,
         )
@@ -287,13 +281,6 @@ class ODrMStarPlanner(OneShotPlanner):
         if self._k >= self._plan.length:
             return not bool(s.on_goal()[self._agents].all())
         return not np.array_equal(s.positions[self._agents], self._plan.paths[self._k])
-
-
-def _get(cfg: Any, key: str, default: Any) -> Any:
-    if cfg is None:
-        return default
-    value = getattr(cfg, key, None)
-    return default if value is None else value
 
 
 _WARM = False

@@ -34,9 +34,9 @@ import numba
 import numpy as np
 
 from primal2.env.collisions import resolve_moves
-from primal2.env.state import Mode
-from primal2.errors import ConfigError
+from primal2.env.config import Mode
 from primal2.planners.base import register_planner
+from primal2.planners.config import PBSConfig
 from primal2.planners.driver import OneShotPlanner, Plan, SolverTimeout, path_actions
 from primal2.planners.low_level import ConflictTable, SpaceTimeAStar, warm_up
 from primal2.world.grid import ACTION_DELTAS
@@ -328,7 +328,7 @@ def resolve_first_step(grid: Grid, paths: np.ndarray, stay: bool) -> np.ndarray:
     return np.stack([cur, new])
 
 
-@register_planner("pbs")
+@register_planner("pbs", PBSConfig)
 class PBSPlanner(OneShotPlanner):
     """Windowed PBS through the lifelong driver; see the module docstring.
 
@@ -336,14 +336,12 @@ class PBSPlanner(OneShotPlanner):
     replans that fell back to waiting.
     """
 
+    cfg: PBSConfig
+
     def reset(self, env: Environment) -> None:
         super().reset(env)
-        self.window = int(getattr(self.cfg, "window", 5))
-        self.horizon = int(getattr(self.cfg, "horizon", 5))
-        if self.window < 1 or self.horizon < 1:
-            raise ConfigError(
-                f"planner.window={self.window} and planner.horizon={self.horizon} must be >= 1"
-            )
+        self.window = self.cfg.window
+        self.horizon = self.cfg.horizon
         self.replan_every = self.horizon
         warm_up()
         self._low = SpaceTimeAStar(env.grid)

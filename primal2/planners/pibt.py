@@ -1,7 +1,7 @@
 """PIBT: priority inheritance with backtracking (Okumura et al.), ``planner=pibt``.
 
 Every step, agents in priority order pick the best free cell among their own cell and its free
-neighbours by the BFS distance to their goal (``grid.distances``). An agent that wants the cell of
+neighbours by the BFS distance to their goal (``distance_fields(grid)``). An agent that wants the cell of
 a lower-priority agent that has not planned yet makes it plan next, inheriting the priority; that
 agent may not take its parent's cell (no swaps), and if it finds no cell the parent tries its next
 candidate (backtracking). The joint move has no vertex conflicts and no swaps; following into a
@@ -32,12 +32,14 @@ import numpy as np
 
 from primal2.planners._pibt import pibt_step
 from primal2.planners.base import Planner, register_planner
+from primal2.planners.config import PIBTConfig
+from primal2.world.distance import distance_fields
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
 
 
-@register_planner("pibt")
+@register_planner("pibt", PIBTConfig)
 class PIBTPlanner(Planner):
     """PIBT over the grid's distance fields; ``planner.seed`` fixes the tie-breaks.
 
@@ -47,11 +49,12 @@ class PIBTPlanner(Planner):
         tie: ``(N,)`` float64 distinct fractions in [0, 1) (the priority's tie-breaker).
     """
 
+    cfg: PIBTConfig
+
     def reset(self, env: Environment) -> None:
         super().reset(env)
         n = env.num_agents
-        seed = int(getattr(self.cfg, "seed", 0))
-        self.rng = np.random.default_rng(np.random.SeedSequence([seed, env.seed]))
+        self.rng = np.random.default_rng(np.random.SeedSequence([self.cfg.seed, env.seed]))
         self.tie = self.rng.permutation(n).astype(np.float64) / max(n, 1)
         self.elapsed = np.zeros(n, dtype=np.int64)
         self._reached = env.state.goals_reached.copy()
@@ -64,7 +67,7 @@ class PIBTPlanner(Planner):
         none = np.zeros(0, dtype=np.int64)
         pibt_step(
             env.grid.neighbors,
-            env.grid.distances.table,
+            distance_fields(env.grid).table,
             none,
             none,
             np.zeros(0, dtype=bool),
@@ -97,11 +100,11 @@ class PIBTPlanner(Planner):
         agents = np.flatnonzero(s.active)
         order = agents[np.argsort(-priority[agents])]  # priorities are distinct
         slots = np.zeros(n, dtype=np.int64)
-        slots[agents] = grid.distances.slots(grid.flat(s.goals[agents]))
+        slots[agents] = distance_fields(grid).slots(grid.flat(s.goals[agents]))
         noise = self.rng.random((n, 5))
         pibt_step(
             grid.neighbors,
-            grid.distances.table,
+            distance_fields(grid).table,
             slots,
             cells,
             s.active,
@@ -110,7 +113,7 @@ class PIBTPlanner(Planner):
             self._occ_now,
             self._occ_next,
             self._next,
-            env.valid_actions() if getattr(self.cfg, "conventions", False) else self._all,
+            env.valid_actions() if self.cfg.conventions else self._all,
             np.zeros((n, 5)) if preference is None else np.asarray(preference, dtype=np.float64),
         )
         # The action is the column of Grid.neighbors that leads to the planned cell (0 = stay).

@@ -6,20 +6,23 @@ import numpy as np
 
 from primal2.env.environment import Environment
 from primal2.planners.base import Planner, register_planner
+from primal2.planners.config import GreedyPlannerConfig, RandomPlannerConfig
+from primal2.world.distance import distance_fields
 
 
-@register_planner("random")
+@register_planner("random", RandomPlannerConfig)
 class RandomPlanner(Planner):
     """Uniformly random actions, among the valid ones by default (``planner.valid_only``)."""
 
+    cfg: RandomPlannerConfig
+
     def reset(self, env: Environment) -> None:
         super().reset(env)
-        seed = int(getattr(self.cfg, "seed", 0))
-        self.rng = np.random.default_rng(np.random.SeedSequence([seed, env.seed]))
+        self.rng = np.random.default_rng(np.random.SeedSequence([self.cfg.seed, env.seed]))
 
     def act(self, env: Environment, budget: float) -> np.ndarray:
         n = env.num_agents
-        if getattr(self.cfg, "valid_only", True):
+        if self.cfg.valid_only:
             mask = env.valid_actions()
         else:
             mask = np.ones((n, 5), dtype=bool)
@@ -27,7 +30,7 @@ class RandomPlanner(Planner):
         return (self.rng.random((n, 5)) * mask + mask).argmax(axis=1)
 
 
-@register_planner("greedy")
+@register_planner("greedy", GreedyPlannerConfig)
 class GreedyPlanner(Planner):
     """Each agent steps along its distance field to its goal, and waits when the best cell is held.
 
@@ -39,7 +42,7 @@ class GreedyPlanner(Planner):
         grid, s = env.grid, env.state
         cells = grid.flat(s.positions)
         nbr = grid.neighbors[cells]  # (N, 5), column 0 = own cell
-        dist = grid.distances
+        dist = distance_fields(grid)
         d = dist.lookup(grid.flat(s.goals), np.maximum(nbr, 0)).astype(np.int64)
         d[nbr < 0] = np.iinfo(np.int64).max
         best = d.argmin(axis=1)

@@ -18,7 +18,6 @@ the real name.
 
 from __future__ import annotations
 
-import dataclasses
 import numbers
 import os
 import pickle
@@ -30,10 +29,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
 
-from primal2.config import ObservationConfig, PolicyConfig
+from primal2.env.config import ObservationConfig
 from primal2.errors import CheckpointError, ConfigError
+from primal2.plain import from_plain, plain
+from primal2.policy.config import PolicyConfig
 from primal2.policy.net import NetSpec, Primal2Net
 
 FORMAT = "primal2.checkpoint"
@@ -43,21 +43,10 @@ WIDTH_KEYS = ("conv_channels", "hidden", "goal_fc")
 _KEYS = ("net", "optimizer", "episode", "config", "extra")
 
 
-def _plain(node: Any) -> dict:
-    """A plain dict (enums as strings) of a DictConfig, a config dataclass or a mapping."""
-    if node is None:
-        return {}
-    if dataclasses.is_dataclass(node) and not isinstance(node, type):
-        node = OmegaConf.structured(node)
-    elif not isinstance(node, DictConfig):
-        node = OmegaConf.create(dict(node))
-    return OmegaConf.to_container(node, resolve=True, enum_to_str=True)
-
-
-def _complete(schema: type, node: Any) -> dict:
-    """``node`` merged over the schema's defaults: every key present, types checked."""
-    merged = OmegaConf.merge(OmegaConf.structured(schema), OmegaConf.create(_plain(node)))
-    return OmegaConf.to_container(merged, resolve=True, enum_to_str=True)
+def _complete(schema: type, data: Any) -> dict:
+    """``data`` (a config dataclass or plain data) over the schema's defaults, as plain data:
+    every key present, types and values checked."""
+    return plain(from_plain(schema, plain(data)))
 
 
 @dataclass
@@ -82,19 +71,27 @@ class Checkpoint:
 
     @property
     def observation(self) -> dict:
-        """The complete ``observation`` section."""
+        """The complete ``observation`` section, as plain data."""
         return self.config["observation"]
 
     @property
     def policy(self) -> dict:
-        """The complete ``policy`` section."""
+        """The complete ``policy`` section, as plain data."""
         return self.config["policy"]
 
     @property
+    def observation_config(self) -> ObservationConfig:
+        """The observation the network was trained on."""
+        return from_plain(ObservationConfig, self.observation)
+
+    @property
+    def policy_config(self) -> PolicyConfig:
+        """The network's widths."""
+        return from_plain(PolicyConfig, self.policy)
+
+    @property
     def spec(self) -> NetSpec:
-        return NetSpec.from_config(
-            OmegaConf.create(self.policy), OmegaConf.create(self.observation)
-        )
+        return NetSpec.from_config(self.policy_config, self.observation_config)
 
     def build_net(self) -> Primal2Net:
         """The network with the saved weights (in eval mode)."""
@@ -123,7 +120,9 @@ class Checkpoint:
         except (ValueError, KeyError) as e:
             raise CheckpointError(f"{self.path}: optimizer state does not fit ({e})") from None
 
-    def check(self, observation: Any = None, policy: Any = None) -> None:
+    def check(
+        self, observation: ObservationConfig | None = None, policy: PolicyConfig | None = None
+    ) -> None:
         """Raise a :class:`CheckpointError` naming the first key where the checkpoint's
         observation config (every key) or policy widths differ from the requested ones."""
         if observation is not None:
@@ -150,7 +149,7 @@ def save_checkpoint(
     net: Primal2Net,
     optimizer: torch.optim.Optimizer | None,
     episode: int,
-    cfg_dict: Any,
+    cfg_dict: object,
     extra: dict | None = None,
 ) -> Path:
     """Write a checkpoint atomically (temporary file, fsync, rename).
@@ -160,7 +159,7 @@ def save_checkpoint(
         net: the network.
         optimizer: its optimizer, or None.
         episode: training episodes done.
-        cfg_dict: the full config (DictConfig, dataclass or mapping) with ``observation`` and
+        cfg_dict: the full config (a config dataclass, or plain data) with ``observation`` and
             ``policy`` sections that describe ``net``; missing keys take the schema defaults.
         extra: plain data to keep beside (numbers, strings, lists, dicts).
 
@@ -171,11 +170,12 @@ def save_checkpoint(
         ValueError: ``cfg_dict`` does not describe ``net``.
     """
     path = Path(path)
-    config = _plain(cfg_dict)
+    config = plain(cfg_dict)
     config["observation"] = _complete(ObservationConfig, config.get("observation"))
     config["policy"] = _complete(PolicyConfig, config.get("policy"))
     described = NetSpec.from_config(
-        OmegaConf.create(config["policy"]), OmegaConf.create(config["observation"])
+        from_plain(PolicyConfig, config["policy"]),
+        from_plain(ObservationConfig, config["observation"]),
     )
     if described != net.spec:
         raise ValueError(f"the config describes {described}, but the network is {net.spec}")
@@ -298,14 +298,16 @@ def _check_entries(path: Path, data: dict) -> None:
 
 
 def load_checkpoint(
-    path: str | os.PathLike, observation: Any = None, policy: Any = None
+    path: str | os.PathLike,
+    observation: ObservationConfig | None = None,
+    policy: PolicyConfig | None = None,
 ) -> Checkpoint:
     """Read a checkpoint, and check it against the requested configs.
 
     Args:
         path: the ``.pt`` file.
-        observation: the requested observation config node; None skips the check.
-        policy: the requested policy config node (its widths are checked); None skips it.
+        observation: the requested observation config; None skips the check.
+        policy: the requested policy config (its widths are checked); None skips it.
 
     Returns:
         :class:`Checkpoint` (on the CPU).

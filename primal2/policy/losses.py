@@ -27,11 +27,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from primal2.policy.config import InvalidLabels, LossConfig
 
 
 @dataclass
@@ -146,24 +147,25 @@ def valid_loss(logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
 
 
 def imitation_targets(
-    actions: torch.Tensor, valid: torch.Tensor, how: Any = "keep"
+    actions: torch.Tensor, valid: torch.Tensor, how: InvalidLabels = InvalidLabels.keep
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The expert's ``actions (N,)`` int under the rule ``how`` (``learner.invalid_labels``) for
     those the ``valid (N, 5)`` bool masks forbid: ``keep`` them, ``drop`` them or replace them by
     staying (action 0). Returns the targets ``(N,)`` and which steps imitate ``(N,)`` bool."""
-    how = getattr(how, "value", how)
+    how = InvalidLabels(how)
     ok = valid.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1).bool()
-    if how == "keep":
+    if how == InvalidLabels.keep:
         return actions, torch.ones_like(ok)
-    if how == "drop":
+    if how == InvalidLabels.drop:
         return actions, ok
-    if how == "stay":
-        return torch.where(ok, actions, torch.zeros_like(actions)), torch.ones_like(ok)
-    raise ValueError(f"learner.invalid_labels={how!r}: expected keep, drop or stay")
+    return torch.where(ok, actions, torch.zeros_like(actions)), torch.ones_like(ok)
 
 
 def convention_imitation_loss(
-    logits: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor, how: Any = "keep"
+    logits: torch.Tensor,
+    actions: torch.Tensor,
+    valid: torch.Tensor,
+    how: InvalidLabels = InvalidLabels.keep,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`imitation_loss` of ``logits (N, 5)`` on the targets of :func:`imitation_targets`
     (the expert's ``actions (N,)`` under the rule ``how`` for those ``valid (N, 5)`` forbids).
@@ -188,7 +190,7 @@ def a3c_loss(
     rewards: torch.Tensor,
     valid: torch.Tensor,
     bootstrap: torch.Tensor | float,
-    cfg: Any,
+    cfg: LossConfig,
 ) -> LossTerms:
     """The combined A3C loss of one stretch of ``T`` steps (see the module docstring).
 
@@ -259,17 +261,17 @@ def sample_actions(
 # ------------------------------------------------------------------------------ optimizer
 
 
-def learning_rate(episode: int, cfg: Any) -> float:
-    """``lr / sqrt(1 + lr_decay * episode)`` for a :class:`primal2.config.LossConfig` node."""
+def learning_rate(episode: int, cfg: LossConfig) -> float:
+    """``lr / sqrt(1 + lr_decay * episode)``."""
     return float(cfg.lr) / math.sqrt(1.0 + float(cfg.lr_decay) * float(episode))
 
 
-def make_optimizer(net: nn.Module, cfg: Any, episode: int = 0) -> torch.optim.NAdam:
+def make_optimizer(net: nn.Module, cfg: LossConfig, episode: int = 0) -> torch.optim.NAdam:
     """NAdam over ``net``'s parameters at the learning rate of ``episode``."""
     return torch.optim.NAdam(net.parameters(), lr=learning_rate(episode, cfg))
 
 
-def set_learning_rate(optimizer: torch.optim.Optimizer, episode: int, cfg: Any) -> float:
+def set_learning_rate(optimizer: torch.optim.Optimizer, episode: int, cfg: LossConfig) -> float:
     """Set every parameter group's learning rate to that of ``episode``; returns it."""
     lr = learning_rate(episode, cfg)
     for group in optimizer.param_groups:
@@ -277,7 +279,7 @@ def set_learning_rate(optimizer: torch.optim.Optimizer, episode: int, cfg: Any) 
     return lr
 
 
-def clip_gradients(net: nn.Module, cfg: Any) -> float:
+def clip_gradients(net: nn.Module, cfg: LossConfig) -> float:
     """Clip ``net``'s gradients to the global L2 norm ``cfg.grad_clip``; returns the norm before
     clipping."""
     return float(nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip))

@@ -27,13 +27,15 @@ import copy
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from primal2.env.config import ObservationConfig
+from primal2.env.observation import channel_names
 from primal2.errors import ConfigError
+from primal2.policy.config import PolicyConfig, Precision
 from primal2.policy.precision import (
     PRECISIONS,
     Bfloat16Path,
@@ -65,10 +67,10 @@ class NetSpec:
     """
 
     in_channels: int
-    fov: int = 11
-    conv_channels: int = 32
-    hidden: int = 256
-    goal_fc: int = 12
+    fov: int = ObservationConfig.fov
+    conv_channels: int = PolicyConfig.conv_channels
+    hidden: int = PolicyConfig.hidden
+    goal_fc: int = PolicyConfig.goal_fc
 
     def __post_init__(self):
         if self.fov // 4 < 1:
@@ -83,17 +85,14 @@ class NetSpec:
             raise ConfigError("observation.channels: the network needs at least one map")
 
     @classmethod
-    def from_config(cls, policy: Any, observation: Any) -> NetSpec:
-        """The spec of a ``policy`` config node (:class:`primal2.config.PolicyConfig`) on an
-        ``observation`` config node (:class:`primal2.config.ObservationConfig`)."""
-        from primal2.env.observation import channel_names
-
+    def from_config(cls, policy: PolicyConfig, observation: ObservationConfig) -> NetSpec:
+        """The spec of a network of ``policy``'s widths on ``observation``'s channels."""
         return cls(
             in_channels=len(channel_names(observation)),
-            fov=int(observation.fov),
-            conv_channels=int(policy.conv_channels),
-            hidden=int(policy.hidden),
-            goal_fc=int(policy.goal_fc),
+            fov=observation.fov,
+            conv_channels=policy.conv_channels,
+            hidden=policy.hidden,
+            goal_fc=policy.goal_fc,
         )
 
     @property
@@ -400,16 +399,17 @@ def num_parameters(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters() if p.requires_grad)
 
 
-def make_net(policy: Any, observation: Any) -> Primal2Net:
-    """A freshly initialised network for a ``policy`` and an ``observation`` config node."""
+def make_net(policy: PolicyConfig, observation: ObservationConfig) -> Primal2Net:
+    """A freshly initialised network of ``policy``'s widths on ``observation``'s channels."""
     return Primal2Net(NetSpec.from_config(policy, observation))
 
 
-def make_training_net(cfg: Any) -> Primal2Net:
-    """The network that trains under the root config ``cfg``: :func:`make_net` of its
-    ``policy`` and ``observation``, its convolutions in ``learner.precision`` (float32, or
+def make_training_net(
+    policy: PolicyConfig, observation: ObservationConfig, precision: Precision
+) -> Primal2Net:
+    """:func:`make_net`, its convolutions in ``precision`` (``learner.precision``: float32, or
     bfloat16 under autocast: 1.5x faster for the default net and 2.2x for the paper's on a CPU
     with AMX, slower on one without bfloat16 units)."""
-    net = make_net(cfg.policy, cfg.observation)
-    net.torso_dtype = torso_dtype(cfg.learner.get("precision", "float32"), "learner.precision")
+    net = make_net(policy, observation)
+    net.torso_dtype = torso_dtype(precision, "learner.precision")
     return net

@@ -1,7 +1,7 @@
 """``task=export``: the env's world and scenario as moving.ai files, for planners outside primal2.
 
 ``python -m primal2 task=export env=maze env.num_agents=16 task.dir=scenarios/maze16`` writes
-``STEM.map``, ``STEM.scen`` and ``STEM.goals.json`` (see :mod:`primal2.world.exchange`) and prints
+``STEM.map``, ``STEM.scen`` and ``STEM.goals.json`` (see :mod:`primal2.env.exchange`) and prints
 the overrides that import them back. Its LAST stdout line is one JSON object: ``map``, ``scen``,
 ``goals_file``, ``num_agents``, ``mode``, ``max_steps``, ``seed``, ``goals_per_agent``
 (``{"min", "max"}``) and ``overrides`` (the import's command-line overrides, one string).
@@ -15,7 +15,7 @@ from typing import Any
 
 from primal2.env.factory import make_env
 from primal2.tasks.common import run_dir
-from primal2.world.exchange import export_scenario
+from primal2.env.exchange import export_scenario
 
 
 def run(cfg: Any) -> dict:

@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from primal2.data.episode import read_episode
+from primal2.data.episode_file import read_episode
 from primal2.errors import ConfigError, EpisodeFormatError
 from primal2.viz.rerun_log import log_episode
 

@@ -17,10 +17,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from primal2.data.episode import read_episode, write_rollout
+from primal2.data.episode_file import read_episode, write_rollout
 from primal2.env.factory import make_env, world_meta
 from primal2.errors import ConfigError
-from primal2.eval.episode import run_episode
+from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.tasks.common import run_dir
 

@@ -37,8 +37,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from primal2.config import VizConfig
-from primal2.data.episode import Episode
+from primal2.data.episode_file import Episode
+from primal2.viz.config import VizConfig
+from primal2.world.corridors import corridors
 
 #: Class id of agent 0 in the annotation context (lower ids are the grid's classes).
 AGENT_CLASS = 16
@@ -122,7 +123,7 @@ def log_episode(
     """Write an episode as a rerun recording.
 
     Args:
-        episode: the episode (as read by :func:`primal2.data.episode.read_episode`).
+        episode: the episode (as read by :func:`primal2.data.episode_file.read_episode`).
         path: the ``.rrd`` file to write (atomically: a temporary file beside it, renamed).
         viz: a :class:`primal2.config.VizConfig` node (default: its defaults).
         step_seconds: ``(T,)`` planning time of each step; default: the file's
@@ -178,7 +179,7 @@ def _log_static(rec: rr.RecordingStream, episode: Episode, viz: Any) -> None:
     ]
     rec.log("world", rr.AnnotationContext(_GRID_CLASSES + agents), static=True)
     classes = grid.obstacles.astype(np.uint8) * OBSTACLE
-    cor = grid.corridors
+    cor = corridors(grid)
     if viz.corridors:
         classes[cor.corridor_id >= 0] = CORRIDOR
     rec.log("world/grid", rr.SegmentationImage(classes, draw_order=0.0), static=True)

@@ -98,7 +98,7 @@ class Corridors:
 
 
 def find_corridors(grid: Grid) -> Corridors:
-    """Analyse the corridors of ``grid`` (once per grid; ``Grid.corridors`` caches it)."""
+    """Analyse the corridors of ``grid`` (:func:`corridors` does it once per grid)."""
     h, w = grid.shape
     deg = grid.degree
     candidate = grid.free & (deg >= 1) & (deg <= 2)
@@ -239,3 +239,8 @@ def find_corridors(grid: Grid) -> Corridors:
         delta_x=delta_x,
         delta_y=delta_y,
     )
+
+
+def corridors(grid: Grid) -> Corridors:
+    """The corridor analysis of ``grid``, computed on first use and kept with the grid."""
+    return grid.memo("corridors", find_corridors)

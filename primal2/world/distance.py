@@ -21,6 +21,10 @@ if TYPE_CHECKING:
     from primal2.world.grid import Grid
 
 
+#: The distance-field cache's default memory bound (env.distance_cache_mb sets another).
+DEFAULT_CACHE_BYTES = 256 * 2**20
+
+
 class DistanceFields:
     """An LRU cache of BFS distance fields of one grid.
 
@@ -29,7 +33,7 @@ class DistanceFields:
         max_bytes: the memory bound of the table (soft: a single request may exceed it).
     """
 
-    def __init__(self, grid: Grid, max_bytes: int = 256 * 2**20):
+    def __init__(self, grid: Grid, max_bytes: int = DEFAULT_CACHE_BYTES):
         self.grid = grid
         self.max_bytes = int(max_bytes)
         n_cells = grid.num_cells
@@ -157,3 +161,13 @@ class DistanceFields:
         slots = self.slots(goals)
         idx = slots.reshape(slots.shape + (1,) * (cells.ndim - slots.ndim))
         return self.table[idx, cells]
+
+
+def distance_fields(grid: Grid) -> DistanceFields:
+    """The distance-field cache of ``grid``, made on first use and kept with the grid."""
+    return grid.memo("distances", DistanceFields)
+
+
+def bound_cache(grid: Grid, max_bytes: int) -> None:
+    """Bound the memory of ``grid``'s distance-field cache (``env.distance_cache_mb``)."""
+    distance_fields(grid).max_bytes = int(max_bytes)

@@ -16,15 +16,14 @@ action   name    (d_row, d_col)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import Any, TypeVar
 
 import numpy as np
 from scipy import ndimage
 
-if TYPE_CHECKING:
-    from primal2.world.corridors import Corridors
-    from primal2.world.distance import DistanceFields
+T = TypeVar("T")
 
 #: Action deltas ``(5, 2)`` in ``(d_row, d_col)``, indexed by action id.
 ACTION_DELTAS = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
@@ -46,7 +45,8 @@ class Grid:
         meta: generator parameters or the source path, copied into episode metadata.
 
     Derived properties are computed on first use and cached: the move table, free-neighbour
-    degrees, connected components, the corridor analysis and the BFS distance fields.
+    degrees and connected components; other modules' analyses (corridors, BFS distance fields)
+    are kept with the grid through :meth:`memo`.
     """
 
     def __init__(self, obstacles: np.ndarray, name: str = "grid", meta: dict | None = None):
@@ -59,7 +59,7 @@ class Grid:
         self.obstacles.setflags(write=False)
         self.name = name
         self.meta = dict(meta or {})
-        self._distance_cache_bytes = 256 * 2**20
+        self._memo: dict[str, Any] = {}
 
     # ----------------------------------------------------------------------------- geometry
     @property
@@ -175,25 +175,13 @@ class Grid:
         return int(self.component_sizes.size)
 
     # ----------------------------------------------------------------------------- analyses
-    @cached_property
-    def corridors(self) -> Corridors:
-        """The corridor analysis of the paper's Sec. IV-A (see :mod:`primal2.world.corridors`)."""
-        from primal2.world.corridors import find_corridors
-
-        return find_corridors(self)
-
-    def set_distance_cache_bytes(self, max_bytes: int) -> None:
-        """Bound the memory of the distance-field cache (before its first use)."""
-        self._distance_cache_bytes = int(max_bytes)
-        if "distances" in self.__dict__:
-            self.distances.max_bytes = int(max_bytes)
-
-    @cached_property
-    def distances(self) -> DistanceFields:
-        """BFS distance fields to goal cells, cached (see :mod:`primal2.world.distance`)."""
-        from primal2.world.distance import DistanceFields
-
-        return DistanceFields(self, max_bytes=self._distance_cache_bytes)
+    def memo(self, key: str, build: Callable[[Grid], T]) -> T:
+        """``build(self)``, computed on first use and kept with the grid under ``key``: the
+        analyses of other modules (:func:`primal2.world.corridors.corridors`,
+        :func:`primal2.world.distance.distance_fields`) live here without the grid knowing them."""
+        if key not in self._memo:
+            self._memo[key] = build(self)
+        return self._memo[key]
 
     # ----------------------------------------------------------------------------- text
     def to_strings(self) -> list[str]:

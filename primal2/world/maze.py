@@ -25,6 +25,8 @@ from primal2.errors import ConfigError
 from primal2.world.grid import Grid
 
 _STEPS = ((0, -2), (0, 2), (-2, 0), (2, 0))
+#: The original's probability that a growing wall keeps its direction.
+GO_STRAIGHT = 0.8
 
 
 def maze_side(size: int) -> int:
@@ -37,7 +39,7 @@ def generate_maze(
     density: float,
     corridor_length: int,
     seed: int,
-    go_straight: float = 0.8,
+    go_straight: float = GO_STRAIGHT,
 ) -> Grid:
     """Generate a seeded maze.
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from primal2.errors import MapFormatError
+from primal2.world.distance import distance_fields
 from primal2.world.grid import Grid
 
 
@@ -225,7 +226,7 @@ def write_scen(
     map_name = map_name or f"{grid.name}.map"
     starts = np.asarray(starts)
     goals = np.asarray(goals)
-    dist = grid.distances.lookup(grid.flat(goals), grid.flat(starts)) if len(starts) else []
+    dist = distance_fields(grid).lookup(grid.flat(goals), grid.flat(starts)) if len(starts) else []
     lines = ["version 1"]
     for k in range(len(starts)):
         (sr, sc), (gr, gc) = starts[k], goals[k]

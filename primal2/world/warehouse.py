@@ -7,20 +7,45 @@ each shelf 10 x 2 cells, 1-cell aisles, 25 free columns on each side and a wall 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from primal2.errors import ConfigError
 from primal2.world.grid import Grid
 
 
+@dataclass(frozen=True)
+class WarehouseLayout:
+    """A warehouse's shelves and aisles; the defaults are moving.ai's warehouse-10-20-10-2-1.
+
+    Attributes:
+        shelf_width: cells per shelf along a row.
+        shelf_height: cells per shelf across rows.
+        shelves_per_row: shelves side by side.
+        shelf_rows: rows of shelves.
+        aisle_width: free cells between neighbouring shelves.
+        margin: free columns left and right of the shelves.
+        name: the world's name.
+    """
+
+    shelf_width: int = 10
+    shelf_height: int = 2
+    shelves_per_row: int = 10
+    shelf_rows: int = 20
+    aisle_width: int = 1
+    margin: int = 25
+    name: str = "warehouse-10-20-10-2-1"
+
+
 def generate_warehouse(
-    shelf_width: int = 10,
-    shelf_height: int = 2,
-    shelves_per_row: int = 10,
-    shelf_rows: int = 20,
-    aisle_width: int = 1,
-    margin: int = 25,
-    name: str = "warehouse-10-20-10-2-1",
+    shelf_width: int = WarehouseLayout.shelf_width,
+    shelf_height: int = WarehouseLayout.shelf_height,
+    shelves_per_row: int = WarehouseLayout.shelves_per_row,
+    shelf_rows: int = WarehouseLayout.shelf_rows,
+    aisle_width: int = WarehouseLayout.aisle_width,
+    margin: int = WarehouseLayout.margin,
+    name: str = WarehouseLayout.name,
 ) -> Grid:
     """Build the warehouse grid; see the module docstring for the layout."""
     for key, v in (

@@ -94,7 +94,7 @@ def goal_lists(env: Environment, goals: int | None = None) -> list[np.ndarray]:
     Returns:
         ``N`` arrays ``(K_i, 2)`` int64 ``(row, col)``, goal 0 first.
     """
-    from primal2.env.state import Mode
+    from primal2.env.config import Mode
 
     lifelong = env.mode == Mode.lifelong
     if goals is not None and goals < 1:

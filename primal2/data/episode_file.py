@@ -41,7 +41,7 @@ from primal2.world.grid import Grid
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
-    from primal2.eval.episode import EpisodeResult
+    from primal2.planners.episode import EpisodeResult
     from primal2.planners.base import Planner
 
 FORMAT_VERSION = 1
@@ -187,13 +187,13 @@ def write_rollout(
     meta: dict,
     track_valid: bool = False,
 ) -> EpisodeResult:
-    """Run one episode of ``planner`` (:func:`primal2.eval.episode.run_episode`) and write it.
+    """Run one episode of ``planner`` (:func:`primal2.planners.episode.run_episode`) and write it.
 
     The metadata gets, besides ``meta``, the planning time of every step (``step_seconds``) and
     ``timed_out`` / ``failed``. An interrupted run (Ctrl-C) is finished with ``complete: false``
     and its result has ``interrupted`` set.
     """
-    from primal2.eval.episode import run_episode
+    from primal2.planners.episode import run_episode
 
     writer = EpisodeWriter(path, env.grid, meta)
 

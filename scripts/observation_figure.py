@@ -1,6 +1,6 @@
 """A figure of one agent's observation, channel by channel (in the spirit of the paper's Fig. 3).
 
-``python -m primal2.viz.observation_figure --out docs/img/observation.png`` builds a lifelong
+``python scripts/observation_figure.py --out docs/img/observation.png`` builds a lifelong
 maze, lets a team walk a few steps (so that blocking and prediction maps have content), picks the
 agent whose view shows the most channels, and draws the world with its field of view beside each
 of its ``C`` observation maps and its goal vector. Everything drawn is the project's own
@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from primal2.config import GreedyPlannerConfig
 from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
+from primal2.planners.config import GreedyPlannerConfig
 from primal2.world.maze import generate_maze
 
 LABELS = {

@@ -72,7 +72,7 @@ def run_episode(
     env.warm_up()
     planner.reset(env)
     if time_limit is None:
-        time_limit = float(getattr(planner.cfg, "time_limit", 60.0) or 60.0)
+        time_limit = planner.cfg.time_limit
     result = EpisodeResult(metrics={})
     valid_hits = valid_total = 0
     if on_step is not None:

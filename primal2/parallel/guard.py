@@ -12,7 +12,7 @@ Owning: Ray ties the processes the driver starts (GCS, raylet, monitor, API serv
 outlive a driver killed with ``kill -9``: they notice the raylet's death, then block for a minute
 or more reporting it to the dead GCS. A :class:`Reaper` is a small process of its own session that
 holds a pipe from the driver; when the pipe closes (the driver ended, however it ended) it kills
-whatever is left of the driver's Ray session. Run as ``python -m primal2.data.ray_guard
+whatever is left of the driver's Ray session. Run as ``python -m primal2.parallel.guard
 DRIVER_PID RAY_TEMP_DIR`` it is that process.
 """
 
@@ -221,7 +221,7 @@ class Reaper:
 
     def __init__(self) -> None:
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "primal2.data.ray_guard", str(os.getpid()), str(ray_temp_dir())],
+            [sys.executable, "-m", "primal2.parallel.guard", str(os.getpid()), str(ray_temp_dir())],
             stdin=subprocess.PIPE,
             stdout=subprocess.DEVNULL,
             # Its own session: the terminal's Ctrl-C or a kill of the driver's process group
