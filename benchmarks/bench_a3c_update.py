@@ -2,8 +2,8 @@
 update) against the whole episode at once (``learner.rl_update=episode``).
 
 One lifelong episode of ``--agents`` agents and ``--steps`` steps is played once with the shipped
-network's shape (random weights) on the training worlds (``learner.team_range`` off, the maze
-randomization of ``learner``), cut into segments as an RL worker cuts it. Then both updates
+network's shape (random weights) on a training world of ``learner.worlds`` (a fixed team,
+mazes of side 40), cut into segments as an RL worker cuts it. Then both updates
 compute their gradients from the same segments, taking turns: ``segment`` runs one unroll and
 backward per segment (batch 1), ``episode`` unrolls the segments together in padded chunks
 (:func:`primal2.learn.gradients.episode_gradient`). Medians of ``--reps`` after a warm-up, CPU
@@ -22,28 +22,30 @@ import time
 import numpy as np
 import torch
 
+from primal2.config import Config, to_config
 
-def config(agents: int, steps: int):
+
+def config(agents: int, steps: int) -> Config:
     from hydra import compose, initialize
 
-    import primal2.config  # noqa: F401
-
     with initialize(version_base="1.3", config_path="../conf"):
-        return compose(
-            "config",
-            overrides=[
-                "task=train",
-                f"learner.num_agents={agents}",
-                f"learner.rl_steps={steps}",
-                "learner.size_range=[40,40]",
-                "learner.max_fill=0.5",
-            ],
+        return to_config(
+            compose(
+                "config",
+                overrides=[
+                    "task=train",
+                    f"learner.worlds.team_range=[{agents},{agents}]",
+                    f"learner.rl_steps={steps}",
+                    "learner.worlds.size_range=[40,40]",
+                    "learner.worlds.max_fill=0.5",
+                ],
+            )
         )
 
 
 def main() -> None:
+    from primal2.env.randomization import training_env
     from primal2.learn.gradients import episode_gradient, segment_gradient
-    from primal2.learn.randomization import training_env
     from primal2.learn.rollouts import collect_rl_episode
     from primal2.policy.net import make_net
 
@@ -60,7 +62,16 @@ def main() -> None:
         cfg = config(agents, args.steps)
         torch.manual_seed(0)
         net = make_net(cfg.policy, cfg.observation)
-        env = training_env(cfg, 0, args.steps)
+        learner = cfg.learner
+        env, _ = training_env(
+            learner.worlds,
+            learner.seed,
+            0,
+            args.steps,
+            cfg.observation,
+            cfg.conventions,
+            cfg.rewards,
+        )
         ep = collect_rl_episode(env, net, np.random.default_rng(0))
         loss = cfg.learner.loss
 

@@ -22,7 +22,8 @@ import statistics
 import time
 
 from primal2.env.goals import place_agents
-from primal2.planners.cbsh import CBSOptions, CBSSearch
+from primal2.planners.cbsh import CBSSearch
+from primal2.planners.config import CBSHConfig, Heuristic
 from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.world.maze import generate_maze
@@ -56,7 +57,13 @@ def main() -> None:
     ap.add_argument("--instances", type=int, default=5, help="seeded instances per cell")
     ap.add_argument("--sizes", type=int, nargs="+", default=[20, 40])
     ap.add_argument("--agents", type=int, nargs="+", default=[8, 16, 32, 64])
-    ap.add_argument("--heuristics", nargs="+", default=["wdg", "dg"], help="CBSH-RCT variants")
+    ap.add_argument(
+        "--heuristics",
+        nargs="+",
+        choices=[h.value for h in Heuristic],
+        default=[Heuristic.wdg.value, Heuristic.dg.value],
+        help="CBSH-RCT variants",
+    )
     ap.add_argument("--mode", choices=["classic", "oneshot"], default="classic")
     ap.add_argument("--density", type=float, default=0.3)
     ap.add_argument("--corridor-length", type=int, default=10)
@@ -65,9 +72,9 @@ def main() -> None:
     if args.quick:
         args.instances, args.time_limit, args.sizes, args.agents = 2, 2.0, [20], [8, 16]
     stay = args.mode == "classic"
-    solvers = {"CBS": CBSOptions.plain()}
+    solvers = {"CBS": CBSHConfig.plain()}
     for h in args.heuristics:
-        solvers[f"CBSH-RCT/{h}"] = CBSOptions(heuristic=h)
+        solvers[f"CBSH-RCT/{h}"] = CBSHConfig(heuristic=Heuristic(h))
     warm_up()
     print(
         f"{args.mode} MAPF on mazes (density {args.density}, corridor length "

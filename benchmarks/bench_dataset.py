@@ -25,34 +25,37 @@ import time
 from pathlib import Path
 
 import numba
-from omegaconf import OmegaConf
 
+from primal2.config import to_config
 from primal2.data.config import DatasetConfig
 from primal2.data.dataset import record_dataset
 from primal2.data.reader import AgentStepDataset, DatasetReader, DemonstrationDataset
-from primal2.env.config import ObservationConfig
-from primal2.parallel import RayConfig
+from primal2.env.config import ObservationConfig, TrainingWorldsConfig
+from primal2.parallel import RayConfig, ray_session
+from primal2.planners.config import PlannerConfig
 
 
-def expert_cfg(name: str):
+def expert_cfg(name: str) -> PlannerConfig:
+    """The shipped ``expert=NAME`` config, typed as task=record receives it."""
     from hydra import compose, initialize
 
-    import primal2.config  # noqa: F401
-
     with initialize(version_base="1.3", config_path="../conf"):
-        return compose("config", overrides=[f"expert={name}"]).expert
+        expert = to_config(compose("config", overrides=[f"expert={name}"])).expert
+    assert expert is not None
+    return expert
 
 
-def dataset_cfg(root: Path, name: str, episodes: int, **kw) -> DatasetConfig:
-    return OmegaConf.structured(DatasetConfig(name=name, root=str(root), episodes=episodes, **kw))
+def dataset_cfg(root: Path, name: str, episodes: int, **worlds) -> DatasetConfig:
+    """A dataset of the training randomization, with ``worlds`` keys overridden."""
+    return DatasetConfig(
+        name=name, root=str(root), episodes=episodes, worlds=TrainingWorldsConfig(**worlds)
+    )
 
 
-def recording(root: Path, expert, episodes: int, reps: int) -> dict[str, float]:
+def recording(root: Path, expert: PlannerConfig, episodes: int, reps: int) -> dict[str, float]:
     """Median expert steps/s in-process and on Ray with 1 and 2 workers."""
-    import ray
-
     out = {}
-    no_ray = OmegaConf.structured(RayConfig(enabled=False))
+    no_ray = RayConfig(enabled=False)
     warm = dataset_cfg(root, "warm", 2)
     record_dataset(warm, expert, no_ray, progress=False)
     rates = []
@@ -61,18 +64,16 @@ def recording(root: Path, expert, episodes: int, reps: int) -> dict[str, float]:
         rates.append(s.steps_per_second)
     out["in-process"] = statistics.median(rates)
     for workers in (1, 2):
-        cfg = OmegaConf.structured(RayConfig(num_cpus=workers, object_store_memory=10**9))
-        ray.init(num_cpus=workers, object_store_memory=10**9, include_dashboard=False)
-        try:
-            # Warm every worker (imports, compiled kernels) before timing.
+        cfg = RayConfig(num_cpus=workers, object_store_memory=10**9)
+        # One session per worker count: the recordings inside it join it, so the warm-up's
+        # workers (imports, compiled kernels) serve the timed runs.
+        with ray_session(cfg):
             record_dataset(dataset_cfg(root, f"warm{workers}", 2 * workers), expert, cfg, False)
             rates = []
             for r in range(reps):
                 ds = dataset_cfg(root, f"ray{workers}_{r}", episodes)
                 rates.append(record_dataset(ds, expert, cfg, progress=False).steps_per_second)
             out[f"ray, {workers} worker{'s' if workers > 1 else ''}"] = statistics.median(rates)
-        finally:
-            ray.shutdown()
     return out
 
 
@@ -82,14 +83,19 @@ def bytes_per_step(folder: Path) -> float:
     return total / sum(DatasetReader(folder).steps)
 
 
-def file_sizes(root: Path, expert, episodes: int) -> dict[int, float]:
+def file_sizes(root: Path, expert: PlannerConfig, episodes: int) -> dict[int, float]:
     """Bytes per step of recorded episodes at 8 and 256 agents (256 on 73x73 mazes)."""
-    no_ray = OmegaConf.structured(RayConfig(enabled=False))
+    no_ray = RayConfig(enabled=False)
     out = {}
     for agents, sizes, densities in ((8, [10, 70], [0.2, 0.7]), (256, [70, 70], [0.2, 0.4])):
         name = f"size{agents}"
         ds = dataset_cfg(
-            root, name, episodes, num_agents=agents, size_range=sizes, density_range=densities
+            root,
+            name,
+            episodes,
+            team_range=[agents, agents],
+            size_range=sizes,
+            density_range=densities,
         )
         record_dataset(ds, expert, no_ray, progress=False)
         out[agents] = bytes_per_step(root / name)

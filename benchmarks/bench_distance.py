@@ -17,9 +17,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
+from primal2.world.distance import distance_fields
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
-from primal2.world.distance import distance_fields
 
 
 def adjacency(grid) -> tuple[csr_matrix, np.ndarray]:

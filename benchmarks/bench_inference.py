@@ -64,7 +64,7 @@ from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
 from primal2.planners.config import PolicyPlannerConfig
 from primal2.policy.checkpoint import save_checkpoint
-from primal2.policy.config import PolicyConfig
+from primal2.policy.config import PolicyConfig, Precision
 from primal2.policy.losses import sample_actions
 from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net
 from primal2.policy.precision import cpu_features
@@ -121,7 +121,7 @@ def variants(spec: NetSpec, batch: int) -> dict:
         traced = torch.jit.trace(_Tuple(net).eval(), (maps[:2], goal[:2], *net.initial_state(2)))
         frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
     fast = InferenceNet(net)
-    fast_bf16 = InferenceNet(net, precision="bfloat16")
+    fast_bf16 = InferenceNet(net, precision=Precision.bfloat16)
 
     def eager():
         with torch.inference_mode():
@@ -177,7 +177,7 @@ PLANNER_NETS = {
     "default 32ch/256": (PolicyConfig(), 0.3),
 }
 #: The arithmetic of the planning steps' torsos (``planner.precision``).
-PLANNER_PRECISIONS = ("float32", "bfloat16")
+PLANNER_PRECISIONS = (Precision.float32, Precision.bfloat16)
 #: The paper's reported time per step at 2048 agents (seconds).
 PAPER_STEP_S = 3.0
 #: The parts of one planning step, in the order they run.
@@ -188,7 +188,9 @@ class PlanningRun:
     """One ``planner=primal2`` rollout (lifelong, on the warehouse) with a random-weight
     checkpoint of ``policy``'s shape, steppable in timed parts or end to end."""
 
-    def __init__(self, policy: PolicyConfig, agents: int, threads: int, tmp: Path, precision: str):
+    def __init__(
+        self, policy: PolicyConfig, agents: int, threads: int, tmp: Path, precision: Precision
+    ):
         obs = ObservationConfig()
         torch.manual_seed(0)
         net = make_net(policy, obs)
@@ -217,7 +219,7 @@ class PlanningRun:
 
     def timed_step(self) -> tuple[dict[str, float], np.ndarray]:
         """One step in parts (seconds of each, as in :data:`PARTS`) and the actions taken."""
-        env, planner = self.env, self.planner
+        env, planner, cfg = self.env, self.planner, self.planner.cfg
         idx = np.flatnonzero(env.state.active)
         actions = np.zeros(env.num_agents, dtype=np.int64)
         t0 = CLOCK()
@@ -229,7 +231,7 @@ class PlanningRun:
             logits = planner._forward(env, obs, idx)
             t3 = CLOCK()
             chosen = sample_actions(
-                logits, valid, planner.greedy, planner.generator, temperature=planner.temperature
+                logits, valid, cfg.greedy, planner.generator, temperature=cfg.temperature
             )
         actions[idx] = chosen.numpy()
         t4 = CLOCK()
@@ -276,7 +278,7 @@ def team_gflop(spec: NetSpec, agents: int) -> float:
     return 2 * spec.multiply_adds() * agents / 1e9
 
 
-def print_planning(res: dict[tuple[str, str], dict], peaks: dict[str, float]) -> None:
+def print_planning(res: dict[tuple[str, Precision], dict], peaks: dict[Precision, float]) -> None:
     """The table of :func:`planning_steps` and each total against its goal and the paper;
     ``peaks``: the matmul peak of each precision."""
     head = (
@@ -293,7 +295,7 @@ def print_planning(res: dict[tuple[str, str], dict], peaks: dict[str, float]) ->
             f"{r[k] * 1e3:{w}.1f}"
             for k, w in zip((*PARTS, "total", "end_to_end"), WIDTHS, strict=True)
         )
-        print(f"{name:<18} {prec:<9} {ms} {gflop:6.1f} {rate:8.1f} {rate / peaks[prec]:6.1%}")
+        print(f"{name:<18} {prec.value:<9} {ms} {gflop:6.1f} {rate:8.1f} {rate / peaks[prec]:6.1%}")
     print()
     if any(r["agents"] != 2048 for r in res.values()):
         print("(the goals and the paper's figure are for 2048 agents)")
@@ -301,7 +303,7 @@ def print_planning(res: dict[tuple[str, str], dict], peaks: dict[str, float]) ->
         goal = PLANNER_NETS[name][1]
         verdict = "met" if r["total"] <= goal else "MISSED"
         print(
-            f"{name}, {prec}: {r['total']:.3f} s/step, goal <= {goal:.1f} s {verdict} "
+            f"{name}, {prec.value}: {r['total']:.3f} s/step, goal <= {goal:.1f} s {verdict} "
             f"({r['total'] / goal:.0%} of it); the paper's ~{PAPER_STEP_S:.0f} s / this = "
             f"{PAPER_STEP_S / r['total']:.1f}x"
         )
@@ -370,7 +372,7 @@ def main() -> None:
         )
         with tempfile.TemporaryDirectory() as tmp:
             res = planning_steps(args.agents, reps, args.threads, Path(tmp))
-        print_planning(res, {"float32": peak, "bfloat16": peak16})
+        print_planning(res, {Precision.float32: peak, Precision.bfloat16: peak16})
     print(f"float32 matmul peak after the runs: {matmul_peak(reps):.0f} GFLOP/s")
 
 

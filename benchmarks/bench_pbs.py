@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from primal2.env.environment import Environment
-from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.planners.config import PBSConfig, PIBTConfig
+from primal2.planners.episode import run_episode
 from primal2.planners.low_level import warm_up
 from primal2.world.movingai import read_map
 from primal2.world.warehouse import generate_warehouse

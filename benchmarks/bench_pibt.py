@@ -16,9 +16,9 @@ import argparse
 import numpy as np
 
 from primal2.env.environment import Environment
-from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.planners.config import GreedyPlannerConfig, PIBTConfig
+from primal2.planners.episode import run_episode
 from primal2.world.warehouse import generate_warehouse
 
 TIMING_AGENTS = (256, 1024, 2048)

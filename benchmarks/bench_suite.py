@@ -23,21 +23,23 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
-import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.config import Config, to_config
 from primal2.eval import scenarios as scenario_mod
-from primal2.planners.episode import run_episode
 from primal2.eval.report import write_report
-from primal2.eval.runner import _planner, evaluate_scenario, job_config, run_scenarios
+from primal2.eval.runner import _planner, evaluate_scenario, run_scenarios
 from primal2.eval.scenarios import build_env
 from primal2.eval.suites import expand_suite
+from primal2.parallel import ray_session
+from primal2.planners.episode import run_episode
+from primal2.tasks.evaluate import evaluation_job
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 MOVINGAI = Path(__file__).resolve().parents[2] / "shared" / "movingai"
 
 
-def cfg_of(*overrides: str):
+def cfg_of(*overrides: str) -> Config:
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
-        return compose("config", overrides=["task=evaluate", *overrides])
+        return to_config(compose("config", overrides=["task=evaluate", *overrides]))
 
 
 def median_time(fn, repeats: int) -> float:
@@ -60,33 +62,34 @@ def main() -> None:
 
     # -------------------------------------------------------------------------- expansion
     cfg = cfg_of("suite=paper_lifelong")
-    t = median_time(lambda: expand_suite(cfg.suite, cfg.env, set()), repeats)
-    n = len(expand_suite(cfg.suite, cfg.env, set()))
+    t = median_time(lambda: expand_suite(cfg.suite, cfg.env), repeats)
+    n = len(expand_suite(cfg.suite, cfg.env))
     print(f"expand paper_lifelong: {n} scenarios in {t * 1e3:.0f} ms ({t / n * 1e6:.0f} us each)")
     if MOVINGAI.is_dir():
         mcfg = cfg_of("suite=movingai", f"suite.maps_dir={MOVINGAI}")
-        t = median_time(lambda: expand_suite(mcfg.suite, mcfg.env, set()), repeats)
-        n = len(expand_suite(mcfg.suite, mcfg.env, set()))
+        t = median_time(lambda: expand_suite(mcfg.suite, mcfg.env), repeats)
+        n = len(expand_suite(mcfg.suite, mcfg.env))
         print(f"expand movingai: {n} scenarios in {t * 1e3:.0f} ms")
 
     # -------------------------------------------------------------------------- set-up
     world = cfg_of(
         "suite=smoke",
         "suite.sizes=[80]",
-        "suite.num_agents=[256]",
+        "suite.team_sizes=[256]",
         "env.density=0.3",
         "env.corridor_length=10",
         "suite.scenarios_per_cell=1",
     )
-    (big,) = expand_suite(world.suite, world.env, set())
+    (big,) = expand_suite(world.suite, world.env)
+    view = (world.observation, world.conventions, world.rewards)
 
     def cold():
         scenario_mod._GRIDS.clear()
-        build_env(big, world)
+        build_env(big, *view)
 
     cold_t = median_time(cold, repeats)
-    build_env(big, world)
-    warm_t = median_time(lambda: build_env(big, world), repeats)
+    build_env(big, *view)
+    warm_t = median_time(lambda: build_env(big, *view), repeats)
     print(
         f"build env (maze 83x83, 256 agents): cold {cold_t * 1e3:.1f} ms, cached world "
         f"{warm_t * 1e3:.1f} ms (cold / cached = {cold_t / warm_t:.1f}x)"
@@ -97,19 +100,19 @@ def main() -> None:
         "suite=smoke",
         f"planner={args.planner}",
         "suite.sizes=[80]",
-        "suite.num_agents=[128]",
+        "suite.team_sizes=[128]",
         f"suite.scenarios_per_cell={batch}",
         "suite.max_steps=192",
         "record.rerun=false",
         "ray.enabled=false",
     )
-    sc = expand_suite(run.suite, run.env, set())
-    job = job_config(run)
+    sc = expand_suite(run.suite, run.env)
+    job = evaluation_job(run)
     planner = _planner(job)
     evaluate_scenario(sc[0], job)  # compile and cache
 
     def bare():
-        run_episode(build_env(sc[0], job), planner)
+        run_episode(build_env(sc[0], job.observation, job.conventions, job.rewards), planner)
 
     bare_t = median_time(bare, repeats)
     harness_t = median_time(lambda: evaluate_scenario(sc[0], job), repeats)
@@ -123,15 +126,15 @@ def main() -> None:
     # -------------------------------------------------------------------------- parallel
     with tempfile.TemporaryDirectory() as tmp:
         # both sides time a second pass over the batch (imports and kernels already loaded)
-        run_scenarios(sc, run, Path(tmp) / "serial-warm", progress=False, save_episodes=0)
+        run_scenarios(sc, job, Path(tmp) / "serial-warm", run.ray, progress=False)
         t0 = time.perf_counter()
-        serial = run_scenarios(sc, run, Path(tmp) / "serial", progress=False, save_episodes=0)
+        serial = run_scenarios(sc, job, Path(tmp) / "serial", run.ray, progress=False)
         serial_t = time.perf_counter() - t0
         rcfg = cfg_of(
             "suite=smoke",
             f"planner={args.planner}",
             "suite.sizes=[80]",
-            "suite.num_agents=[128]",
+            "suite.team_sizes=[128]",
             f"suite.scenarios_per_cell={batch}",
             "suite.max_steps=192",
             "ray.enabled=true",
@@ -139,15 +142,14 @@ def main() -> None:
         )
         import ray
 
-        from primal2.data.dataset import ray_session
-
+        rjob = evaluation_job(rcfg)
         t0 = time.perf_counter()
         with ray_session(rcfg.ray):
             start_t = time.perf_counter() - t0
             # a first batch warms the workers (imports, compiled kernels), a second is timed
-            run_scenarios(sc, rcfg, Path(tmp) / "warm", progress=False, save_episodes=0)
+            run_scenarios(sc, rjob, Path(tmp) / "warm", rcfg.ray, progress=False)
             t0 = time.perf_counter()
-            par = run_scenarios(sc, rcfg, Path(tmp) / "ray", progress=False, save_episodes=0)
+            par = run_scenarios(sc, rjob, Path(tmp) / "ray", rcfg.ray, progress=False)
             ray_t = time.perf_counter() - t0
         assert not ray.is_initialized()
         print(

@@ -21,15 +21,14 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
-from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
-from primal2.planners.cbsh import CBSOptions, solve_cbsh
+from primal2.planners.cbsh import solve_cbsh
 from primal2.planners.config import CBSHConfig, ODrMStarConfig, PBSConfig
 from primal2.planners.driver import SolverTimeout
+from primal2.planners.episode import run_episode
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.planners.odrmstar import solve as solve_odrmstar
 from primal2.planners.odrmstar import warm_up as warm_up_odrmstar
@@ -60,7 +59,7 @@ def solvers() -> dict[str, tuple[Callable[[], Environment], Callable, Callable]]
 
     def cbsh(env, limit):
         s = env.state
-        solve_cbsh(env.grid, s.positions, s.goals, True, CBSOptions(), time_limit=limit)
+        solve_cbsh(env.grid, s.positions, s.goals, True, CBSHConfig(), time_limit=limit)
 
     def odrmstar(env, limit):
         s = env.state
@@ -110,7 +109,7 @@ def main() -> None:
         for limit in args.limits:
             walls = [timed_out_search(search, env, limit) for _ in range(args.repeats)]
             env = instance()
-            res = run_episode(env, make_planner(OmegaConf.structured(config(limit))))
+            res = run_episode(env, make_planner(config(limit)))
             assert res.timed_out and res.metrics["steps"] == 0
             over = [1000 * (w - limit) for w in walls]
             print(

@@ -23,10 +23,9 @@ import statistics
 import time
 
 import torch
-from omegaconf import OmegaConf
 
 from primal2.env.config import ObservationConfig
-from primal2.policy.config import LossConfig, PolicyConfig
+from primal2.policy.config import InvalidLabels, LossConfig, PolicyConfig, Precision
 from primal2.policy.losses import convention_imitation_loss, make_optimizer, valid_loss
 from primal2.policy.net import make_training_net
 from primal2.policy.precision import cpu_features
@@ -35,22 +34,15 @@ NETS = {
     "paper 128ch/512": PolicyConfig(name="primal2_paper", conv_channels=128, hidden=512),
     "default 32ch/256": PolicyConfig(),
 }
-PRECISIONS = ("float32", "bfloat16")
+PRECISIONS = (Precision.float32, Precision.bfloat16)
 
 
 class Step:
     """One network, its optimizer and a fixed random batch of ``batch`` windows of ``steps``."""
 
-    def __init__(self, policy: PolicyConfig, precision: str, batch: int, steps: int):
-        cfg = OmegaConf.create(
-            {
-                "policy": OmegaConf.structured(policy),
-                "observation": OmegaConf.structured(ObservationConfig()),
-                "learner": {"precision": precision},
-            }
-        )
+    def __init__(self, policy: PolicyConfig, precision: Precision, batch: int, steps: int):
         torch.manual_seed(0)
-        self.net = make_training_net(cfg)
+        self.net = make_training_net(policy, ObservationConfig(), precision)
         self.loss_cfg = LossConfig()
         self.opt = make_optimizer(self.net, self.loss_cfg)
         spec = self.net.spec
@@ -65,7 +57,7 @@ class Step:
     def __call__(self) -> float:
         """One optimizer step; returns the loss."""
         logits = self.net.unroll(self.maps, self.goal).logits.reshape(-1, 5)
-        loss, _, _ = convention_imitation_loss(logits, self.actions, self.valid, "drop")
+        loss, _, _ = convention_imitation_loss(logits, self.actions, self.valid, InvalidLabels.drop)
         loss = loss + self.loss_cfg.valid_coef * valid_loss(logits, self.valid)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -105,7 +97,8 @@ def main() -> None:
         med = {p: statistics.median(v) for p, v in times.items()}
         for p in PRECISIONS:
             rate = args.batch * args.steps / med[p]
-            print(f"{name:<18} {p:<9} {med[p]:8.3f} {rate:10.0f} {med['float32'] / med[p]:10.2f}")
+            base = med[Precision.float32]
+            print(f"{name:<18} {p.value:<9} {med[p]:8.3f} {rate:10.0f} {base / med[p]:10.2f}")
     print()
 
 

@@ -8,10 +8,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from primal2.config import register_configs
+from primal2.config import to_config
 from primal2.errors import Primal2Error
-
-register_configs()
 
 # An absolute path: a relative one resolves against the calling module, which differs between
 # ``python -m primal2`` and the ``primal2`` console script.
@@ -23,7 +21,7 @@ def app(cfg: DictConfig) -> None:
     from primal2.tasks import run_task
 
     try:
-        run_task(cfg)
+        run_task(to_config(cfg))
     except Primal2Error as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

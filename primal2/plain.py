@@ -10,14 +10,14 @@ from typing import Any
 from omegaconf import OmegaConf
 
 
-def plain(cfg: Any) -> Any:
+def plain(value: object) -> Any:
     """A config dataclass (or a mapping, list or value holding them) as JSON-able plain data:
     dicts, lists, numbers, strings, None; enums as their values."""
-    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
-        cfg = OmegaConf.structured(cfg)
-    if OmegaConf.is_config(cfg):
-        cfg = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-    return json.loads(json.dumps(cfg, default=_value))
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = OmegaConf.structured(value)
+    if OmegaConf.is_config(value):
+        value = OmegaConf.to_container(value, resolve=True, enum_to_str=True)
+    return json.loads(json.dumps(value, default=_value))
 
 
 def _value(v: Any) -> Any:

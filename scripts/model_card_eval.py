@@ -25,6 +25,7 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
+from primal2.env.config import Mode
 from primal2.eval.suites import paper_episode_length
 from primal2.world.maze import maze_side
 from primal2.world.warehouse import generate_warehouse
@@ -34,9 +35,9 @@ QUIET = ["task=rollout", "record.mcap=false", "record.rerun=false", "task.quiet=
 MAZE_SIZE = 40
 MAZE = ["env=maze", f"env.size={MAZE_SIZE}", "env.density=0.3", "env.corridor_length=10"]
 # The paper's episode lengths (Sec. VI-B, primal2.eval.suites) for the worlds' longer sides.
-MAZE_STEPS = paper_episode_length("lifelong", maze_side(MAZE_SIZE))
-MAZE_ONESHOT_STEPS = paper_episode_length("oneshot", maze_side(MAZE_SIZE))
-WAREHOUSE_STEPS = paper_episode_length("lifelong", max(generate_warehouse().shape))
+MAZE_STEPS = paper_episode_length(Mode.lifelong, maze_side(MAZE_SIZE))
+MAZE_ONESHOT_STEPS = paper_episode_length(Mode.oneshot, maze_side(MAZE_SIZE))
+WAREHOUSE_STEPS = paper_episode_length(Mode.lifelong, max(generate_warehouse().shape))
 # PRIMAL (v1) under its own rules (+experiment=primal1): no corridor conventions.
 PRIMAL1 = [
     "planner=primal",
@@ -46,10 +47,11 @@ PRIMAL1 = [
 
 
 def rollout(overrides: list[str]) -> dict:
+    from primal2.config import to_config
     from primal2.tasks import rollout as task
 
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
-        cfg = compose("config", overrides=[*QUIET, *overrides])
+        cfg = to_config(compose("config", overrides=[*QUIET, *overrides]))
     return task.run(cfg)
 
 

@@ -16,12 +16,13 @@ python -m primal2 task=record expert=odrmstar expert.inflation=2 expert.time_lim
   dataset.root=$D dataset.name=odrmstar8 dataset.episodes=800 task.progress=false $ORIG \
   hydra.run.dir=$R/record_odrmstar8
 python -m primal2 task=record expert=pibt dataset.root=$D dataset.name=pibt_maze32 \
-  dataset.episodes=150 dataset.num_agents=32 'dataset.size_range=[30,70]' dataset.max_steps=256 \
-  dataset.seed=1 task.progress=false $ORIG hydra.run.dir=$R/record_pibt_maze32
+  dataset.episodes=150 'dataset.worlds.team_range=[32,32]' 'dataset.worlds.size_range=[30,70]' \
+  dataset.max_steps=256 dataset.seed=1 task.progress=false $ORIG hydra.run.dir=$R/record_pibt_maze32
 python -m primal2 task=record expert=pibt dataset.root=$D dataset.name=pibt_maze128 \
-  dataset.episodes=100 dataset.num_agents=128 'dataset.size_range=[60,70]' \
-  'dataset.density_range=[0.2,0.5]' dataset.max_steps=256 dataset.seed=2 \
-  dataset.corridor_placement=false task.progress=false $ORIG hydra.run.dir=$R/record_pibt_maze128
+  dataset.episodes=100 'dataset.worlds.team_range=[128,128]' 'dataset.worlds.size_range=[60,70]' \
+  'dataset.worlds.density_range=[0.2,0.5]' dataset.max_steps=256 dataset.seed=2 \
+  dataset.worlds.corridor_placement=false task.progress=false $ORIG \
+  hydra.run.dir=$R/record_pibt_maze128
 
 # 2. Offline imitation (35 min): behaviour cloning with the valid loss on the three datasets.
 python -m primal2 task=train learner=bc \
@@ -31,8 +32,8 @@ python -m primal2 task=train learner=bc \
 
 # 3. DAgger (45 min): the policy acts on mazes and the warehouse with 16-512 agents, PIBT labels.
 python -m primal2 task=train learner=dagger expert=pibt \
-  learner.init=$R/bc/checkpoints/final.pt 'learner.team_range=[16,512]' \
-  learner.warehouse_fraction=0.6 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
+  learner.init=$R/bc/checkpoints/final.pt 'learner.worlds.team_range=[16,512]' \
+  learner.worlds.warehouse_fraction=0.6 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
   learner.bc_lr=5e-4 learner.seed=1 learner.max_minutes=45 learner.threads=1 \
   learner.dagger_steps=16 ray.enabled=false task.progress=false $ORIG hydra.run.dir=$R/dagger
 
@@ -50,17 +51,17 @@ python -m primal2 +experiment=primal2 learner.init=$R/dagger/checkpoints/final.p
 #    final.pt is the lifelong model.
 python -m primal2 task=train learner=dagger expert=pibt \
   learner.init=$R/a3c/checkpoints/final.pt "learner.dataset=[$D/odrmstar8,$D/pibt_maze32]" \
-  learner.dataset_fraction=0.3 learner.invalid_labels=drop 'learner.team_range=[8,512]' \
-  learner.warehouse_fraction=0.6 learner.dagger_buffer=4096 learner.agents_per_episode=16 \
+  learner.dataset_fraction=0.3 learner.invalid_labels=drop 'learner.worlds.team_range=[8,512]' \
+  learner.worlds.warehouse_fraction=0.6 learner.dagger_buffer=4096 learner.agents_per_episode=16 \
   learner.bc_lr=5e-4 learner.seed=3 learner.max_minutes=50 learner.threads=1 \
   learner.cache_mb=8000 learner.dagger_steps=16 ray.enabled=false task.progress=false $ORIG \
   hydra.run.dir=$R/dagger2
 
 # 6. The one-shot model (15 + 6 min): DAgger in one-shot episodes (agents leave at their goals),
 #    8-128 agents on mazes, from the stage-4 model; then A3C (+experiment=primal2_oneshot).
-python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
-  learner.init=$R/a3c/checkpoints/final.pt 'learner.team_range=[8,128]' \
-  learner.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
+python -m primal2 task=train learner=dagger expert=pibt learner.worlds.mode=oneshot \
+  learner.init=$R/a3c/checkpoints/final.pt 'learner.worlds.team_range=[8,128]' \
+  learner.worlds.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
   learner.bc_lr=5e-4 learner.seed=2 learner.max_minutes=15 learner.threads=1 \
   ray.num_cpus=2 task.progress=false $ORIG hydra.run.dir=$R/oneshot
 python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot/checkpoints/final.pt \
@@ -70,9 +71,9 @@ python -m primal2 +experiment=primal2_oneshot learner.init=$R/oneshot/checkpoint
 # 7. One-shot episodes again (15 + 6 min), as in stage 6 but from the stage-5 model, with the
 #    forbidden PIBT labels left out and the convolutions in bfloat16 (on a CPU without bfloat16
 #    units, drop learner.precision=bfloat16: it is slower there).
-python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
-  learner.init=$R/dagger2/checkpoints/final.pt 'learner.team_range=[8,128]' \
-  learner.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
+python -m primal2 task=train learner=dagger expert=pibt learner.worlds.mode=oneshot \
+  learner.init=$R/dagger2/checkpoints/final.pt 'learner.worlds.team_range=[8,128]' \
+  learner.worlds.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
   learner.bc_lr=5e-4 learner.seed=2 learner.max_minutes=15 learner.threads=1 \
   learner.invalid_labels=drop learner.precision=bfloat16 ray.num_cpus=2 task.progress=false $ORIG \
   hydra.run.dir=$R/oneshot2
@@ -88,9 +89,9 @@ $R/a3c_oneshot/checkpoints/final.pt,$R/oneshot2/checkpoints/final.pt,\
 $R/a3c_oneshot2/checkpoints/final.pt]" hydra.run.dir=$R/average
 
 # 9. One-shot episodes from the stage-8 mean (15 + 6 min), as stage 7.
-python -m primal2 task=train learner=dagger expert=pibt learner.mode=oneshot \
-  learner.init=$R/average/averaged.pt 'learner.team_range=[8,128]' \
-  learner.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
+python -m primal2 task=train learner=dagger expert=pibt learner.worlds.mode=oneshot \
+  learner.init=$R/average/averaged.pt 'learner.worlds.team_range=[8,128]' \
+  learner.worlds.warehouse_fraction=0.0 learner.dagger_buffer=4096 learner.agents_per_episode=32 \
   learner.bc_lr=5e-4 learner.seed=4 learner.max_minutes=15 learner.threads=1 \
   learner.invalid_labels=drop learner.precision=bfloat16 ray.num_cpus=2 task.progress=false $ORIG \
   hydra.run.dir=$R/oneshot3

@@ -18,17 +18,16 @@ from helpers.joint_astar import joint_astar, plan_violations, true_soc
 from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
 from primal2.errors import ConfigError
-from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.planners.cbsh import (
-    CBSOptions,
     CBSSearch,
     find_conflicts,
     paths_to_plan,
     solve_cbsh,
 )
-from primal2.planners.config import CBSHConfig
+from primal2.planners.config import CBSHConfig, Heuristic
 from primal2.planners.driver import SolverTimeout
+from primal2.planners.episode import run_episode
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
@@ -45,17 +44,20 @@ WORLDS = {
     "pocket": ["@@@@@@@@@", "@.......@", "@@@.@@.@@", "@@@@@@@@@"],
 }
 
+#: Prioritized conflicts and nothing else; each variant below adds one technique to it.
+ONLY_PRIORITIES = CBSHConfig.plain(prioritize_conflicts=True)
+
 VARIANTS = {
-    "plain": CBSOptions.plain(),
-    "full": CBSOptions(),
-    "prioritize": CBSOptions(True, False, "none", False, False, False),
-    "bypass": CBSOptions(True, True, "none", False, False, False),
-    "cg": CBSOptions(True, False, "cg", False, False, False),
-    "dg": CBSOptions(True, False, "dg", False, False, False),
-    "wdg": CBSOptions(True, False, "wdg", False, False, False),
-    "rectangle": CBSOptions(True, False, "none", True, False, False),
-    "corridor": CBSOptions(True, False, "none", False, True, False),
-    "target": CBSOptions(True, False, "none", False, False, True),
+    "plain": CBSHConfig.plain(),
+    "full": CBSHConfig(),
+    "prioritize": ONLY_PRIORITIES,
+    "bypass": CBSHConfig.plain(prioritize_conflicts=True, bypass=True),
+    "cg": CBSHConfig.plain(prioritize_conflicts=True, heuristic=Heuristic.cg),
+    "dg": CBSHConfig.plain(prioritize_conflicts=True, heuristic=Heuristic.dg),
+    "wdg": CBSHConfig.plain(prioritize_conflicts=True, heuristic=Heuristic.wdg),
+    "rectangle": CBSHConfig.plain(prioritize_conflicts=True, rectangle=True),
+    "corridor": CBSHConfig.plain(prioritize_conflicts=True, corridor=True),
+    "target": CBSHConfig.plain(prioritize_conflicts=True, target=True),
 }
 
 
@@ -143,7 +145,7 @@ def test_agrees_with_odrmstar_eps1(stay):
         starts, goals = place_agents(grid, 3 + seed % 2, seed)
         costs = "classic" if stay else "vanish"
         paths = odrmstar.solve(grid, starts, goals, 1.0, costs=costs, stats=(stats := {}))
-        res = solve(grid, starts, goals, CBSOptions(), stay=stay)
+        res = solve(grid, starts, goals, CBSHConfig(), stay=stay)
         assert res.cost == stats["cost"], (seed, paths.shape)
         assert not find_conflicts(res.paths, stay)
 
@@ -167,9 +169,6 @@ def expansions(rows, starts, goals, options, stay=True):
     starts, goals = np.array(starts), np.array(goals)
     res = solve(grid, starts, goals, options, stay=stay)
     return res.cost, res.stats
-
-
-ONLY_PRIORITIES = CBSOptions(True, False, "none", False, False, False)
 
 
 def test_rectangle_reasoning_breaks_the_open_room_symmetry():
@@ -232,12 +231,12 @@ def test_heuristics_are_ordered_and_admissible():
     for seed in range(6):
         grid = generate_maze(10, 0.3, 5, seed=seed)
         starts, goals = place_agents(grid, 6, seed)
-        optimum = solve(grid, starts, goals, CBSOptions()).cost
+        optimum = solve(grid, starts, goals, CBSHConfig()).cost
         hs = []
-        for kind in ("cg", "dg", "wdg"):
+        for kind in (Heuristic.cg, Heuristic.dg, Heuristic.wdg):
             s = CBSSearch(
                 SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), True,
-                CBSOptions(heuristic=kind),
+                CBSHConfig(heuristic=kind),
             )  # fmt: skip
             root = s._root()
             s._classify(root)
@@ -259,7 +258,7 @@ def impossible_instance():
 def test_time_limit_raises():
     grid, starts, goals = impossible_instance()
     with pytest.raises(SolverTimeout):
-        solve_cbsh(grid, starts, goals, True, CBSOptions(), time_limit=0.05)
+        solve_cbsh(grid, starts, goals, True, CBSHConfig(), time_limit=0.05)
 
 
 def test_time_limit_ends_the_episode():
@@ -278,7 +277,7 @@ def test_time_limit_is_kept_on_time():
     for limit in (0.5, 2.0):
         t0 = time.perf_counter()
         with pytest.raises(SolverTimeout):
-            solve_cbsh(grid, starts, goals, True, CBSOptions(), time_limit=limit)
+            solve_cbsh(grid, starts, goals, True, CBSHConfig(), time_limit=limit)
         assert limit <= time.perf_counter() - t0 < limit + 1.5
     env = Environment(grid, 2, "classic", 64, seed=0, starts=starts, goals=goals)
     res = run_episode(env, make_planner(CBSHConfig(time_limit=1.0)))
@@ -312,9 +311,10 @@ def test_oneshot_and_lifelong_plans_execute_collision_free(mode):
 def test_config_errors_and_registration():
     planner = make_planner(CBSHConfig())
     assert planner.name == "cbsh"
-    env = Environment(generate_maze(10, 0.3, 5, seed=0), 2, "classic", 16)
-    with pytest.raises(ConfigError, match=r"planner\.heuristic"):
-        make_planner(CBSHConfig(heuristic="wgd")).reset(env)
+    # The schema checks the heuristic when it is built, before any planner exists.
+    with pytest.raises(ConfigError, match=r"planner\.heuristic='wgd': expected one of none, cg"):
+        CBSHConfig(heuristic="wgd")
+    assert CBSHConfig(heuristic="dg").heuristic is Heuristic.dg
 
 
 @pytest.mark.slow

@@ -16,10 +16,10 @@ from primal2.env.conventions import (
 )
 from primal2.env.environment import Environment
 from primal2.env.state import State
+from primal2.world.corridors import corridors
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
-from primal2.world.corridors import corridors
 
 # One two-ended corridor, indices 0..9 from A (3, 1) to B (3, 6):
 #   (3,1) (4,1) (5,1) (5,2) (5,3) (5,4) (5,5) (5,6) (4,6) (3,6)
@@ -129,14 +129,10 @@ def test_no_return_applies_inside_corridors_without_no_reversing():
     assert mask(U_TURN, s, NONE)[0] == row("stay", "left", "right")
 
 
-def composed_conventions(*overrides: str):
-    from hydra import compose, initialize
+def composed_conventions(*overrides: str) -> ConventionsConfig:
+    from helpers.config import compose_config
 
-    from primal2.config import register_configs
-
-    register_configs()
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("config", overrides=list(overrides)).conventions
+    return compose_config(*overrides).conventions
 
 
 def test_ablation_no_conventions_turns_back_inside_a_corridor_after_one_wait():

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from primal2.world.corridors import corridors
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
-from primal2.world.corridors import corridors
 
 # A two-ended corridor (10 cells) that leaves an open room at (3, 1) and comes back at (3, 6).
 U_TURN = [

@@ -3,19 +3,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 from helpers.config import TINY_TRAINING, compose_config
-from omegaconf import OmegaConf
 
-import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.config import Config
 from primal2.errors import ConfigError
 from primal2.learn.bc import _Sequences, bc_step
 from primal2.learn.dagger import DaggerCollector, _Ring, mix, train_dagger
-from primal2.learn.training_log import read_metrics
 from primal2.learn.rollouts import ImitationEpisode
 from primal2.learn.session import TrainingSession
+from primal2.learn.training_log import read_metrics
+from primal2.policy.config import InvalidLabels
 from primal2.policy.losses import imitation_loss, imitation_targets
 from primal2.policy.net import make_net
 
@@ -23,10 +25,10 @@ TINY = [
     *TINY_TRAINING,
     "learner=dagger",
     "expert=pibt",
-    "learner.size_range=[10,12]",
-    "learner.team_range=[4,6]",
-    "learner.warehouse_fraction=0",
-    "learner.rl_steps=12",
+    "learner.worlds.size_range=[10,12]",
+    "learner.worlds.team_range=[4,6]",
+    "learner.worlds.warehouse_fraction=0",
+    "learner.episode_steps=12",
     "learner.batch_size=4",
     "learner.seq_len=8",
     "learner.dagger_steps=2",
@@ -35,8 +37,12 @@ TINY = [
 ]
 
 
-def compose_cfg(*overrides: str):
+def compose_cfg(*overrides: str) -> Config:
     return compose_config("task=train", *TINY, *overrides)
+
+
+def collector_of(cfg: Config) -> DaggerCollector:
+    return DaggerCollector(*DaggerCollector.args(cfg))
 
 
 # ---------------------------------------------------------------------- invalid labels
@@ -73,6 +79,7 @@ def test_stay_replaces_the_forbidden_labels_by_staying():
 
 def test_the_config_enum_is_accepted_and_a_typo_is_rejected():
     cfg = compose_cfg("learner.invalid_labels=drop")
+    assert cfg.learner.invalid_labels is InvalidLabels.drop
     _, imitate = imitation_targets(ACTIONS, VALID, cfg.learner.invalid_labels)
     assert imitate.tolist() == [True, False, True, False]
     with pytest.raises(Exception, match="invalid_labels"):
@@ -112,7 +119,7 @@ def test_bc_step_imitates_by_the_rule(how):
         "stay": imitation_loss(logits, torch.tensor([1, 0, 3, 0])),
     }[how]
     opt = torch.optim.SGD(net.parameters(), lr=0.0)
-    learner = OmegaConf.merge(cfg.learner, {"batch_size": 1})
+    learner = dataclasses.replace(cfg.learner, batch_size=1)
     stats = bc_step(
         net, opt, seqs, np.array([0]), np.array([4]), 4, np.random.default_rng(0), learner
     )
@@ -128,7 +135,7 @@ def test_bc_step_with_every_label_dropped_still_trains_the_valid_head():
     seqs = _sequences(np.array([[1, 2, 3]]), valid)
     opt = torch.optim.SGD(net.parameters(), lr=0.1)
     before = [p.detach().clone() for p in net.parameters()]
-    learner = OmegaConf.merge(cfg.learner, {"batch_size": 1})
+    learner = dataclasses.replace(cfg.learner, batch_size=1)
     stats = bc_step(
         net, opt, seqs, np.array([0]), np.array([3]), 3, np.random.default_rng(0), learner
     )
@@ -152,9 +159,9 @@ def test_mix_gives_the_recorded_data_its_fraction():
     assert mix(np.array([5.0]), 0, True, 0.3).tolist() == [5.0]
 
 
-def test_mix_rejects_a_fraction_outside_0_1():
-    with pytest.raises(ConfigError, match=r"dataset_fraction=1\.5"):
-        mix(np.array([1.0, 1.0]), 1, True, 1.5)
+def test_a_dataset_fraction_outside_0_1_is_rejected():
+    with pytest.raises(ConfigError, match=r"learner\.dataset_fraction=1\.5"):
+        compose_cfg("learner.dataset_fraction=1.5")
 
 
 # ---------------------------------------------------------------------- the buffer
@@ -186,7 +193,7 @@ def test_ring_keeps_the_newest_sequences():
 
 def test_collector_labels_every_step_with_the_expert():
     cfg = compose_cfg("learner.agents_per_episode=3")
-    collector = DaggerCollector(OmegaConf.to_container(cfg, resolve=True))
+    collector = collector_of(cfg)
     weights = make_net(cfg.policy, cfg.observation).state_dict()
     ep, stats = collector.collect(weights, episode=0, beta=1.0)
     t, n = ep.actions.shape
@@ -202,7 +209,7 @@ def test_collector_labels_every_step_with_the_expert():
 
 def test_a_step_the_expert_timed_out_on_is_played_by_the_policy_and_not_imitated():
     cfg = compose_cfg("learner.agents_per_episode=0")
-    collector = DaggerCollector(OmegaConf.to_container(cfg, resolve=True))
+    collector = collector_of(cfg)
     expert_act = collector.expert.act
     calls = []
 

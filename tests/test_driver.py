@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import itertools
 import time
-from types import SimpleNamespace
+from dataclasses import dataclass, replace
+from typing import Optional
 
 import numpy as np
 import pytest
+from helpers.config import compose_config
 
 from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
-from primal2.planners.config import GreedyPlannerConfig, PIBTConfig
+from primal2.planners.config import GreedyPlannerConfig, PIBTConfig, PlannerConfig
 from primal2.planners.driver import (
     NoSolution,
     OneShotPlanner,
@@ -21,9 +23,9 @@ from primal2.planners.driver import (
     path_actions,
 )
 from primal2.tasks.rollout import summarize
+from primal2.world.distance import distance_fields
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
-from primal2.world.distance import distance_fields
 
 # Three lanes, each its own connected component: every lifelong goal of an agent stays in its lane,
 # so independent shortest paths never collide and every agent off its goal moves at every step.
@@ -40,12 +42,26 @@ STARTS = np.array([[1, 1], [3, 6], [5, 10]])
 GOALS = np.array([[1, 8], [3, 2], [5, 4]])
 
 
-class LaneSolver(OneShotPlanner):
-    """Independent shortest paths along each agent's distance field (a test solver).
+@dataclass
+class LaneConfig(PlannerConfig):
+    """The keys of :class:`LaneSolver`."""
 
-    Args (of ``cfg``): ``horizon`` truncates plans to that many steps; ``timeout_at`` raises
-    :class:`SolverTimeout` on that call (0-based); ``no_solution_at`` raises :class:`NoSolution`;
-    ``sleep`` seconds are spent in every call, after which a passed deadline raises.
+    name: str = "lane"
+    horizon: Optional[int] = None
+    """plans are truncated to this many steps"""
+    timeout_at: Optional[int] = None
+    """this solve call (0-based) raises SolverTimeout"""
+    no_solution_at: Optional[int] = None
+    """this solve call raises NoSolution"""
+    sleep: float = 0.0
+    """seconds spent in every call, after which a passed deadline raises SolverTimeout"""
+    replan_every: Optional[int] = None
+    """the driver's windowed replanning"""
+
+
+class LaneSolver(OneShotPlanner):
+    """Independent shortest paths along each agent's distance field (a test solver, configured
+    by :class:`LaneConfig`).
 
     Attributes:
         calls: ``env.state.t`` of every solve call.
@@ -53,18 +69,11 @@ class LaneSolver(OneShotPlanner):
     """
 
     name = "lane"
+    schema = LaneConfig
+    cfg: LaneConfig
 
-    def __init__(self, cfg=None, **kw):
-        base = dict(
-            time_limit=60.0,
-            horizon=None,
-            timeout_at=None,
-            no_solution_at=None,
-            sleep=0.0,
-            replan_every=None,
-        )
-        base.update(kw)
-        super().__init__(SimpleNamespace(**base))
+    def __init__(self, **keys):
+        super().__init__(LaneConfig(**keys))
         self.replan_every = self.cfg.replan_every
 
     def reset(self, env):
@@ -250,8 +259,9 @@ def test_solver_timeout_ends_episode_with_throughput_so_far():
     assert m["goals_reached"] == 4  # the four arrivals that caused the four replans
     assert m["throughput"] == pytest.approx(4 / t_end)
     np.testing.assert_array_equal(env.state.goals_reached, ideal_goals_reached(env, t_end))
-    summary = summarize(SimpleNamespace(planner=SimpleNamespace(name="lane")), env, result, None)
+    summary = summarize(replace(compose_config(), planner=LaneConfig()), env, result, None)
     assert summary["timed_out"] is True and summary["throughput"] == m["throughput"]
+    assert summary["planner"] == "lane"
 
 
 def test_solver_past_its_deadline_times_out():
@@ -277,7 +287,7 @@ def test_planning_time_per_step_is_reported():
     assert len(result.step_seconds) == result.metrics["steps"] == 30
     replan_steps = np.asarray(result.step_seconds)[planner.calls]
     assert (replan_steps >= 0.02).all()
-    summary = summarize(SimpleNamespace(planner=SimpleNamespace(name="lane")), env, result, None)
+    summary = summarize(replace(compose_config(), planner=LaneConfig()), env, result, None)
     assert summary["max_step_seconds"] == max(result.step_seconds) >= 0.02
     assert summary["mean_step_seconds"] == pytest.approx(np.mean(result.step_seconds))
     # Steps between replans only read the plan.

@@ -2,18 +2,32 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from primal2.env.config import Mode
+from primal2.env.config import (
+    Channel,
+    ConventionsConfig,
+    EnvConfig,
+    MazeEnvConfig,
+    Mode,
+    MovingAIEnvConfig,
+    ObservationConfig,
+    RewardConfig,
+    WarehouseEnvConfig,
+)
 from primal2.env.environment import Environment
+from primal2.env.factory import make_env, make_grid, world_meta
 from primal2.env.goals import GoalSequences, place_agents
 from primal2.errors import ConfigError, Primal2Error
-from primal2.world.grid import Grid
-from primal2.world.maze import generate_maze
-from primal2.world.warehouse import generate_warehouse
 from primal2.world.corridors import corridors
 from primal2.world.distance import distance_fields
+from primal2.world.grid import Grid
+from primal2.world.maze import generate_maze
+from primal2.world.movingai import read_scen
+from primal2.world.warehouse import generate_warehouse
 
 STAY, UP, DOWN, LEFT, RIGHT = range(5)
 LINE = Grid.from_strings(["......"])
@@ -249,3 +263,67 @@ def test_warm_up_fills_the_distance_cache():
     before = distance_fields(grid).computed
     env.observe()
     assert distance_fields(grid).computed == before
+
+
+# ------------------------------------------------------------------------------ from configs
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+
+
+def test_make_env_builds_a_maze_observed_masked_and_rewarded_by_its_configs():
+    cfg = MazeEnvConfig(size=10, density=0.3, corridor_length=3, num_agents=4, seed=3)
+    observation = ObservationConfig(channels=[Channel.agents, Channel.obstacles])
+    conventions = ConventionsConfig(no_following=False)
+    rewards = RewardConfig(goal=1.0)
+    env = make_env(cfg, observation, conventions, rewards)
+    assert np.array_equal(env.grid.obstacles, generate_maze(10, 0.3, 3, seed=3).obstacles)
+    assert (env.num_agents, env.mode, env.max_steps, env.seed) == (4, Mode.lifelong, 256, 3)
+    assert env.conventions is conventions and env.rewards is rewards
+    assert env.observe().maps.shape == (4, 2, 11, 11)
+    # The same world and seed without the configs: their defaults.
+    plain = make_env(cfg)
+    assert np.array_equal(plain.state.positions, env.state.positions)
+    assert plain.observe().maps.shape[1] == 11 and plain.rewards == RewardConfig()
+    meta = world_meta(env, cfg)
+    assert meta["size"] == 10 and meta["corridor_length"] == 3 and meta["num_agents"] == 4
+
+
+def test_make_env_reads_a_scenario_and_builds_the_warehouse():
+    tiny = MovingAIEnvConfig(
+        map=str(FIXTURES / "tiny.map"), scen=str(FIXTURES / "tiny.scen"), num_agents=2
+    )
+    env = make_env(tiny)
+    starts, goals = read_scen(FIXTURES / "tiny.scen", 2, env.grid)
+    assert np.array_equal(env.state.positions, starts) and np.array_equal(env.state.goals, goals)
+    assert world_meta(env, tiny)["scen"] == str(FIXTURES / "tiny.scen")
+    grid, starts, goals = make_grid(WarehouseEnvConfig(distance_cache_mb=1))
+    assert grid.shape == (63, 161) and starts is None and goals is None
+    assert distance_fields(grid).max_bytes == 2**20  # env.distance_cache_mb bounds the cache
+    assert not WarehouseEnvConfig().corridor_placement
+
+
+def test_env_configs_check_themselves():
+    with pytest.raises(ConfigError, match=r"env\.num_agents=0 must be >= 1"):
+        MazeEnvConfig(num_agents=0)
+    with pytest.raises(ConfigError, match=r"env\.mode='endless': expected one of lifelong"):
+        MazeEnvConfig(mode="endless")
+    assert MazeEnvConfig(mode="oneshot").mode is Mode.oneshot
+    with pytest.raises(ConfigError, match=r"env\.density=1\.0"):
+        MazeEnvConfig(density=1.0)
+    with pytest.raises(ConfigError, match=r"env\.shelf_width=0"):
+        WarehouseEnvConfig(shelf_width=0)
+    with pytest.raises(ConfigError, match=r"env\.kind='\?\?\?': expected maze"):
+        make_grid(EnvConfig())
+
+
+def test_reseeded_keeps_the_world_and_rules_and_redraws_the_team():
+    grid = generate_maze(12, 0.3, 5, seed=0)
+    conventions = ConventionsConfig(no_reversing=False)
+    env = Environment(grid, 6, "oneshot", 40, seed=1, conventions=conventions, new_goal_distance=5)
+    other = env.reseeded(2)
+    assert other.grid is grid and other.seed == 2 and other.conventions is conventions
+    assert (other.num_agents, other.mode, other.max_steps) == (6, Mode.oneshot, 40)
+    assert other.goal_sequences.new_goal_distance == 5
+    assert not np.array_equal(other.state.positions, env.state.positions)
+    again = Environment(grid, 6, "oneshot", 40, seed=2, conventions=conventions)
+    assert np.array_equal(other.state.positions, again.state.positions)

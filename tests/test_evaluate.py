@@ -10,9 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize
+from helpers.config import compose_config
 
-import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.data.episode_file import read_episode
 from primal2.errors import ConfigError
 from primal2.eval.metrics import score_recorded
@@ -20,6 +19,7 @@ from primal2.eval.report import load_results
 from primal2.eval.runner import RESULTS_NAME, ResultsFile, run_scenarios
 from primal2.eval.scenarios import read_scenarios, write_scenarios
 from primal2.eval.suites import expand_suite
+from primal2.tasks.evaluate import evaluation_job
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,15 +32,19 @@ def _has_ray_launcher() -> bool:
 
 
 def cfg_of(*overrides: str):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose(
-            "config",
-            overrides=["task=evaluate", "suite=smoke", "ray.enabled=false", *overrides],
-        )
+    return compose_config("task=evaluate", "suite=smoke", "ray.enabled=false", *overrides)
 
 
 def smoke(cfg):
-    return expand_suite(cfg.suite, cfg.env, set())
+    return expand_suite(cfg.suite, cfg.env)
+
+
+def run_suite(cfg, out_dir):
+    """The planner of ``cfg`` on its suite, as ``task=evaluate`` runs it (without the report)."""
+    job = evaluation_job(cfg)
+    return run_scenarios(
+        smoke(cfg), job, out_dir, cfg.ray, progress=False, save_episodes=cfg.suite.save_episodes
+    )
 
 
 def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -59,7 +63,7 @@ def test_smoke_suite_two_planners_face_identical_scenarios(tmp_path):
     runs = {}
     for planner in ("greedy", "pibt"):
         cfg = cfg_of(f"planner={planner}", "record.rerun=false")
-        s = run_scenarios(smoke(cfg), cfg, tmp_path / planner, progress=False)
+        s = run_suite(cfg, tmp_path / planner)
         assert s.ran == 4 and s.skipped == 0 and len(s.records) == 4
         runs[planner] = s.records
     key = [(r["scenario"], r["world"]["digest"], r["params"]["seed"]) for r in runs["greedy"]]
@@ -75,7 +79,7 @@ def test_smoke_suite_two_planners_face_identical_scenarios(tmp_path):
 
 def test_saved_episode_replays_to_the_recorded_metrics(tmp_path):
     cfg = cfg_of("planner=pibt", "env.mode=oneshot", "record.rerun=false")
-    s = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    s = run_suite(cfg, tmp_path)
     saved = [r for r in s.records if r["episode"]]
     assert [r["params"]["index"] for r in saved] == [0, 0]  # the first scenario of each cell
     for r in saved:
@@ -89,27 +93,27 @@ def test_saved_episode_replays_to_the_recorded_metrics(tmp_path):
 
 def test_resume_skips_finished_scenarios_and_repairs_a_torn_line(tmp_path):
     cfg = cfg_of("planner=greedy", "suite.save_episodes=0")
-    first = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    first = run_suite(cfg, tmp_path)
     assert first.ran == 4
-    again = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    again = run_suite(cfg, tmp_path)
     assert again.ran == 0 and again.skipped == 4 and len(again.records) == 4
     # a crash mid-write leaves half a line: that scenario runs again, the others do not
     path = tmp_path / RESULTS_NAME
     text = path.read_text()
     path.write_text(text[: len(text) - len(text.splitlines()[-1]) // 2 - 1])
-    third = run_scenarios(smoke(cfg), cfg, tmp_path, progress=False)
+    third = run_suite(cfg, tmp_path)
     assert third.ran == 1 and third.skipped == 3
     records = ResultsFile(path).load()
     assert len(records) == 4 and len({r["scenario"] for r in records}) == 4
     # another planner config is another agent: nothing is skipped
     other = cfg_of("planner=greedy", "planner.time_limit=30", "suite.save_episodes=0")
-    assert run_scenarios(smoke(other), other, tmp_path, progress=False).ran == 4
+    assert run_suite(other, tmp_path).ran == 4
 
 
 def test_evaluate_task_runs_a_scenario_file(tmp_path, monkeypatch):
     from primal2.tasks.evaluate import run
 
-    cfg = cfg_of("suite.num_agents=[4]", "suite.scenarios_per_cell=1")
+    cfg = cfg_of("suite.team_sizes=[4]", "suite.scenarios_per_cell=1")
     path = write_scenarios(tmp_path / "mine.jsonl", smoke(cfg), materialize=True)
     monkeypatch.chdir(tmp_path)
     out = run(cfg_of(f"suite.scenarios={path}", "task.report=false", "task.progress=false"))
@@ -147,8 +151,7 @@ def test_multirun_two_jobs_then_report(tmp_path):
         "task=evaluate",
         "suite=smoke",
         "planner=greedy,random",
-        "suite.densities=[0.3]",
-        "env.density=0.65",  # on the command line: it replaces the suite's densities
+        "env.density=0.65",  # the smoke suite's densities are empty: the env key fills them
         "ray.enabled=false",
         "task.report=false",
         "task.progress=false",
@@ -172,7 +175,7 @@ def test_multirun_two_jobs_then_report(tmp_path):
 LEAK_OVERRIDES = [
     "suite=movingai",
     "suite.maps=[maze-32-32-4,warehouse-10-20-10-2-1]",
-    "suite.num_agents=[4,256]",
+    "suite.team_sizes=[4,256]",
     "suite.scenarios_per_cell=1",
     "planner=pbs",
     "planner.time_limit=3",
@@ -183,11 +186,11 @@ LEAK_OVERRIDES = [
 def _leak_case(maps_dir: str, warm_first: bool) -> dict:
     """The warehouse scenario's metrics, in a process that first played a crowded maze
     (cut by the time limit) when ``warm_first``."""
-    from primal2.eval.runner import evaluate_scenario, job_config
+    from primal2.eval.runner import evaluate_scenario
 
     cfg = cfg_of(*LEAK_OVERRIDES, f"suite.maps_dir={maps_dir}")
     sc = {(s.params()["map_type"], s.num_agents): s for s in smoke(cfg)}
-    job = job_config(cfg)
+    job = evaluation_job(cfg)
     if warm_first:
         evaluate_scenario(sc[("maze", 256)], job)
     record, _ = evaluate_scenario(sc[("warehouse", 4)], job)
@@ -213,6 +216,20 @@ def test_worker_state_does_not_leak_between_maps(movingai_dir):
         assert after[k] == alone[k]
 
 
+def test_agent_keys_are_pinned():
+    """A results file's ``agent`` key identifies a planner's behaviour across runs: the same
+    planner, observation and conventions keep the same key, so a rerun resumes."""
+    from primal2.eval.runner import agent_key
+
+    assert agent_key(evaluation_job(cfg_of("planner=pibt"))) == "3514228b72fe622d"
+    assert agent_key(evaluation_job(cfg_of("planner=pibt", "ray.num_cpus=1"))) == (
+        "3514228b72fe622d"
+    )
+    assert agent_key(evaluation_job(cfg_of("planner=pibt", "task.label=mine"))) != (
+        "3514228b72fe622d"
+    )
+
+
 def test_unknown_suite_key_fails_with_its_name():
     with pytest.raises(Exception, match="densityy"):
         cfg_of("suite.densityy=[0.3]")
@@ -222,9 +239,9 @@ def test_unknown_suite_key_fails_with_its_name():
 def test_smoke_on_ray_matches_in_process(tmp_path):
     """Ray workers give the same results as this process (the planners are deterministic)."""
     local = cfg_of("planner=pibt", "record.rerun=false")
-    a = run_scenarios(smoke(local), local, tmp_path / "local", progress=False)
+    a = run_suite(local, tmp_path / "local")
     ray_cfg = cfg_of("planner=pibt", "ray.enabled=true", "ray.num_cpus=2")
-    b = run_scenarios(smoke(ray_cfg), ray_cfg, tmp_path / "ray", progress=False)
+    b = run_suite(ray_cfg, tmp_path / "ray")
     assert b.workers == 2 and b.ran == 4
     strip = ("mean_step_seconds", "max_step_seconds")
 
@@ -266,3 +283,59 @@ def test_multirun_on_the_ray_launcher(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     records = load_results(sweep)
     assert len(records) == 8 and {x["label"] for x in records} == {"greedy", "pibt"}
+
+
+@pytest.mark.slow
+def test_command_line_env_keys_fill_only_the_empty_axes(tmp_path):
+    """An ``env.*`` key typed on the command line no longer replaces an axis the suite lists;
+    it fills the axes the suite leaves empty."""
+    narrow = [
+        "suite.team_sizes=[4]",
+        "suite.sizes=[20]",
+        "suite.corridor_lengths=[10]",
+        "suite.scenarios_per_cell=1",
+        "task.scenarios_only=true",
+    ]
+    listed = cli(
+        "task=evaluate",
+        "suite=paper_lifelong",
+        "env.density=0.65",
+        "env.max_steps=9",
+        *narrow,
+        f"hydra.run.dir={tmp_path / 'listed'}",
+        cwd=tmp_path,
+    )
+    assert listed.returncode == 0, listed.stderr[-2000:]
+    sc = read_scenarios(tmp_path / "listed" / "scenarios.jsonl")
+    assert sorted(s.env["density"] for s in sc) == [0.3, 0.65]
+    assert {s.env["max_steps"] for s in sc} == {128}  # the paper's, not env.max_steps
+    empty = cli(
+        "task=evaluate",
+        "suite=smoke",
+        "env.density=0.65",
+        *narrow,
+        f"hydra.run.dir={tmp_path / 'empty'}",
+        cwd=tmp_path,
+    )
+    assert empty.returncode == 0, empty.stderr[-2000:]
+    sc = read_scenarios(tmp_path / "empty" / "scenarios.jsonl")
+    assert {s.env["density"] for s in sc} == {0.65}
+
+
+@pytest.mark.slow
+def test_a_scenarios_error_on_a_ray_worker_is_raised_as_itself(tmp_path):
+    """A project error raised on a worker (here a materialized world that this package builds
+    differently) reaches the driver as that error, and the local cluster is shut down."""
+    import ray
+
+    cfg = cfg_of("suite.team_sizes=[4]", "suite.scenarios_per_cell=1")
+    path = write_scenarios(tmp_path / "mine.jsonl", smoke(cfg), materialize=True)
+    d = json.loads(path.read_text())
+    d["digest"] = "0" * 16
+    path.write_text(json.dumps(d) + "\n")
+    ray_cfg = cfg_of(f"suite.scenarios={path}", "ray.enabled=true", "ray.num_cpus=1")
+    scenarios = read_scenarios(path)
+    with pytest.raises(ConfigError, match="differ from the file's"):
+        run_scenarios(scenarios, evaluation_job(ray_cfg), tmp_path / "run", ray_cfg.ray)
+    assert not ray.is_initialized()
+    assert not (tmp_path / "run" / RESULTS_NAME).exists()

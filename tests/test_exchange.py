@@ -11,10 +11,6 @@ import pytest
 
 from primal2.data.episode_file import read_episode
 from primal2.env.environment import Environment
-from primal2.errors import ConfigError, MapFormatError
-from primal2.planners.episode import run_episode
-from primal2.planners.base import make_planner
-from primal2.planners.config import GreedyPlannerConfig, PIBTConfig, RandomPlannerConfig
 from primal2.env.exchange import (
     FileGoalSequences,
     GoalsExhausted,
@@ -24,6 +20,10 @@ from primal2.env.exchange import (
     read_goals,
     use_goals_file,
 )
+from primal2.errors import ConfigError, MapFormatError
+from primal2.planners.base import make_planner
+from primal2.planners.config import GreedyPlannerConfig, PIBTConfig, RandomPlannerConfig
+from primal2.planners.episode import run_episode
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.movingai import read_map, read_scen

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.sparse import csgraph, csr_matrix
 
+from primal2.world.distance import bound_cache, distance_fields
 from primal2.world.grid import ACTION_DELTAS, OPPOSITE_ACTION, Grid
 from primal2.world.maze import generate_maze
-from primal2.world.distance import bound_cache, distance_fields
 
 ROOM = [
     "@@@@@@",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -15,29 +16,48 @@ import pytest
 import torch
 from helpers.config import TINY_TRAINING, compose_config
 
-import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.config import Config
+from primal2.env.randomization import training_env
 from primal2.learn.a3c import train_a3c
 from primal2.learn.bc import train_bc
-from primal2.learn.training_log import read_metrics
-from primal2.learn.randomization import training_env
 from primal2.learn.rollouts import collect_rl_episode, sample_valid
 from primal2.learn.session import TrainingSession
+from primal2.learn.training_log import read_metrics
+from primal2.learn.workers import Kind, TrainingWorker
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.policy.net import make_net
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     *TINY_TRAINING,
-    "learner.size_range=[10,14]",
-    "learner.num_agents=4",
+    "learner.worlds.size_range=[10,14]",
+    "learner.worlds.team_range=[4,4]",
     "learner.rl_steps=16",
     "learner.il_steps=12",
     "expert=greedy",
 ]
 
 
-def compose_cfg(*overrides: str):
+def compose_cfg(*overrides: str) -> Config:
     return compose_config("task=train", *TINY, *overrides)
+
+
+def env_of(cfg: Config, index: int, steps: int):
+    """Training episode ``index`` of ``cfg.learner.worlds``."""
+    env, _ = training_env(
+        cfg.learner.worlds,
+        cfg.learner.seed,
+        index,
+        steps,
+        cfg.observation,
+        cfg.conventions,
+        cfg.rewards,
+    )
+    return env
+
+
+def worker(cfg: Config, kind: Kind) -> TrainingWorker:
+    return TrainingWorker(*TrainingWorker.args(cfg, kind))
 
 
 def test_sample_valid_never_picks_an_invalid_action():
@@ -57,11 +77,12 @@ def test_sample_valid_never_picks_an_invalid_action():
 
 def test_rl_episode_is_cut_into_segments_at_goals_and_at_the_end():
     cfg = compose_cfg("learner.rl_steps=40", "learner.max_segment=16")
-    env = training_env(cfg, 3, 40)
+    env = env_of(cfg, 3, 40)
     net = make_net(cfg.policy, cfg.observation)
     ep = collect_rl_episode(env, net, np.random.default_rng(0), max_segment=16)
     steps = sum(len(s) for s in ep.segments)
-    assert steps == 40 * cfg.learner.num_agents  # lifelong: every agent acts every step
+    assert env.num_agents == 4
+    assert steps == 40 * env.num_agents  # lifelong: every agent acts every step
     assert all(len(s) <= 16 for s in ep.segments)
     terminal = [s for s in ep.segments if s.bootstrap == 0.0 and s.rewards[-1] > 0]
     assert len(terminal) == int(ep.stats["goals_reached"])  # one terminal segment per arrival
@@ -127,14 +148,12 @@ def test_resume_continues_with_identical_step_count_and_optimizer_state(tmp_path
 
 
 def test_critic_warmup_updates_the_value_head_only():
-    from primal2.learn.workers import RL, TrainingWorker
-
     cfg = compose_cfg("ray.enabled=false", "learner.critic_warmup=3")
-    worker = TrainingWorker(cfg, RL)
+    rl = worker(cfg, Kind.rl)
     weights = make_net(cfg.policy, cfg.observation).state_dict()
-    names = [name for name, _ in worker.net.named_parameters()]
+    names = [name for name, _ in rl.net.named_parameters()]
     for episode, warm in ((2, True), (3, False)):
-        out = worker.job(weights, episode)
+        out = rl.job(weights, episode)
         assert out["stats"]["critic_warmup"] == float(warm) and out["gradients"]
         total = [
             sum(float(np.abs(g[i]).sum()) for g in out["gradients"]) for i in range(len(names))
@@ -150,7 +169,7 @@ def test_episode_gradient_is_the_length_weighted_mean_of_the_segment_gradients()
     from primal2.learn.gradients import episode_gradient, segment_gradient
 
     cfg = compose_cfg("learner.rl_steps=40", "learner.max_segment=16")
-    env = training_env(cfg, 3, 40)
+    env = env_of(cfg, 3, 40)
     torch.manual_seed(0)
     net = make_net(cfg.policy, cfg.observation)
     ep = collect_rl_episode(env, net, np.random.default_rng(0), max_segment=16)
@@ -182,36 +201,32 @@ def test_episode_gradient_is_the_length_weighted_mean_of_the_segment_gradients()
 
 
 def test_rl_update_episode_sends_one_gradient_per_episode():
-    from primal2.learn.workers import RL, TrainingWorker
-
     weights = make_net(*_net_cfg()).state_dict()
     steps = {}
     for mode in ("segment", "episode"):
-        worker = TrainingWorker(compose_cfg("ray.enabled=false", f"learner.rl_update={mode}"), RL)
-        out = worker.job(weights, 5)
+        rl = worker(compose_cfg("ray.enabled=false", f"learner.rl_update={mode}"), Kind.rl)
+        out = rl.job(weights, 5)
         steps[mode] = (len(out["gradients"]), out["stats"]["segments"])
         assert out["stats"]["optimizer_steps"] == len(out["gradients"])
     assert steps["episode"][0] == 1
     assert steps["segment"][0] == steps["segment"][1] == steps["episode"][1] >= 4
 
 
-@pytest.mark.parametrize(("il_valid", "bc_valid"), [(True, False), (False, True)])
-def test_a3c_imitation_episodes_follow_il_valid_not_bc_valid(il_valid, bc_valid):
+@pytest.mark.parametrize("il_valid", [True, False])
+def test_a3c_imitation_episodes_follow_il_valid(il_valid):
     from primal2.learn.gradients import imitation_gradient
     from primal2.learn.rollouts import collect_imitation_episode
-    from primal2.learn.workers import IL, TrainingWorker
     from primal2.planners.base import make_planner
 
-    cfg = compose_cfg(f"learner.il_valid={il_valid}", f"learner.bc_valid={bc_valid}")
-    worker = TrainingWorker(cfg, IL)
-    weights = {k: v.clone() for k, v in worker.net.state_dict().items()}
-    out = worker.job(weights, 0)
+    cfg = compose_cfg(f"learner.il_valid={il_valid}")
+    il = worker(cfg, Kind.il)
+    weights = {k: v.clone() for k, v in il.net.state_dict().items()}
+    out = il.job(weights, 0)
+    assert out["kind"] == "il"
     assert ("valid_loss" in out["stats"]) == il_valid
     assert 0.0 <= out["stats"]["valid_rate"] <= 1.0
     # The worker's gradient is the imitation gradient with the valid loss exactly when il_valid.
-    ep = collect_imitation_episode(
-        training_env(cfg, 0, cfg.learner.il_steps), make_planner(cfg.expert)
-    )
+    ep = collect_imitation_episode(env_of(cfg, 0, cfg.learner.il_steps), make_planner(cfg.expert))
     net = make_net(cfg.policy, cfg.observation)
     net.load_state_dict(weights)
     for with_valid in (True, False):
@@ -220,6 +235,21 @@ def test_a3c_imitation_episodes_follow_il_valid_not_bc_valid(il_valid, bc_valid)
             np.allclose(a, b, atol=1e-6) for a, b in zip(g, out["gradients"][0], strict=True)
         )
         assert same == (with_valid == il_valid)
+
+
+def test_an_imitation_worker_replays_a_recorded_dataset():
+    tiny = ROOT / "datasets" / "fixtures" / "tiny"
+    cfg = compose_cfg("learner.il_source=dataset", f"learner.dataset=[{tiny}]")
+    il = worker(cfg, Kind.il)
+    assert il.expert is None and len(il.reader) > 0
+    out = il.job({k: v.clone() for k, v in il.net.state_dict().items()}, 3)
+    assert out["kind"] == "il" and len(out["gradients"]) == 1
+    assert out["stats"]["episode_length"] > 0
+
+
+def test_bc_valid_is_not_a_key_of_a3c():
+    with pytest.raises(Exception, match=r"learner\.bc_valid"):
+        compose_cfg("learner.bc_valid=false")
 
 
 def _net_cfg():
@@ -259,8 +289,8 @@ def _record_tiny_dataset(root: Path, name: str = "tiny") -> Path:
         f"dataset.name={name}",
         f"dataset.root={root}",
         "dataset.episodes=2",
-        "dataset.size_range=[10,10]",
-        "dataset.num_agents=4",
+        "dataset.worlds.size_range=[10,10]",
+        "dataset.worlds.team_range=[4,4]",
         "dataset.max_steps=24",
         "ray.enabled=false",
     )
@@ -271,9 +301,11 @@ def _record_tiny_dataset(root: Path, name: str = "tiny") -> Path:
 @pytest.mark.slow
 def test_bc_overfits_a_tiny_recorded_dataset(tmp_path):
     data = _record_tiny_dataset(tmp_path / "datasets")
-    cfg = compose_cfg(
+    cfg = compose_config(
+        "task=train",
+        *TINY_TRAINING,
         "learner=bc",
-        f"learner.dataset={data}",
+        f"learner.dataset=[{data}]",
         "learner.max_episodes=800",
         "learner.seq_len=16",
         "learner.bc_valid=false",
@@ -281,7 +313,6 @@ def test_bc_overfits_a_tiny_recorded_dataset(tmp_path):
         "learner.val_fraction=0",
         "learner.bc_lr=3e-3",
         "learner.checkpoint_every=1000",
-        "learner.threads=1",
     )
     # lr 1e-2 for 500 steps ended anywhere in 0.90-0.97 (the weights' initialisation is not
     # seeded); 3e-3 for 800 steps reached 1.0 in every try.
@@ -316,11 +347,13 @@ def test_a3c_on_ray_survives_a_killed_worker(tmp_path):
                 return
             import psutil
 
-            for proc in psutil.process_iter(["pid", "cmdline"]):
-                if "ray::TrainingWorker" in " ".join(proc.info["cmdline"] or []):
-                    os.kill(proc.info["pid"], signal.SIGKILL)
-                    killed["pid"] = proc.info["pid"]
-                    break
+            # Only this test's own cluster: its workers descend from this driver's raylet.
+            for proc in psutil.Process().children(recursive=True):
+                with contextlib.suppress(psutil.Error):
+                    if "ray::TrainingWorker" in " ".join(proc.cmdline()):
+                        os.kill(proc.pid, signal.SIGKILL)
+                        killed["pid"] = proc.pid
+                        break
 
     train_a3c(cfg, session, progress=Killer())
     assert killed, "no worker was killed"

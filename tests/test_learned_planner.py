@@ -11,16 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers.config import compose_config
 
-from primal2.env.config import Mode, ObservationConfig
+from primal2.env.config import Mode, ObservationConfig, PredictionAgents
 from primal2.env.environment import Environment
 from primal2.errors import CheckpointError, ConfigError
-from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner, planner_names
 from primal2.planners.config import PolicyPlannerConfig
+from primal2.planners.episode import run_episode
 from primal2.planners.learned import LearnedPlanner, PrimalPlanner
 from primal2.policy.checkpoint import save_checkpoint
-from primal2.policy.config import PolicyConfig
+from primal2.policy.config import PolicyConfig, Precision
 from primal2.policy.net import InferenceNet, make_net
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
@@ -113,9 +114,9 @@ def test_bfloat16_planner_chooses_as_float32_does(maze):
     env = env_of(maze, n=16, steps=40)
     fp32 = make_planner(PolicyPlannerConfig(checkpoint="lifelong", greedy=True))
     bf16 = make_planner(
-        PolicyPlannerConfig(checkpoint="lifelong", greedy=True, precision="bfloat16")
+        PolicyPlannerConfig(checkpoint="lifelong", greedy=True, precision=Precision.bfloat16)
     )
-    assert (fp32.net.precision, bf16.net.precision) == ("float32", "bfloat16")
+    assert (fp32.net.precision, bf16.net.precision) == (Precision.float32, Precision.bfloat16)
     env.reset()
     fp32.reset(env)
     bf16.reset(env)
@@ -133,10 +134,8 @@ def test_temperature_must_be_positive(ckpt):
 
 
 def test_precision_typo_is_rejected_by_the_schema():
-    from helpers.config import compose_config
-
     cfg = compose_config("planner=primal2", "planner.precision=bfloat16")
-    assert cfg.planner.precision.value == "bfloat16"
+    assert cfg.planner.precision is Precision.bfloat16
     with pytest.raises(Exception, match=r"planner\.precision"):
         compose_config("planner=primal2", "planner.precision=bf16")
 
@@ -193,7 +192,7 @@ def test_observation_must_match_the_checkpoint(ckpt, maze, tmp_path):
 
 
 def test_prediction_agents_follow_the_checkpoint(ckpt, maze, tmp_path):
-    visible = ObservationConfig(prediction_agents="visible")
+    visible = ObservationConfig(prediction_agents=PredictionAgents.visible)
     # A checkpoint trained on visible neighbours' predictions runs only on that observation.
     seen = checkpoint(tmp_path / "visible.pt", visible)
     planner = make_planner(PolicyPlannerConfig(checkpoint=str(seen), threads=1))
@@ -249,15 +248,22 @@ def test_cli_rollout_with_a_checkpoint(ckpt, tmp_path):
 
 @pytest.mark.slow
 def test_cli_primal_v1_and_clear_errors(tmp_path):
+    # Each rollout in a run dir of its own: a rollout never writes over another's episode.
     v1 = checkpoint(tmp_path / "v1.pt", PRIMAL1)
-    out = run_cli(tmp_path, "planner=primal", f"planner.checkpoint={v1}", "env.max_steps=8")
+    out = run_cli(
+        tmp_path / "primal", "planner=primal", f"planner.checkpoint={v1}", "env.max_steps=8"
+    )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1])["planner"] == "primal"
     # a v1 checkpoint under the PRIMAL2 observation: one line naming the file and the key
-    out = run_cli(tmp_path, "planner=primal2", f"planner.checkpoint={v1}", "env.max_steps=8")
+    out = run_cli(
+        tmp_path / "mismatch", "planner=primal2", f"planner.checkpoint={v1}", "env.max_steps=8"
+    )
     assert out.returncode == 2
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and "v1.pt: observation.channels" in err[0]
     # planner=primal2 runs the shipped model by default; with no checkpoint at all it says so
-    out = run_cli(tmp_path, "planner=primal2", "planner.checkpoint=null", "env.max_steps=8")
+    out = run_cli(
+        tmp_path / "none", "planner=primal2", "planner.checkpoint=null", "env.max_steps=8"
+    )
     assert out.returncode == 2 and "planner.checkpoint" in out.stderr

@@ -15,9 +15,9 @@ from primal2.planners.low_level import (
     AgentConstraints,
     SpaceTimeAStar,
 )
+from primal2.world.distance import distance_fields
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
-from primal2.world.distance import distance_fields
 
 LINE = Grid.from_strings([".........."])  # 1 x 10
 SQUARE = Grid.from_strings(["..", ".."])

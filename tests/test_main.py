@@ -52,13 +52,16 @@ def test_no_overrides_is_the_main_job():
 
 
 def test_the_main_job_composes_the_shipped_model_on_the_warehouse():
-    from hydra import compose, initialize
+    from helpers.config import compose_config
 
     from primal2.__main__ import MAIN_JOB
+    from primal2.env.config import Mode, WarehouseEnvConfig
+    from primal2.planners.config import PolicyPlannerConfig
+    from primal2.tasks.config import RolloutTaskConfig
 
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose("config", overrides=MAIN_JOB)
-    assert cfg.task.name == "rollout" and cfg.env.kind == "warehouse"
-    assert cfg.env.mode == "lifelong" and 100 <= cfg.env.num_agents <= 1000
+    cfg = compose_config(*MAIN_JOB)
+    assert isinstance(cfg.task, RolloutTaskConfig) and isinstance(cfg.env, WarehouseEnvConfig)
+    assert isinstance(cfg.planner, PolicyPlannerConfig)
+    assert cfg.env.mode == Mode.lifelong and 100 <= cfg.env.num_agents <= 1000
     assert cfg.planner.name == "primal2" and cfg.planner.checkpoint == "lifelong"
     assert cfg.record.mcap and cfg.record.rerun

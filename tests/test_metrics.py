@@ -6,13 +6,12 @@ import time
 
 import numpy as np
 import pytest
+from helpers.config import compose_config
 from hypothesis import given
 from hypothesis import strategies as st
-from omegaconf import OmegaConf
 
 from primal2.data.episode_file import Episode
 from primal2.env.environment import Environment
-from primal2.planners.episode import run_episode
 from primal2.eval.metrics import (
     agent_subsets,
     aggregate,
@@ -23,6 +22,8 @@ from primal2.eval.metrics import (
 )
 from primal2.eval.runner import relaxed_success
 from primal2.planners.base import Planner
+from primal2.planners.config import PlannerConfig
+from primal2.planners.episode import run_episode
 from primal2.world.grid import Grid
 
 
@@ -30,7 +31,7 @@ class Scripted(Planner):
     """Plays fixed joint actions, then stays; sleeps ``sleep`` seconds on call ``sleep_at``."""
 
     def __init__(self, actions, sleep_at=None, sleep=0.0):
-        super().__init__(OmegaConf.create({"name": "scripted", "time_limit": 0.05}))
+        super().__init__(PlannerConfig(name="scripted", time_limit=0.05))
         self.actions = np.asarray(actions, dtype=np.int64)
         self.sleep_at, self.sleep = sleep_at, sleep
 
@@ -52,7 +53,7 @@ class LaneRunner(Planner):
     """Every agent moves right, except agents starting in ``stuck_rows``, which never move."""
 
     def __init__(self, stuck_rows=(), centralized=False):
-        super().__init__(OmegaConf.create({"name": "lanes", "time_limit": 60.0}))
+        super().__init__(PlannerConfig(name="lanes", time_limit=60.0))
         self.stuck_rows = set(stuck_rows)
         self.centralized = centralized
 
@@ -195,8 +196,7 @@ def test_classic_goals_reached_counts_agents_on_goals_not_arrivals(tmp_path):
         assert s.success and s.makespan == 5 and s.sum_of_costs == 10
     # The episode file keeps every arrival event.
     assert int(read_episode(tmp_path / "detour.mcap").reached.sum()) == 4
-    cfg = OmegaConf.create({"planner": {"name": "scripted"}})
-    summary = summarize(cfg, env, result, None)
+    summary = summarize(compose_config("planner=greedy"), env, result, None)
     assert summary["goals_reached"] == 3 <= summary["num_agents"]
     assert summary["success"] is True and summary["sum_of_costs"] == 10
 
@@ -222,7 +222,6 @@ def test_95_percent_metric_one_agent_never_moves():
 
 def test_95_percent_metric_of_a_centralized_planner_plans_subsets():
     """The stuck agent (lane 0) must be left out of one of the 10 seeded subsets."""
-    job = OmegaConf.create({"suite": {"success_fraction": 0.95, "subsets": 10}})
     outcomes = {}
     for seed in range(12):
         env = lanes_env(n=20)
@@ -230,7 +229,7 @@ def test_95_percent_metric_of_a_centralized_planner_plans_subsets():
         planner = LaneRunner(stuck_rows={0}, centralized=True)
         s = score_result(env, run_episode(env, planner))
         assert not s.success and s.success_95  # the arrivals rule, before the subsets
-        runs = relaxed_success(planner, env, s, job)
+        runs = relaxed_success(planner, env, s, 0.95, 10)
         subsets = agent_subsets(20, 0.95, 10, seed)
         expected = any(0 not in sub for sub in subsets)
         assert s.success_95 == expected
@@ -241,12 +240,11 @@ def test_95_percent_metric_of_a_centralized_planner_plans_subsets():
 
 
 def test_centralized_full_success_counts_at_95_percent_without_subsets():
-    job = OmegaConf.create({"suite": {"success_fraction": 0.95, "subsets": 10}})
     env = lanes_env(n=20)
     planner = LaneRunner(centralized=True)
     s = score_result(env, run_episode(env, planner))
     assert s.success
-    assert relaxed_success(planner, env, s, job) == 0 and s.success_95
+    assert relaxed_success(planner, env, s, 0.95, 10) == 0 and s.success_95
 
 
 @given(st.integers(1, 300), st.integers(0, 2**31 - 1))

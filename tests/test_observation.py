@@ -15,14 +15,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from primal2.env import observation
-from primal2.env.config import Mode, ObservationConfig
+from primal2.env.config import Mode, ObservationConfig, PredictionAgents
 from primal2.env.conventions import blocking_map
 from primal2.env.environment import Environment
-from primal2.env.observation import Observer, channel_names
+from primal2.env.observation import channel_names
 from primal2.errors import ConfigError
+from primal2.world.corridors import corridors
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
-from primal2.world.corridors import corridors
 
 # Corridors: L (3,1) (4,1) (5,1) (5,2) (5,3), endpoints (3,1), (5,3), deltas -2,-2 / 2,2;
 #            R (3,7) (4,7) (5,7) (5,6) (5,5), endpoints (3,7), (5,5), deltas 2,-2 / -2,2;
@@ -246,7 +246,7 @@ def test_predictions_of_agents_out_of_view_all_or_visible():
     assert nonzero(ch(every, 0, "pred_1")) == {(5, 10): 1, (5, 8): 1}
     assert nonzero(ch(every, 0, "pred_2")) == {(5, 9): 1, (5, 7): 1}
     assert nonzero(ch(every, 0, "pred_3")) == {(5, 8): 1, (5, 6): 1}
-    seen = row_env(prediction_agents="visible").observe()
+    seen = row_env(prediction_agents=PredictionAgents.visible).observe()
     assert nonzero(ch(seen, 0, "pred_1")) == {(5, 8): 1}
     assert nonzero(ch(seen, 0, "pred_2")) == {(5, 7): 1}
     assert nonzero(ch(seen, 0, "pred_3")) == {(5, 6): 1}
@@ -301,8 +301,9 @@ def test_inactive_agents_are_invisible():
     ],
 )
 def test_bad_observation_configs(kwargs, key):
-    with pytest.raises(ConfigError, match=key.replace(".", r"\.").replace("=", "=")):
-        Observer(SCENE, ObservationConfig(**kwargs))
+    # The schema checks itself: a bad config never reaches an Observer.
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        ObservationConfig(**kwargs)
 
 
 # ------------------------------------------------------------------------------ reference
@@ -373,7 +374,7 @@ def reference(env: Environment) -> np.ndarray:
     for i in act:
         r0, c0 = s.positions[i]
         others = [m for m in act if m != i]
-        if cfg.prediction_agents == "visible":
+        if cfg.prediction_agents == PredictionAgents.visible:
             others = [m for m in others if np.abs(s.positions[m] - s.positions[i]).max() <= p]
         d = bfs(grid, s.goals[i])
         raw = np.full((f, f), -1.0)
@@ -432,7 +433,7 @@ def bfs_limited(grid, start, radius) -> dict:
 def test_reference_agrees_on_the_hand_scenes():
     for env in (scene_env(), room_env("lifelong", **PRED_SCENE), room_env("oneshot", **PRED_SCENE)):
         np.testing.assert_allclose(env.observe().maps, reference(env), atol=1e-6)
-    for whose in ("all", "visible"):
+    for whose in PredictionAgents:
         env = row_env(prediction_agents=whose)
         np.testing.assert_allclose(env.observe().maps, reference(env), atol=1e-6)
 
@@ -444,7 +445,7 @@ def test_reference_agrees_on_the_hand_scenes():
     n=st.integers(1, 24),
     steps=st.integers(0, 12),
     view=st.sampled_from([(11, 3, 2), (7, 2, 1), (13, 1, 3), (5, 0, 2)]),
-    whose=st.sampled_from(["all", "visible"]),
+    whose=st.sampled_from(list(PredictionAgents)),
 )
 def test_matches_reference_on_random_scenes(seed, mode, n, steps, view, whose):
     grid = generate_maze(14, 0.5, 6, seed=seed % 7)
@@ -461,7 +462,8 @@ def test_matches_reference_on_random_scenes(seed, mode, n, steps, view, whose):
 
 
 @pytest.mark.parametrize(
-    ("mode", "whose"), [*((m, "all") for m in Mode), (Mode.lifelong, "visible")]
+    ("mode", "whose"),
+    [*((m, PredictionAgents.all) for m in Mode), (Mode.lifelong, PredictionAgents.visible)],
 )
 def test_parallel_and_single_thread_rendering_agree(monkeypatch, mode, whose):
     # The reference tests use small teams, which render on one thread: large teams may take the

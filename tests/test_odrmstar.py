@@ -12,21 +12,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.config import compose_config
 from helpers.joint_astar import joint_astar, plan_violations, true_soc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from omegaconf import OmegaConf
 
 from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
 from primal2.errors import ConfigError
-from primal2.planners.episode import run_episode
 from primal2.planners import low_level
 from primal2.planners.base import make_planner
-from primal2.planners.cbsh import CBSOptions, CBSSearch
-from primal2.planners.config import ODrMStarConfig
+from primal2.planners.cbsh import CBSSearch
+from primal2.planners.config import CBSHConfig, ODrMStarConfig, PIBTConfig
 from primal2.planners.driver import NoSolution, SolverTimeout
-from primal2.planners.odrmstar import solve, warm_up
+from primal2.planners.episode import run_episode
+from primal2.planners.odrmstar import ODrMStarPlanner, solve, warm_up
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 
@@ -135,7 +135,7 @@ def cbsh_optimum(grid, starts, goals, costs):
         grid.flat(starts),
         grid.flat(goals),
         stay,
-        CBSOptions(),
+        CBSHConfig(),
         deadline=time.perf_counter() + 30,
     )
     res = search.solve()
@@ -279,19 +279,27 @@ def test_time_limit_is_honoured():
 
 
 def test_settings_errors_name_the_key():
+    # The schema checks its keys when it is built, before any planner exists.
     with pytest.raises(ConfigError, match=r"planner\.inflation=0\.5"):
-        make_planner(OmegaConf.structured(ODrMStarConfig(inflation=0.5)))
+        ODrMStarConfig(inflation=0.5)
     with pytest.raises(ConfigError, match=r"planner\.time_limit=0"):
-        make_planner(OmegaConf.structured(ODrMStarConfig(time_limit=0.0)))
+        ODrMStarConfig(time_limit=0.0)
     with pytest.raises(ConfigError, match=r"planner\.time_limit=-1"):
-        make_planner(OmegaConf.structured(ODrMStarConfig(time_limit=-1.0)))
+        ODrMStarConfig(time_limit=-1.0)
+    with pytest.raises(ConfigError, match=r"planner\.max_nodes=8"):
+        ODrMStarConfig(max_nodes=8)
     with pytest.raises(ConfigError, match="inflation"):
         solve(Grid.from_strings(["..."]), [(0, 0)], [(0, 2)], 0.9)
+    # No silent default any more: a null inflation is refused at composition, naming the key.
+    with pytest.raises(Exception, match=r"planner\.inflation"):
+        compose_config("planner=odrmstar", "planner.inflation=null")
+    with pytest.raises(ConfigError, match=r"planner=odrmstar takes a ODrMStarConfig"):
+        make_planner(PIBTConfig(name="odrmstar"))
 
 
 # ------------------------------------------------------------------------------ as a planner
-def planner(**kw):
-    return make_planner(OmegaConf.structured(ODrMStarConfig(**kw)))
+def planner(**kw) -> ODrMStarPlanner:
+    return make_planner(ODrMStarConfig(**kw))
 
 
 def test_classic_plan_executes_without_collisions():

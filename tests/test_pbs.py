@@ -16,10 +16,10 @@ import pytest
 
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError
-from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
 from primal2.planners.config import PBSConfig
 from primal2.planners.driver import SolverTimeout
+from primal2.planners.episode import run_episode
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.planners.pbs import WindowedPBS, _first_conflict, resolve_first_step
 from primal2.world.grid import Grid
@@ -206,9 +206,13 @@ def test_time_limit_raises_on_time():
 
 
 def test_config_errors():
-    env = Environment(generate_maze(10, 0.3, 5, seed=0), 2, "lifelong", 16)
-    with pytest.raises(ConfigError, match=r"planner\.window"):
-        make_planner(PBSConfig(window=0)).reset(env)
+    # The schema checks its keys when it is built, before any planner exists.
+    with pytest.raises(ConfigError, match=r"planner\.window=0 and planner\.horizon=5"):
+        PBSConfig(window=0)
+    with pytest.raises(ConfigError, match=r"planner\.horizon=0"):
+        PBSConfig(horizon=0)
+    with pytest.raises(ConfigError, match=r"planner\.time_limit=0"):
+        PBSConfig(time_limit=0.0)
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ pytest.importorskip("pettingzoo")
 
 from pettingzoo.test import parallel_api_test
 
-from primal2.env.config import ObservationConfig
+from primal2.env.config import Mode, ObservationConfig
 from primal2.env.environment import Environment
 from primal2.env.pettingzoo import Primal2ParallelEnv, parallel_env
 from primal2.world.grid import Grid
@@ -165,6 +165,17 @@ def test_unknown_agent_is_a_clear_error():
     pz.reset()
     with pytest.raises(Exception, match="unknown agent 'bob'"):
         pz.step({"bob": 0})
+
+
+def test_from_config_builds_the_typed_configs_environment():
+    from helpers.config import compose_config
+
+    cfg = compose_config("env=maze", "env.size=10", "env.num_agents=3", "env.mode=oneshot")
+    pz = Primal2ParallelEnv.from_config(cfg, render_mode="ansi")
+    assert pz.env.mode == Mode.oneshot and pz.env.num_agents == 3 and pz.render_mode == "ansi"
+    assert pz.env.grid.shape == (13, 13) and pz.env.conventions == cfg.conventions
+    pz.reset(seed=5)
+    assert pz.env.seed == 5 and pz.env.observation_cfg == cfg.observation
 
 
 def test_parallel_env_from_overrides():

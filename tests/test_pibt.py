@@ -16,15 +16,15 @@ from hypothesis import strategies as st
 from primal2.env.collisions import resolve_moves
 from primal2.env.config import Mode
 from primal2.env.environment import Environment
-from primal2.planners.episode import run_episode
 from primal2.planners._pibt import pibt_step
 from primal2.planners.base import make_planner, planner_names
 from primal2.planners.config import PIBTConfig
+from primal2.planners.episode import run_episode
 from primal2.planners.pibt import PIBTPlanner
+from primal2.world.distance import distance_fields
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
-from primal2.world.distance import distance_fields
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -228,7 +228,9 @@ def test_oneshot_success_on_small_mazes(seed):
     result = run_episode(env, make_planner(PIBTConfig()))
     m = result.metrics
     assert m["success"] is True and m["collisions"] == 0
-    lower = distance_fields(env.grid).lookup(env.grid.flat(env._first_goals), env.grid.flat(env._starts))
+    lower = distance_fields(env.grid).lookup(
+        env.grid.flat(env._first_goals), env.grid.flat(env._starts)
+    )
     assert m["sum_of_costs"] >= lower.sum() and m["makespan"] >= lower.max()
 
 

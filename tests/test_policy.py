@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
-from hydra import compose, initialize
+from helpers.config import compose_config
 from torch import nn
 
-import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.env.config import ObservationConfig
 from primal2.errors import CheckpointError, ConfigError
+from primal2.planners.config import PolicyPlannerConfig
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint, strip_checkpoint
-from primal2.policy.config import LossConfig, PolicyConfig
+from primal2.policy.config import LossConfig, PolicyConfig, Precision
 from primal2.policy.losses import make_optimizer, valid_loss
 from primal2.policy.net import (
     InferenceNet,
@@ -23,11 +25,6 @@ from primal2.policy.net import (
 )
 
 PAPER = NetSpec(in_channels=11, conv_channels=128, hidden=512, goal_fc=12)
-
-
-def compose_cfg(*overrides: str):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("config", overrides=list(overrides))
 
 
 def batch(spec: NetSpec, b: int, seed: int = 0):
@@ -52,7 +49,7 @@ def paper_parameters(c_in: int) -> int:
     [("primal2", 11, 3_634_852), ("no_corridor", 8, 3_631_396), ("primal1", 4, 3_626_788)],
 )
 def test_paper_size_parameter_count(observation, c_in, count):
-    cfg = compose_cfg(f"observation={observation}", "policy=primal2_paper")
+    cfg = compose_config(f"observation={observation}", "policy=primal2_paper")
     net = make_net(cfg.policy, cfg.observation)
     assert net.spec.in_channels == c_in
     assert num_parameters(net) == count == paper_parameters(c_in)
@@ -61,7 +58,7 @@ def test_paper_size_parameter_count(observation, c_in, count):
 
 @pytest.mark.parametrize("observation", ["primal2", "no_corridor", "primal1"])
 def test_shapes_of_the_default_net(observation):
-    cfg = compose_cfg(f"observation={observation}")
+    cfg = compose_config(f"observation={observation}")
     net = make_net(cfg.policy, cfg.observation)
     assert (net.spec.conv_channels, net.spec.hidden) == (32, 256)
     maps, goal = batch(net.spec, 7)
@@ -175,7 +172,7 @@ def test_inference_net_equals_the_network(mkldnn):
 @pytest.mark.parametrize("mkldnn", [True, False])
 def test_inference_net_in_bfloat16_is_close_to_float32(mkldnn):
     net = Primal2Net(NetSpec(in_channels=11))
-    fast = InferenceNet(net, mkldnn=mkldnn, precision="bfloat16")
+    fast = InferenceNet(net, mkldnn=mkldnn, precision=Precision.bfloat16)
     maps, goal = batch(net.spec, 33)
     state = (torch.randn(33, 256), torch.randn(33, 256))
     with torch.no_grad():
@@ -189,16 +186,17 @@ def test_inference_net_in_bfloat16_is_close_to_float32(mkldnn):
     assert float((b.logits - a.logits).abs().max()) > 1e-4 * scale
 
 
-def test_inference_net_rejects_an_unknown_precision():
+def test_an_unknown_precision_is_refused_by_the_schema():
+    # The planner's schema checks its precision before any network is built.
     with pytest.raises(ConfigError, match=r"planner\.precision='float16'.*bfloat16"):
-        InferenceNet(Primal2Net(NetSpec(in_channels=11)), precision="float16")
+        PolicyPlannerConfig(precision="float16")
+    assert PolicyPlannerConfig(precision="bfloat16").precision is Precision.bfloat16
 
 
 def test_training_in_bfloat16_autocast_is_close_to_float32():
-    from helpers.config import compose_config
-
     cfg = compose_config("learner.precision=bfloat16", "policy.conv_channels=8", "policy.hidden=32")
-    half = make_training_net(cfg)
+    assert cfg.learner.precision is Precision.bfloat16
+    half = make_training_net(cfg.policy, cfg.observation, cfg.learner.precision)
     assert half.torso_dtype == torch.bfloat16
     full = make_net(cfg.policy, cfg.observation)
     full.load_state_dict(half.state_dict())
@@ -271,7 +269,8 @@ def test_checkpoint_round_trip(tmp_path):
     ck = load_checkpoint(path, observation=obs, policy=SMALL)
     assert ck.episode == 1234 and ck.extra == {"valid_rate": 0.5}
     assert ck.config["env"] == {"num_agents": 8} and ck.policy["name"] == "small"
-    assert ck.observation["channels"] == list(obs.channels)
+    assert ck.observation["channels"] == [c.value for c in obs.channels]
+    assert ck.observation_config == obs and ck.policy_config == SMALL  # typed, as saved
     net2 = ck.build_net()
     torch.testing.assert_close(net2(maps, goal).logits, net.eval()(maps, goal).logits)
     opt2 = make_optimizer(net2, LossConfig())
@@ -332,7 +331,7 @@ def test_mismatched_observation_names_the_file_and_key(tmp_path):
     with pytest.raises(CheckpointError, match=r"c\.pt: policy\.hidden is 16 .* 32"):
         load_checkpoint(path, policy=wide)
     # the name is not a width
-    load_checkpoint(path, observation=obs, policy=PolicyConfig(**{**SMALL.__dict__, "name": "x"}))
+    load_checkpoint(path, observation=obs, policy=dataclasses.replace(SMALL, name="x"))
 
 
 def test_corrupt_missing_and_foreign_files(tmp_path):

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import primal2.policy.net as net_module
+from primal2.policy.config import Precision
 from primal2.policy.net import InferenceNet, NetSpec, Primal2Net
 from primal2.policy.precision import (
     Bfloat16Path,
@@ -71,8 +72,8 @@ def test_one_warning_names_what_runs_and_the_fast_choice():
 def test_training_precision_warns_only_where_bfloat16_is_slow(features):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        assert torso_dtype("bfloat16", "learner.precision", features) == torch.bfloat16
-        assert torso_dtype("float32", "learner.precision", features) == torch.float32
+        assert torso_dtype(Precision.bfloat16, "learner.precision", features) == torch.bfloat16
+        assert torso_dtype(Precision.float32, "learner.precision", features) == torch.float32
     assert len(caught) == (features.bfloat16_path is not Bfloat16Path.native)
 
 
@@ -81,9 +82,9 @@ def test_a_cpu_without_onednn_bfloat16_runs_bfloat16_without_onednn():
     off oneDNN, logits close to float32's."""
     net = Primal2Net(NetSpec(in_channels=11))
     with pytest.warns(RuntimeWarning, match=r"planner\.precision=bfloat16 .* plain PyTorch") as w:
-        fast = InferenceNet(net, precision="bfloat16", features=AVX2_ONLY)
+        fast = InferenceNet(net, precision=Precision.bfloat16, features=AVX2_ONLY)
     assert len(w) == 1
-    assert (fast.precision, fast.mkldnn, fast.dtype) == ("bfloat16", False, torch.bfloat16)
+    assert (fast.precision, fast.mkldnn, fast.dtype) == (Precision.bfloat16, False, torch.bfloat16)
     maps, goal = batch()
     with torch.no_grad():
         a = net(maps, goal)
@@ -107,10 +108,10 @@ def test_onednn_refusing_bfloat16_falls_back_with_one_warning(monkeypatch):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fast = InferenceNet(
-            Primal2Net(NetSpec(in_channels=11)), precision="bfloat16", features=NATIVE
+            Primal2Net(NetSpec(in_channels=11)), precision=Precision.bfloat16, features=NATIVE
         )
     assert len(caught) == 1 and "plain PyTorch" in str(caught[0].message)
-    assert (fast.precision, fast.mkldnn) == ("bfloat16", False)
+    assert (fast.precision, fast.mkldnn) == (Precision.bfloat16, False)
     maps, goal = batch()
     assert fast(maps, goal).logits.shape == (17, 5)
 
@@ -128,7 +129,7 @@ def test_bfloat16_units_take_onednn_without_a_warning(monkeypatch):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fast = InferenceNet(
-            Primal2Net(NetSpec(in_channels=11)), precision="bfloat16", features=NATIVE
+            Primal2Net(NetSpec(in_channels=11)), precision=Precision.bfloat16, features=NATIVE
         )
     assert not caught
     assert asked == [torch.bfloat16]

@@ -12,19 +12,19 @@ from pathlib import Path
 import pytest
 from helpers.config import TINY_TRAINING, compose_config
 
-import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.config import Config
 from primal2.errors import ConfigError, Primal2Error
 from primal2.learn.a3c import train_a3c
-from primal2.learn.training_log import read_metrics
-from primal2.learn.preflight import check_learner, training_outputs
+from primal2.learn.preflight import training_outputs
 from primal2.learn.session import TrainingSession
+from primal2.learn.training_log import read_metrics
 from primal2.policy.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     *TINY_TRAINING,
-    "learner.size_range=[10,12]",
-    "learner.num_agents=4",
+    "learner.worlds.size_range=[10,12]",
+    "learner.worlds.team_range=[4,4]",
     "learner.rl_steps=8",
     "learner.il_steps=8",
     "expert=greedy",
@@ -32,7 +32,7 @@ TINY = [
 ]
 
 
-def compose_cfg(*overrides: str):
+def compose_cfg(*overrides: str) -> Config:
     return compose_config("task=train", *TINY, *overrides)
 
 
@@ -111,9 +111,9 @@ def test_overwrite_deletes_the_earlier_run_and_starts_afresh(tmp_path):
     assert (run / ".hydra" / "config.yaml").exists()  # not a training output
 
 
-def test_resume_and_overwrite_together_are_rejected(tmp_path):
+def test_resume_and_overwrite_together_are_rejected():
     with pytest.raises(ConfigError, match=r"learner\.resume=true and learner\.overwrite=true"):
-        TrainingSession(compose_cfg("learner.resume=true", "learner.overwrite=true"), tmp_path)
+        compose_cfg("learner.resume=true", "learner.overwrite=true")
 
 
 def test_resume_still_continues_the_run(tmp_path):
@@ -145,34 +145,45 @@ def test_cli_rejects_an_impossible_budget_and_writes_nothing(tmp_path, override,
 
 
 @pytest.mark.parametrize(
-    "override",
+    ("learner", "override"),
     [
-        "learner.max_episodes=-5",
-        "learner.max_minutes=0",
-        "learner.checkpoint_every=0",
-        "learner.log_every=0",
-        "learner.rl_workers=-1",
-        "learner.il_workers=-1",
-        "learner.dagger_workers=0",
-        "learner.threads=0",
-        "learner.rl_steps=0",
-        "learner.batch_size=0",
-        "learner.seq_len=0",
-        "learner.dagger_steps=0",
-        "learner.val_fraction=1.5",
-        "learner.dagger_decay=0",
-        "learner.bc_lr=0",
+        ("a3c", "learner.max_episodes=-5"),
+        ("a3c", "learner.max_minutes=0"),
+        ("a3c", "learner.checkpoint_every=0"),
+        ("a3c", "learner.log_every=0"),
+        ("a3c", "learner.rl_workers=-1"),
+        ("a3c", "learner.il_workers=-1"),
+        ("a3c", "learner.threads=0"),
+        ("a3c", "learner.rl_steps=0"),
+        ("a3c", "learner.worlds.team_range=[0,8]"),
+        ("a3c", "learner.worlds.max_fill=0"),
+        ("bc", "learner.batch_size=0"),
+        ("bc", "learner.seq_len=0"),
+        ("bc", "learner.val_fraction=1.5"),
+        ("bc", "learner.bc_lr=0"),
+        ("dagger", "learner.dagger_workers=0"),
+        ("dagger", "learner.dagger_steps=0"),
+        ("dagger", "learner.episode_steps=0"),
+        ("dagger", "learner.dagger_decay=0"),
+        ("dagger", "learner.worlds.warehouse_fraction=2"),
     ],
 )
-def test_impossible_learner_values_are_config_errors_naming_the_key(override):
+def test_impossible_learner_values_are_config_errors_naming_the_key(learner, override):
     key = override.split("=")[0]
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        check_learner(compose_cfg(override).learner)
+        compose_config("task=train", f"learner={learner}", override)
 
 
 def test_a3c_without_any_worker_is_rejected():
     with pytest.raises(ConfigError, match="rl_workers"):
-        check_learner(compose_cfg("learner.rl_workers=0", "learner.il_workers=0").learner)
+        compose_cfg("learner.rl_workers=0", "learner.il_workers=0")
+
+
+def test_a_key_of_another_learner_is_rejected():
+    with pytest.raises(Exception, match=r"learner\.dagger_workers"):
+        compose_cfg("learner.dagger_workers=2")
+    with pytest.raises(Exception, match=r"learner\.rl_steps"):
+        compose_config("task=train", "learner=dagger", "learner.rl_steps=64")
 
 
 def test_the_defaults_and_the_shipped_experiments_pass():
@@ -181,23 +192,36 @@ def test_the_defaults_and_the_shipped_experiments_pass():
         ("learner=bc",),
         ("learner=dagger",),
         ("+experiment=primal2",),
+        ("+experiment=primal2_oneshot",),
         ("learner.max_minutes=0.5", "learner.il_workers=0"),
     ):
-        check_learner(compose_config("task=train", *overrides).learner)
+        compose_config("task=train", *overrides)
 
 
-def test_an_impossible_budget_writes_nothing_into_the_run_dir(tmp_path):
-    with pytest.raises(ConfigError, match=r"learner\.max_episodes"):
-        TrainingSession(compose_cfg("learner.max_episodes=0"), tmp_path / "run")
-    assert not (tmp_path / "run").exists()
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("learner.rl_workers=-1", "learner.rl_workers=-1"),
+        ("learner.worlds.team_range=[8,4]", "learner.worlds.team_range"),
+    ],
+)
+def test_cli_rejects_an_impossible_learner_value_before_writing(tmp_path, override, key):
+    run = tmp_path / "run"
+    out = primal2_cli(tmp_path, "task=train", *TINY, override, f"hydra.run.dir={run}")
+    one_line_error(out, key)
+    assert not run.exists()
 
 
 def test_a_run_that_fails_writes_no_final_checkpoint(tmp_path, monkeypatch):
     from primal2.tasks import train
 
     monkeypatch.chdir(tmp_path)  # the run dir outside Hydra
-    cfg = compose_cfg(
-        "learner=bc", f"learner.dataset={tmp_path / 'no_such_dataset'}", "task.progress=false"
+    cfg = compose_config(
+        "task=train",
+        *TINY_TRAINING,
+        "learner=bc",
+        f"learner.dataset=[{tmp_path / 'no_such_dataset'}]",
+        "task.progress=false",
     )
     with pytest.raises(Primal2Error, match="no_such_dataset"):
         train.run(cfg)

@@ -12,14 +12,13 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 from helpers.config import TINY_TRAINING
 
-from primal2.data.dataset import ray_session
-from primal2.data.ray_guard import probe_address, ray_temp_dir, session_processes
 from primal2.errors import ConfigError
+from primal2.parallel import RayConfig, ray_session
+from primal2.parallel.guard import probe_address, ray_temp_dir, session_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,7 +74,7 @@ def test_auto_needs_a_recorded_cluster(tmp_path, monkeypatch):
 def test_ray_session_refuses_an_unreachable_address_before_ray_init():
     import ray
 
-    cfg = SimpleNamespace(address=f"127.0.0.1:{_closed_port()}", num_cpus=2)
+    cfg = RayConfig(address=f"127.0.0.1:{_closed_port()}", num_cpus=2)
     with pytest.raises(ConfigError, match=re.escape("ray: cannot start or join 127.0.0.1:")):
         with ray_session(cfg):
             pass
@@ -202,7 +201,7 @@ def test_joining_a_running_cluster_still_works(tmp_path):
         import ray
 
         for a in (address, f"127.0.0.1:{port}"):
-            with ray_session(SimpleNamespace(address=a, num_cpus=1)) as cpus:
+            with ray_session(RayConfig(address=a, num_cpus=1)) as cpus:
                 assert cpus == 1 and ray.get(ray.put(7)) == 7
             assert not ray.is_initialized()
             assert "RAY_py_gcs_connect_timeout_s" not in os.environ
@@ -255,7 +254,7 @@ def test_the_reaper_ends_a_session_when_its_driver_is_killed(tmp_path):
             sys.executable,
             "-c",
             "import os, time\n"
-            "from primal2.data.ray_guard import Reaper\n"
+            "from primal2.parallel.guard import Reaper\n"
             "r = Reaper(); r.watch(os.environ['SESSION']); print('ready', flush=True)\n"
             "time.sleep(120)\n",
         ],

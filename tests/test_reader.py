@@ -9,13 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize
+from helpers.config import compose_config
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
-import primal2.config  # noqa: F401  (registers the structured configs)
 from primal2.data.config import DatasetConfig
 from primal2.data.dataset import MANIFEST_NAME, DatasetError, record_dataset
 from primal2.data.episode_file import EpisodeWriter, read_episode, write_rollout
@@ -29,7 +27,7 @@ from primal2.data.reader import (
     read_states,
 )
 from primal2.data.replay_state import EpisodeStates
-from primal2.env.config import ConventionsConfig
+from primal2.env.config import ConventionsConfig, ObservationConfig, TrainingWorldsConfig
 from primal2.env.environment import Environment
 from primal2.env.state import State
 from primal2.errors import EpisodeFormatError
@@ -52,10 +50,9 @@ STATE_FIELDS = [
 ABLATIONS = {"primal2": 11, "no_corridor": 8, "primal1": 4}
 
 
-def observation_cfg(name: str):
-    """The shipped ``observation=NAME`` config, composed as the CLI composes it."""
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("config", overrides=[f"observation={name}"]).observation
+def observation_cfg(name: str) -> ObservationConfig:
+    """The shipped ``observation=NAME`` config, composed and typed as the CLI does it."""
+    return compose_config(f"observation={name}").observation
 
 
 def assert_same_state(a: State, b: State, where: str = "") -> None:
@@ -66,7 +63,7 @@ def assert_same_state(a: State, b: State, where: str = "") -> None:
 
 def planner(name: str):
     cfgs = {"greedy": GreedyPlannerConfig, "random": RandomPlannerConfig, "pibt": PIBTConfig}
-    return make_planner(OmegaConf.structured(cfgs[name]()))
+    return make_planner(cfgs[name]())
 
 
 def small_env(seed: int, mode: str = "lifelong", n: int = 6, steps: int = 24, size: int = 12):
@@ -96,17 +93,12 @@ def dataset(tmp_path_factory) -> Path:
         name="demo",
         root=str(root),
         episodes=3,
-        size_range=[10, 16],
-        corridor_length_range=[3, 8],
-        num_agents=6,
         max_steps=16,
+        worlds=TrainingWorldsConfig(
+            size_range=[10, 16], corridor_length_range=[3, 8], team_range=[6, 6]
+        ),
     )
-    record_dataset(
-        OmegaConf.structured(cfg),
-        OmegaConf.structured(GreedyPlannerConfig()),
-        OmegaConf.structured(RayConfig(enabled=False)),
-        progress=False,
-    )
+    record_dataset(cfg, GreedyPlannerConfig(), RayConfig(enabled=False), progress=False)
     return root / "demo"
 
 

@@ -8,10 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize
-from omegaconf import OmegaConf
+from helpers.config import compose_config
 
-import primal2.config  # noqa: F401  (registers the structured configs)
 from primal2.data.episode_file import write_rollout
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError, EpisodeFormatError
@@ -28,13 +26,12 @@ def episode(tmp_path) -> Path:
     env = Environment(generate_maze(12, 0.3, 5, seed=1), 5, max_steps=15, seed=1)
     path = tmp_path / "run" / "episode.mcap"
     meta = {"planner": "random", "mode": "lifelong", "map": "maze", "num_agents": 5, "seed": 1}
-    write_rollout(path, env, make_planner(OmegaConf.structured(RandomPlannerConfig())), meta)
+    write_rollout(path, env, make_planner(RandomPlannerConfig()), meta)
     return path
 
 
 def cfg(*overrides: str):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("config", overrides=["task=replay", *overrides])
+    return compose_config("task=replay", *overrides)
 
 
 def test_replay_converts_an_episode_beside_it(episode, capsys, monkeypatch):

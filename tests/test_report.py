@@ -8,9 +8,8 @@ import shutil
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize
+from helpers.config import compose_config
 
-import primal2.config  # noqa: F401  (registers the schemas)
 from primal2.errors import ConfigError
 from primal2.eval.report import (
     cell_rows,
@@ -116,14 +115,20 @@ def test_report_task(tmp_path, capsys):
     from primal2.tasks.report import run
 
     shutil.copytree(FIXTURE, tmp_path / "sweep")
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose(
-            "config", overrides=["task=report", f"path={tmp_path / 'sweep'}", "task.plots=false"]
-        )
-    out = run(cfg)
+    out = run(compose_config("task=report", f"path={tmp_path / 'sweep'}", "task.plots=false"))
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert last["records"] == 14 and last["planners"] == ["alpha", "beta"]
     assert last["plots"] == [] and Path(out["table1"]).is_file()
+
+
+def test_a_task_run_without_its_option_names_the_key(tmp_path):
+    """``task.name=report`` on the rollout's keys is refused in one line, not with a missing
+    attribute."""
+    from primal2.tasks import run_task
+
+    cfg = compose_config("task.name=report", f"path={tmp_path}")
+    with pytest.raises(ConfigError, match=r"task\.name=report needs its own keys: .*task=report"):
+        run_task(cfg)
 
 
 def test_report_errors(tmp_path):

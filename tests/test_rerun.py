@@ -9,11 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize
-from omegaconf import OmegaConf
+from helpers.config import compose_config
 from rerun.chunk import RrdReader
 
-import primal2.config  # noqa: F401  (registers the structured configs)
 from primal2.data.episode_file import read_episode, write_rollout
 from primal2.env.environment import Environment
 from primal2.planners.base import make_planner
@@ -21,8 +19,8 @@ from primal2.planners.config import PIBTConfig, RandomPlannerConfig
 from primal2.tasks import rollout
 from primal2.viz.config import VizConfig
 from primal2.viz.rerun_log import AGENT_CLASS, agent_colors, cell_centers, log_episode
-from primal2.world.maze import generate_maze
 from primal2.world.corridors import corridors
+from primal2.world.maze import generate_maze
 
 RERUN = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
 
@@ -32,7 +30,7 @@ def episode_file(tmp_path: Path, mode: str = "lifelong", planner=None, n: int = 
     cfg = planner or RandomPlannerConfig()
     meta = {"planner": cfg.name, "mode": mode, "map": "maze", "num_agents": n, "seed": 2}
     path = tmp_path / f"{mode}.mcap"
-    write_rollout(path, env, make_planner(OmegaConf.structured(cfg)), meta)
+    write_rollout(path, env, make_planner(cfg), meta)
     return path
 
 
@@ -131,18 +129,14 @@ def test_agent_colours_are_distinct():
 
 
 def _rollout_cfg(tmp_path: Path, *overrides: str):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose(
-            "config",
-            overrides=[
-                "env.size=12",
-                "env.num_agents=4",
-                "env.max_steps=20",
-                "task.quiet=true",
-                f"record.out_dir={tmp_path}",
-                *overrides,
-            ],
-        )
+    return compose_config(
+        "env.size=12",
+        "env.num_agents=4",
+        "env.max_steps=20",
+        "task.quiet=true",
+        f"record.out_dir={tmp_path}",
+        *overrides,
+    )
 
 
 def test_rollout_writes_a_recording_beside_the_episode(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Suites and scenario files: the paper's grids of cells, the env override rules, hashes."""
+"""Suites and scenario files: the paper's grids of cells, explicit axes, hashes."""
 
 from __future__ import annotations
 
@@ -7,32 +7,38 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from hydra import compose, initialize
-from omegaconf import OmegaConf
+from helpers.config import compose_config
 
-import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.env.config import ConventionsConfig, MazeEnvConfig, ObservationConfig
 from primal2.errors import ConfigError
-from primal2.planners.episode import run_episode
+from primal2.eval.config import SuiteConfig
 from primal2.eval.scenarios import (
     Scenario,
     build_env,
+    env_config,
     env_digest,
     read_scenarios,
     scenario_hash,
     write_scenarios,
 )
-from primal2.eval.suites import env_override_keys, expand_suite, paper_episode_length
+from primal2.eval.suites import expand_suite, paper_episode_length
+from primal2.planners.config import GreedyPlannerConfig
+from primal2.planners.episode import run_episode
 from primal2.planners.simple import GreedyPlanner
 
 
 def cfg_of(*overrides: str):
-    with initialize(version_base="1.3", config_path="../conf"):
-        return compose("config", overrides=["task=evaluate", *overrides])
+    return compose_config("task=evaluate", *overrides)
 
 
-def expand(*overrides: str, cli: set[str] = frozenset()):
+def expand(*overrides: str):
     cfg = cfg_of(*overrides)
-    return expand_suite(cfg.suite, cfg.env, cli)
+    return expand_suite(cfg.suite, cfg.env)
+
+
+def view(cfg):
+    """The planner's view of the world: the observation, conventions and rewards configs."""
+    return cfg.observation, cfg.conventions, cfg.rewards
 
 
 # ----------------------------------------------------------------------------------- suites
@@ -75,32 +81,92 @@ def test_empty_axes_take_the_env_keys():
     assert {s.env["max_steps"] for s in sc} == {64}
 
 
-def test_command_line_env_keys_restrict_a_suite():
-    sc = expand(
-        "suite=paper_lifelong",
-        "env.density=0.65",
-        "env.num_agents=32",
-        cli={"density", "num_agents"},
-    )
+def test_listed_axes_are_the_suites_and_suite_keys_narrow_them():
+    sc = expand("suite=paper_lifelong", "suite.densities=[0.65]", "suite.team_sizes=[32]")
     assert {s.env["density"] for s in sc} == {0.65}
     assert {s.num_agents for s in sc} == {32}
     assert {s.env["size"] for s in sc} == {20, 40, 80, 160}
     assert len(sc) == 4 * 3 * 50
-    # the same value in the config but not on the command line does not restrict
-    assert len(expand("suite=paper_lifelong", "env.density=0.65")) == 8100
+    # an env key does not replace an axis the suite lists (it fills only the empty ones)
+    sc = expand("suite=paper_lifelong", "env.density=0.65", "env.num_agents=32", "env.size=20")
+    assert len(sc) == 8100 and {s.env["density"] for s in sc} == {0.3, 0.65}
 
 
-def test_env_override_keys():
-    keys = env_override_keys(
-        ["task=evaluate", "env=movingai", "env.density=0.3", "+env.max_steps=9", "planner=x"]
-    )
-    assert keys == {"density", "max_steps"}
+def test_a_sweep_over_a_suites_axis_is_one_list_per_job():
+    """``-m suite.densities=[0.3],[0.65]`` gives one job per list, each a one-density suite."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    (override,) = OverridesParser.create().parse_overrides(["suite.densities=[0.3],[0.65]"])
+    jobs = [f"suite.densities=[{','.join(map(str, v))}]" for v in override.sweep_iterator()]
+    assert jobs == ["suite.densities=[0.3]", "suite.densities=[0.65]"]
+    for job, density in zip(jobs, (0.3, 0.65), strict=True):
+        sc = expand("suite=paper_lifelong", job, "suite.team_sizes=[4]", "suite.sizes=[20]")
+        assert {s.env["density"] for s in sc} == {density}
 
 
-def test_command_line_max_steps_replaces_the_papers_length():
-    sc = expand("suite=paper_oneshot", "env.max_steps=50", "env.size=20", cli={"max_steps", "size"})
+def test_suite_max_steps_sets_the_episode_length_and_env_max_steps_does_not():
+    sc = expand("suite=paper_oneshot", "suite.max_steps=50", "suite.sizes=[20]")
     assert {s.env["max_steps"] for s in sc} == {50}
     assert {s.env["size"] for s in sc} == {20}
+    sc = expand("suite=paper_oneshot", "env.max_steps=50", "suite.sizes=[20]")
+    assert {s.env["max_steps"] for s in sc} == {320}
+
+
+def test_an_empty_axis_without_an_env_key_names_both():
+    with pytest.raises(ConfigError, match=r"suite\.sizes is empty and env\.size is not set"):
+        expand("suite=smoke", "env=warehouse", "suite.sizes=[]")
+
+
+def test_suite_world_and_starts_are_enums():
+    with pytest.raises(Exception, match=r"suite\.world"):
+        cfg_of("suite.world=grid")
+    with pytest.raises(Exception, match=r"suite\.starts"):
+        cfg_of("suite.starts=file")
+
+
+def test_scenario_hashes_are_pinned():
+    """A scenario's hash is its identity in results files and across machines: the same content
+    keeps the same hash."""
+    sc = expand("suite=smoke")
+    assert [s.hash for s in sc] == [
+        "91e19c23c4a12219",
+        "b53fe30a03081689",
+        "c517f0a5567ab944",
+        "dcb15583f28b8727",
+    ]
+    assert sc[0].env == {
+        "kind": "maze",
+        "num_agents": 4,
+        "mode": "lifelong",
+        "max_steps": 64,
+        "seed": 0,
+        "corridor_placement": True,
+        "start_goal_distance": 2.0,
+        "new_goal_distance": 3,
+        "size": 10,
+        "density": 0.3,
+        "corridor_length": 10,
+        "go_straight": 0.8,
+    }
+
+
+def test_a_suite_expands_from_the_typed_configs_alone():
+    suite = SuiteConfig(name="mine", team_sizes=[2], sizes=[10], scenarios_per_cell=1)
+    (s,) = expand_suite(suite, MazeEnvConfig(density=0.4, corridor_length=3, seed=9))
+    assert (s.env["density"], s.env["corridor_length"], s.env["seed"]) == (0.4, 3, 9)
+    assert s.cell == "lifelong/maze-s10-d0.4-c3/n2" and s.env["max_steps"] == 128
+    env_cfg = env_config(s, distance_cache_mb=7)
+    assert isinstance(env_cfg, MazeEnvConfig) and env_cfg.distance_cache_mb == 7
+    assert env_cfg.density == 0.4 and env_cfg.num_agents == 2
+
+
+def test_a_scenario_env_the_schema_refuses_names_the_scenario_and_key():
+    s = Scenario(env={**expand("suite=smoke")[0].env, "density": 1.5})
+    with pytest.raises(ConfigError, match=rf"scenario {s.hash}: bad env.*env\.density=1\.5"):
+        env_config(s)
+    s = Scenario(env={"kind": "warehouse", "seed": 0})
+    with pytest.raises(ConfigError, match=r"env\.kind='warehouse'"):
+        env_config(s)
 
 
 def test_suite_seed_defaults_to_env_seed():
@@ -132,7 +198,7 @@ def test_movingai_scen_starts_where_the_scen_has_enough_rows(movingai_dir):
         f"suite.maps_dir={movingai_dir}",
         "suite.starts=scen",
         "suite.maps=[maze-32-32-4]",
-        "suite.num_agents=[16,512]",
+        "suite.team_sizes=[16,512]",
         "suite.scenarios_per_cell=4",
     )
     scen = {(s.num_agents, s.index): s.env["scen"] for s in sc}
@@ -140,7 +206,7 @@ def test_movingai_scen_starts_where_the_scen_has_enough_rows(movingai_dir):
     assert scen[(16, 2)].endswith("maze-32-32-4-random-3.scen")
     assert scen[(16, 3)] is None  # no fourth scen file: random starts
     assert scen[(512, 0)] is None  # 395 rows < 512 agents
-    env = build_env(next(s for s in sc if s.num_agents == 16 and s.index == 0), cfg_of())
+    env = build_env(next(s for s in sc if s.num_agents == 16 and s.index == 0), *view(cfg_of()))
     from primal2.world.movingai import read_scen
 
     starts, goals = read_scen(scen[(16, 0)], 16)
@@ -176,11 +242,10 @@ def test_scenario_file_round_trip_and_hash_check(tmp_path):
 
 
 def test_materialized_scenarios_hold_the_task_the_env_plays(tmp_path):
-    sc = expand("suite=smoke", "suite.num_agents=[8]", "suite.scenarios_per_cell=1")
+    sc = expand("suite=smoke", "suite.team_sizes=[8]", "suite.scenarios_per_cell=1")
     path = write_scenarios(tmp_path / "m.jsonl", sc, materialize=True)
     (s,) = read_scenarios(path)
-    cfg = cfg_of()
-    env = build_env(s, cfg)
+    env = build_env(s, *view(cfg_of()))
     assert s.extra["world"] == env.grid.to_strings()
     assert s.extra["starts"] == env.state.positions.tolist()
     assert s.extra["digest"] == env_digest(env)
@@ -193,7 +258,7 @@ def test_materialized_scenarios_hold_the_task_the_env_plays(tmp_path):
         for a in np.flatnonzero(reached):
             seen[a].append(tuple(e.state.goals[a]))
 
-    run_episode(env, GreedyPlanner(OmegaConf.create({"name": "greedy"})), on_step=on_step)
+    run_episode(env, GreedyPlanner(GreedyPlannerConfig()), on_step=on_step)
     assert sum(len(x) for x in seen) > 8  # some goals were reached
     for a in range(8):
         assert [tuple(g) for g in seqs[a, : len(seen[a])]] == seen[a]
@@ -204,7 +269,10 @@ def test_scenarios_are_the_same_for_every_planner():
     b = expand("suite=smoke", "planner=random", "observation=primal1")
     assert [s.hash for s in a] == [s.hash for s in b]
     cfg = cfg_of()
-    assert env_digest(build_env(a[1], cfg)) == env_digest(build_env(b[1], cfg))
+    assert env_digest(build_env(a[1], *view(cfg))) == env_digest(build_env(b[1], *view(cfg)))
+    # the planner's view (observation, conventions) is not part of the task
+    other = build_env(a[1], ObservationConfig(fov=7), ConventionsConfig(no_following=False))
+    assert env_digest(other) == env_digest(build_env(a[1]))
 
 
 def test_scenario_from_dict_keeps_extra_fields():

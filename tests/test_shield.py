@@ -9,8 +9,8 @@ import torch
 from primal2.env.config import ObservationConfig
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError
+from primal2.planners.config import PolicyPlannerConfig, Shield
 from primal2.planners.episode import run_episode
-from primal2.planners.config import PolicyPlannerConfig
 from primal2.planners.learned import LearnedPlanner
 from primal2.policy.checkpoint import save_checkpoint
 from primal2.policy.config import PolicyConfig
@@ -29,22 +29,29 @@ def ckpt(tmp_path_factory):
     return save_checkpoint(path, net, None, 0, {"observation": obs, "policy": SMALL})
 
 
-def planner(ckpt, shield, greedy=True, seed=0):
+def planner(ckpt, shield, greedy=True, seed=0, mask_invalid=True):
     return LearnedPlanner(
         PolicyPlannerConfig(
-            checkpoint=str(ckpt), shield=shield, threads=1, greedy=greedy, seed=seed
+            checkpoint=str(ckpt),
+            shield=shield,
+            threads=1,
+            greedy=greedy,
+            seed=seed,
+            mask_invalid=mask_invalid,
         )
     )
 
 
 def test_unknown_shield_is_a_config_error(ckpt):
-    with pytest.raises(ConfigError, match=r"planner\.shield"):
+    # The schema checks the shield when it is built, before the checkpoint loads.
+    with pytest.raises(ConfigError, match=r"planner\.shield='nope': expected one of pibt"):
         planner(ckpt, "nope")
+    assert PolicyPlannerConfig(shield="pibt").shield is Shield.pibt
 
 
 def test_shielded_joint_moves_never_collide_and_follow_the_policy(ckpt):
     env = Environment(generate_warehouse(), 96, max_steps=40, seed=2, corridor_placement=False)
-    p = planner(ckpt, "pibt")
+    p = planner(ckpt, Shield.pibt)
     collisions = []
 
     def on_step(e, actions, reached):
@@ -59,8 +66,7 @@ def test_shielded_joint_moves_never_collide_and_follow_the_policy(ckpt):
     # all agents far apart, the shielded action equals the unshielded argmax.
     env = Environment(generate_warehouse(), 4, max_steps=1, seed=5, corridor_placement=False)
     env.warm_up()
-    shielded, plain = planner(ckpt, "pibt"), planner(ckpt, None)
-    plain.mask_invalid = False
+    shielded, plain = planner(ckpt, Shield.pibt), planner(ckpt, None, mask_invalid=False)
     shielded.reset(env)
     plain.reset(env)
     a = shielded.act(env, 1.0)
@@ -72,13 +78,12 @@ def test_shielded_joint_moves_never_collide_and_follow_the_policy(ckpt):
 def test_the_unshielded_unmasked_policy_collides_where_the_shield_does_not(ckpt):
     def collisions(shield):
         env = Environment(generate_warehouse(), 256, max_steps=32, seed=1, corridor_placement=False)
-        p = planner(ckpt, shield)
-        p.mask_invalid = False
+        p = planner(ckpt, shield, mask_invalid=False)
         run_episode(env, p)
         return env.stats.collisions
 
     assert collisions(None) > 0
-    assert collisions("pibt") == 0
+    assert collisions(Shield.pibt) == 0
 
 
 def test_sampled_shield_is_seeded_and_collision_free(ckpt):
@@ -87,7 +92,7 @@ def test_sampled_shield_is_seeded_and_collision_free(ckpt):
         actions = []
         run_episode(
             env,
-            planner(ckpt, "pibt", greedy=False, seed=seed),
+            planner(ckpt, Shield.pibt, greedy=False, seed=seed),
             on_step=lambda e, a, r: actions.append(a),
         )
         return env.stats.collisions, np.stack(actions[1:])

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hydra import compose, initialize
+from helpers.config import compose_config
 
 import primal2.models as models
-from primal2.env.config import ObservationConfig
+from primal2.env.config import ObservationConfig, PredictionAgents
 from primal2.env.environment import Environment
 from primal2.errors import CheckpointError
 from primal2.planners.base import make_planner
@@ -23,11 +23,14 @@ def test_shipped_model_loads_small_and_runnable(name):
     assert path.is_file() and path.stat().st_size <= 20 * 2**20
     ck = load_checkpoint(path, observation=ObservationConfig())
     assert ck.optimizer_state is None  # shipped for inference only
+    assert ck.observation_config == ObservationConfig()  # the config it carries, typed
     # Trained on every agent's predictions (their files predate the key): they refuse the
     # paper's visible-neighbours variant.
     assert ck.observation["prediction_agents"] == "all"
     with pytest.raises(CheckpointError, match=r"observation\.prediction_agents is 'all'"):
-        load_checkpoint(path, observation=ObservationConfig(prediction_agents="visible"))
+        load_checkpoint(
+            path, observation=ObservationConfig(prediction_agents=PredictionAgents.visible)
+        )
     assert ck.extra["model_card"]["name"] == name
     assert ck.config["learner"]["mode"] == ("lifelong" if name == "lifelong" else "oneshot")
 
@@ -36,8 +39,8 @@ def test_shipped_model_loads_small_and_runnable(name):
     ("option", "name"), [("primal2", "lifelong"), ("primal2_oneshot", "oneshot")]
 )
 def test_planner_options_select_the_shipped_models(option, name):
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose("config", overrides=[f"planner={option}"])
+    cfg = compose_config(f"planner={option}")
+    assert isinstance(cfg.planner, PolicyPlannerConfig)
     assert cfg.planner.name == "primal2" and cfg.planner.checkpoint == name
 
 

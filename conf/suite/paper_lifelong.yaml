@@ -1,5 +1,8 @@
 # The paper's LMAPF tests (Sec. VI-B): 4..1024 agents, worlds 20/40/80/160, densities 0.3/0.65,
 # corridor lengths 1/10/20, 50 scenarios per combination, 128/192/256 steps by world size.
+# Every axis is listed: narrow or sweep it with its own key, e.g.
+# `-m suite.densities=[0.3],[0.65] suite.team_sizes=[4,8]` (env.density, env.num_agents... fill only
+# a suite's empty axes; env.seed gives the base seed, env.* placement rules apply as they are).
 defaults:
   - base_suite
 name: paper_lifelong

@@ -1,5 +1,8 @@
 # The paper's one-shot MAPF tests (Sec. VI-A): the cells of paper_lifelong, 320/480/640 steps by
 # world size; success at 100 % and 95 % of the team, makespan and sum of costs.
+# Every axis is listed: narrow or sweep it with its own key, e.g.
+# `-m suite.densities=[0.3],[0.65] suite.team_sizes=[4,8]` (env.density, env.num_agents... fill only
+# a suite's empty axes; env.seed gives the base seed, env.* placement rules apply as they are).
 defaults:
   - base_suite
 name: paper_oneshot

@@ -1,6 +1,7 @@
 # Tiny, for tests and CI: teams of 4 and 8 on a 13x13 maze, 2 scenarios each, 64 steps.
-# The maze's density and corridor length (and the mode) come from env.*, so
-# `-m env.density=0.3,0.65 env.corridor_length=1,10,20` sweeps it one world per job.
+# Its densities and corridor lengths are left empty, so they take env.density and
+# env.corridor_length (and the mode env.mode): `-m env.density=0.3,0.65 env.corridor_length=1,10,20`
+# sweeps it one world per job.
 defaults:
   - base_suite
 name: smoke

@@ -14,9 +14,11 @@ with the expert as ``planner``), one per episode, ``episode_000000.mcap`` ..., a
                    "failed": false, "expert_seconds": 0.41, "bytes": 9731, "sha256": "..."},
                   ...]}
 
-Episodes follow the paper's training randomization (Sec. V-A-3): each gets a maze whose size,
-density and corridor length are drawn uniformly from ``dataset.*_range``, from a seed derived from
-``(dataset.seed, i)`` alone, so a rerun rebuilds the same worlds, starts and goal sequences.
+Episodes follow the paper's training randomization (Sec. V-A-3), the worlds a learner trains on
+(:func:`primal2.env.randomization.training_env`): each gets a maze whose size, density and
+corridor length are drawn uniformly from ``dataset.worlds.*_range``, and a team from
+``dataset.worlds.team_range``, from a seed derived from ``(dataset.seed, i)`` alone, so a rerun
+rebuilds the same worlds, teams, starts and goal sequences.
 
 Resuming: rerunning the same command skips every episode listed in the manifest whose file is
 present with a matching hash. Anything else (a ``.mcap.tmp`` left by a crash, a file missing from
@@ -32,35 +34,30 @@ shared file system.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
-import logging
 import os
-import signal
 import sys
 import tempfile
-import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
+from primal2.data.config import DatasetConfig
 from primal2.data.episode_file import FORMAT_VERSION, write_rollout
-from primal2.env.config import (
-    ConventionsConfig,
-    MazeEnvConfig,
-    Mode,
-    ObservationConfig,
-    RewardConfig,
-)
+from primal2.env.config import MazeEnvConfig, TrainingWorldsConfig
+from primal2.env.factory import world_meta
+from primal2.env.randomization import training_env
 from primal2.errors import ConfigError, Primal2Error
+from primal2.parallel import RayConfig, TaskFailed, ray_session, task_map
+from primal2.plain import plain
+from primal2.planners.base import make_planner
+from primal2.planners.config import PlannerConfig
+from primal2.world.maze import maze_side
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_VERSION = 1
@@ -72,148 +69,109 @@ class DatasetError(Primal2Error):
     """A dataset whose manifest is unreadable, of another version, or disagrees with its files."""
 
 
-# ----------------------------------------------------------------------------------- config
-def to_plain(cfg: Any) -> dict:
-    """A config node (DictConfig, dataclass instance or dict) as plain JSON-able containers."""
-    if isinstance(cfg, dict):
-        cfg = OmegaConf.create(cfg)
-    elif dataclasses.is_dataclass(cfg):
-        cfg = OmegaConf.structured(cfg)
-    if not isinstance(cfg, DictConfig):
-        raise TypeError(f"expected a config node, got {type(cfg).__name__}")
-    return json.loads(json.dumps(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)))
-
-
-def _check_range(d: dict, key: str, integer: bool, low: float, high: float | None) -> None:
-    r = d[key]
-    if not isinstance(r, list) or len(r) != 2:
-        raise ConfigError(f"dataset.{key}={r!r} must be a list [min, max]")
-    lo, hi = r
-    if integer and not (float(lo).is_integer() and float(hi).is_integer()):
-        raise ConfigError(f"dataset.{key}={r!r} must hold integers")
-    if lo > hi or lo < low or (high is not None and hi >= high):
-        bound = f"[{low}, {high})" if high is not None else f">= {low}"
-        raise ConfigError(f"dataset.{key}={r!r} must satisfy min <= max, within {bound}")
-
-
-def dataset_identity(dataset: Any, expert: Any) -> dict:
+# ----------------------------------------------------------------------------------- identity
+def dataset_identity(dataset: DatasetConfig, expert: PlannerConfig) -> dict:
     """What must match between a dataset's manifest and a rerun: everything that decides the
-    content of an episode (so not ``name``, ``root`` or ``episodes``)."""
-    d = to_plain(dataset)
-    e = to_plain(expert)
-    if not e.get("name"):
-        raise ConfigError("expert: no expert planner selected (e.g. expert=odrmstar)")
-    _check_range(d, "size_range", True, 1, None)
-    _check_range(d, "density_range", False, 0.0, 1.0)
-    _check_range(d, "corridor_length_range", True, 1, None)
-    if d["num_agents"] < 1:
-        raise ConfigError(f"dataset.num_agents={d['num_agents']} must be >= 1")
-    if d["max_steps"] < 1:
-        raise ConfigError(f"dataset.max_steps={d['max_steps']} must be >= 1")
-    if d["episodes"] < 0:
-        raise ConfigError(f"dataset.episodes={d['episodes']} must be >= 0")
-    for k in ("name", "root", "episodes"):
-        d.pop(k)
-    return {**d, "expert": e}
+    content of an episode (so not ``name``, ``root`` or ``episodes``).
+
+    The flat dict manifests have always held: ``seed``, ``size_range``, ``density_range``,
+    ``corridor_length_range``, ``num_agents``, ``mode``, ``max_steps``, ``go_straight``,
+    ``corridor_placement``, ``start_goal_distance``, ``new_goal_distance`` and ``expert`` (its
+    full config). Settings that came later add a key only where they change an episode, so that
+    a dataset recorded before them keeps its identity: ``team_range`` (instead of ``num_agents``)
+    for a range of team sizes, ``warehouse_fraction`` when some episodes play the warehouse, and
+    ``max_fill`` when the cap can cut a team (see :func:`_cap_can_bind`).
+    """
+    w = plain(dataset.worlds)
+    lo, hi = w["team_range"]
+    team = {"num_agents": lo} if lo == hi else {"team_range": [lo, hi]}
+    identity = {
+        "seed": int(dataset.seed),
+        "size_range": w["size_range"],
+        "density_range": w["density_range"],
+        "corridor_length_range": w["corridor_length_range"],
+        **team,
+        "mode": w["mode"],
+        "max_steps": int(dataset.max_steps),
+        "go_straight": w["go_straight"],
+        "corridor_placement": w["corridor_placement"],
+        "start_goal_distance": w["start_goal_distance"],
+        "new_goal_distance": w["new_goal_distance"],
+    }
+    if w["warehouse_fraction"] > 0:
+        identity["warehouse_fraction"] = w["warehouse_fraction"]
+    if _cap_can_bind(dataset.worlds):
+        identity["max_fill"] = w["max_fill"]
+    return {**identity, "expert": plain(expert)}
 
 
-@dataclass(frozen=True)
-class EpisodeSpec:
-    """The world of dataset episode ``index``, a pure function of ``(dataset.seed, index)``."""
-
-    index: int
-    seed: int
-    size: int
-    density: float
-    corridor_length: int
-
-    @property
-    def file(self) -> str:
-        return f"episode_{self.index:06d}.mcap"
+def _cap_can_bind(worlds: TrainingWorldsConfig) -> bool:
+    """Whether ``max_fill`` can cut a team below its draw: on the warehouse, or on the smallest,
+    densest maze the ranges allow (the recorder had no cap before, so a cap that never binds
+    leaves the episodes as they were)."""
+    if worlds.warehouse_fraction > 0:
+        return True
+    side = maze_side(int(worlds.size_range[0]))
+    # Drawn densities are rounded to 4 decimals, so none exceeds the rounded maximum.
+    fewest_free = int(side * side * (1 - round(float(worlds.density_range[1]), 4)))
+    return int(worlds.team_range[1]) > int(float(worlds.max_fill) * fewest_free)
 
 
-def episode_spec(identity: dict, index: int) -> EpisodeSpec:
-    """Draw episode ``index``'s world parameters and env seed (the training randomization)."""
-    rng = np.random.default_rng(np.random.SeedSequence([int(identity["seed"]), int(index)]))
-    s_lo, s_hi = identity["size_range"]
-    d_lo, d_hi = identity["density_range"]
-    c_lo, c_hi = identity["corridor_length_range"]
-    size = int(rng.integers(int(s_lo), int(s_hi) + 1))
-    density = round(float(rng.uniform(d_lo, d_hi)), 4)
-    corridor_length = int(rng.integers(int(c_lo), int(c_hi) + 1))
-    seed = int(rng.integers(0, 2**31 - 1))
-    return EpisodeSpec(int(index), seed, size, density, corridor_length)
+def episode_file(index: int) -> str:
+    """The file name of dataset episode ``index``."""
+    return f"episode_{int(index):06d}.mcap"
 
 
 # ----------------------------------------------------------------------------------- one episode
-def record_episode(identity: dict, spec: EpisodeSpec) -> tuple[dict, bytes]:
-    """Run the expert on one episode and return its manifest entry and the file's bytes.
+def record_episode(index: int, dataset: DatasetConfig, expert: PlannerConfig) -> tuple[dict, bytes]:
+    """Run the expert on dataset episode ``index`` and return its manifest entry and the
+    file's bytes.
 
-    This runs on a Ray worker (or in the driver with ``ray.enabled=false``); it writes nothing
-    outside a private temporary folder.
+    The episode is :func:`primal2.env.randomization.training_env`'s episode ``index`` of
+    ``dataset.worlds`` and ``dataset.seed``. This runs on a Ray worker (or in the driver with
+    ``ray.enabled=false``); it writes nothing outside a private temporary folder.
 
     Raises:
-        Primal2Error: the world cannot hold the team, or the expert rejects the config.
+        ConfigError: no drawn world can hold the team, or the expert rejects its config.
     """
-    from primal2.env.factory import make_env, world_meta
-    from primal2.planners.base import make_planner
-
-    expert = identity["expert"]
-    env_cfg = MazeEnvConfig(
-        size=spec.size,
-        density=spec.density,
-        corridor_length=spec.corridor_length,
-        go_straight=identity["go_straight"],
-        seed=spec.seed,
-        num_agents=identity["num_agents"],
-        mode=Mode(identity["mode"]),
-        max_steps=identity["max_steps"],
-        corridor_placement=identity["corridor_placement"],
-        start_goal_distance=identity["start_goal_distance"],
-        new_goal_distance=identity["new_goal_distance"],
-    )
     try:
-        env = make_env(
-            SimpleNamespace(
-                env=env_cfg,
-                observation=ObservationConfig(),
-                conventions=ConventionsConfig(),
-                rewards=RewardConfig(),
-            )
-        )
+        env, env_cfg = training_env(dataset.worlds, dataset.seed, index, dataset.max_steps)
     except Primal2Error as e:
-        raise ConfigError(
-            f"dataset episode {spec.index} (size {spec.size}, density {spec.density}, "
-            f"corridor length {spec.corridor_length}): {e}"
-        ) from None
-    planner = make_planner(OmegaConf.create(expert))
+        raise ConfigError(f"dataset.worlds: {e}") from None
+    planner = make_planner(expert)
     meta = {
-        "planner": expert["name"],
+        "planner": expert.name,
         **world_meta(env, env_cfg),
         "corridor_placement": env_cfg.corridor_placement,
         "start_goal_distance": env_cfg.start_goal_distance,
         "new_goal_distance": env_cfg.new_goal_distance,
-        "dataset_index": spec.index,
-        "planner_config": expert,
+        "dataset_index": int(index),
+        "planner_config": plain(expert),
     }
+    file = episode_file(index)
     with tempfile.TemporaryDirectory(prefix="primal2-record-") as tmp:
-        path = Path(tmp) / spec.file
+        path = Path(tmp) / file
         result = write_rollout(path, env, planner, meta)
         if result.interrupted:
             raise KeyboardInterrupt
         data = path.read_bytes()
+    grid = env.grid
+    if isinstance(env_cfg, MazeEnvConfig):
+        world: dict[str, Any] = {
+            "size": env_cfg.size,
+            "density": env_cfg.density,
+            "corridor_length": env_cfg.corridor_length,
+        }
+    else:
+        world = {"map": grid.name}
+    world.update(
+        height=grid.height, width=grid.width, obstacle_fraction=round(grid.obstacle_fraction, 4)
+    )
     entry = {
-        "index": spec.index,
-        "file": spec.file,
-        "seed": spec.seed,
-        "world": {
-            "size": spec.size,
-            "density": spec.density,
-            "corridor_length": spec.corridor_length,
-            "height": env.grid.height,
-            "width": env.grid.width,
-            "obstacle_fraction": round(env.grid.obstacle_fraction, 4),
-        },
+        "index": int(index),
+        "file": file,
+        "seed": env_cfg.seed,
+        "world": world,
         "steps": int(result.metrics["steps"]),
         "agents": env.num_agents,
         "goals_reached": int(result.metrics["goals_reached"]),
@@ -305,19 +263,25 @@ class Manifest:
         }
         return cls(Path(folder), data, {})
 
-    def check_identity(self, identity: dict) -> None:
-        """Raise a :class:`ConfigError` naming the keys where ``identity`` differs."""
-        old = self.data["config"]
+    def check_identity(self, identity: dict, expert_defaults: dict | None = None) -> None:
+        """Raise a :class:`ConfigError` naming the config keys where ``identity`` differs.
+
+        ``expert_defaults`` (the expert schema's defaults, as plain data) stand in for expert
+        keys the manifest lacks: a key added to a planner after the dataset was recorded keeps,
+        at its default, the behaviour the planner had before it.
+        """
+        old = dict(self.data["config"])
+        if expert_defaults and isinstance(old.get("expert"), dict):
+            if old["expert"].get("name") == expert_defaults.get("name"):
+                old["expert"] = {**expert_defaults, **old["expert"]}
         if old == identity:
             return
-        diffs = []
-        for k in sorted(set(old) | set(identity)):
-            if k == "expert" and isinstance(old.get(k), dict) and isinstance(identity.get(k), dict):
-                for j in sorted(set(old[k]) | set(identity[k])):
-                    if old[k].get(j) != identity[k].get(j):
-                        diffs.append(f"expert.{j}: {old[k].get(j)!r} -> {identity[k].get(j)!r}")
-            elif old.get(k) != identity.get(k):
-                diffs.append(f"dataset.{k}: {old.get(k)!r} -> {identity.get(k)!r}")
+        before, after = _settings(old), _settings(identity)
+        diffs = [
+            f"{k}: {before.get(k)!r} -> {after.get(k)!r}"
+            for k in sorted(set(before) | set(after))
+            if before.get(k) != after.get(k)
+        ]
         raise ConfigError(
             f"{self.path} was recorded with another config ({'; '.join(diffs)}); use another "
             "dataset.name, or restore the recorded config to resume"
@@ -351,75 +315,18 @@ class Manifest:
         return None
 
 
-# ----------------------------------------------------------------------------------- Ray
-@contextlib.contextmanager
-def ray_session(ray_cfg: Any) -> Iterator[int]:
-    """Ray for the duration of a block: start a local cluster (``ray.num_cpus`` CPUs,
-    ``ray.object_store_memory`` bytes, no dashboard) or join ``ray.address``; shut it down at the
-    end unless it was already running. Yields the number of CPUs available to tasks.
-
-    An address that nothing answers is a :class:`ConfigError` within seconds, not minutes of
-    Ray's retries. A local cluster ends with the driver, even one killed with SIGKILL (see
-    :mod:`primal2.data.ray_guard`).
-
-    Ray's core installs its own SIGTERM handler, which aborts the process; the Python handlers
-    of SIGINT and SIGTERM in place before ``ray.init`` (a training session's, which stop the run
-    and checkpoint it) are put back after it."""
-    import ray
-
-    from primal2.data.ray_guard import Reaper, probe_address, short_join_timeouts
-
-    owned = not ray.is_initialized()
-    main = threading.current_thread() is threading.main_thread()
-    handlers = (
-        {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main else {}
-    )
-    reaper = None
-    if owned:
-        kwargs: dict[str, Any] = {
-            "include_dashboard": False,
-            "logging_level": logging.WARNING,
-            "configure_logging": True,
-        }
-        address = ray_cfg.address if ray_cfg.address != "local" else None
-        if address:
-            probe_address(address)
-            kwargs["address"] = address
-            timeouts = short_join_timeouts()
-        else:
-            if ray_cfg.num_cpus < 1:
-                raise ConfigError(f"ray.num_cpus={ray_cfg.num_cpus} must be >= 1")
-            kwargs.update(
-                num_cpus=int(ray_cfg.num_cpus),
-                object_store_memory=int(ray_cfg.object_store_memory),
-            )
-            timeouts = contextlib.nullcontext()
-            # The reaper reads /proc to find the session's processes.
-            reaper = Reaper() if sys.platform.startswith("linux") else None
-        try:
-            with timeouts:
-                context = ray.init(**kwargs)
-        except BaseException as e:
-            if reaper is not None:
-                reaper.close()
-            if not isinstance(e, (ConnectionError, ValueError, RuntimeError)):
-                raise
-            where = address or "a local cluster"
-            raise ConfigError(f"ray: cannot start or join {where} ({e})") from None
-        if reaper is not None:
-            reaper.watch(context.address_info["session_dir"])
-        for sig, handler in handlers.items():
-            if handler is not None:
-                signal.signal(sig, handler)
-    try:
-        yield max(1, int(ray.cluster_resources().get("CPU", 1)))
-    finally:
-        try:
-            if owned:
-                ray.shutdown()
-        finally:
-            if reaper is not None:
-                reaper.close()
+def _settings(identity: dict) -> dict[str, Any]:
+    """An identity's values under the config keys that set them (``dataset.worlds.team_range``
+    for ``num_agents``), for messages that name what changed."""
+    out: dict[str, Any] = {}
+    for k, v in identity.items():
+        if k == "expert" and isinstance(v, dict):
+            out.update({f"expert.{j}": x for j, x in v.items()})
+            continue
+        if k == "num_agents":
+            k, v = "team_range", [v, v]
+        out[f"dataset.{k}" if k in ("seed", "max_steps") else f"dataset.worlds.{k}"] = v
+    return out
 
 
 # ----------------------------------------------------------------------------------- recording
@@ -450,7 +357,7 @@ class RecordSummary:
         }
 
 
-def dataset_folder(dataset: Any) -> Path:
+def dataset_folder(dataset: DatasetConfig) -> Path:
     """``ROOT/NAME`` of a dataset config, raising a clear error when the name is missing."""
     name = dataset.name
     if not name:
@@ -460,7 +367,7 @@ def dataset_folder(dataset: Any) -> Path:
     return Path(dataset.root) / name
 
 
-def plan_resume(manifest: Manifest, identity: dict, episodes: int) -> tuple[list[int], int]:
+def plan_resume(manifest: Manifest, episodes: int) -> tuple[list[int], int]:
     """The episode indices still to record, and how many of them redo a bad or stray file.
 
     Leftover ``*.mcap.tmp`` files are deleted; listed episodes whose file is missing or whose
@@ -473,32 +380,33 @@ def plan_resume(manifest: Manifest, identity: dict, episodes: int) -> tuple[list
         tmp.unlink()
     todo, redone = [], 0
     for i in range(episodes):
-        spec = episode_spec(identity, i)
-        path = folder / spec.file
+        file = episode_file(i)
         if i in manifest.episodes:
             if manifest.problem(i) is None:
                 continue
             del manifest.episodes[i]
             redone += 1
-        elif path.exists() or spec.file in half_written:
+        elif (folder / file).exists() or file in half_written:
             # Finished after the last manifest save, cut off mid-write, or foreign: redo it.
             redone += 1
         todo.append(i)
     return todo, redone
 
 
-def record_dataset(dataset: Any, expert: Any, ray_cfg: Any, progress: bool = True) -> RecordSummary:
+def record_dataset(
+    dataset: DatasetConfig, expert: PlannerConfig, ray: RayConfig, progress: bool = True
+) -> RecordSummary:
     """Record (or resume) a dataset: ``dataset.episodes`` expert episodes in ``ROOT/NAME``.
 
     Args:
-        dataset: a :class:`primal2.config.DatasetConfig` node.
-        expert: the expert's planner config node (any planner).
-        ray_cfg: a :class:`primal2.config.RayConfig` node.
+        dataset: what to record, and where.
+        expert: the expert planner (any planner); it travels to the Ray workers as is.
+        ray: where the episodes run (``ray.enabled=false``: one at a time in this process).
         progress: show a tqdm bar on stderr.
 
     Raises:
         ConfigError: a bad dataset config, or one that differs from the existing manifest.
-        DatasetError: an unreadable manifest.
+        DatasetError: an unreadable manifest, or a Ray worker that died.
     """
     from tqdm import tqdm
 
@@ -507,16 +415,16 @@ def record_dataset(dataset: Any, expert: Any, ray_cfg: Any, progress: bool = Tru
     folder.mkdir(parents=True, exist_ok=True)
     if (folder / MANIFEST_NAME).exists():
         manifest = Manifest.load(folder)
-        manifest.check_identity(identity)
+        manifest.check_identity(identity, plain(type(expert)()))
     else:
         manifest = Manifest.create(folder, dataset.name, identity)
         manifest.save()
-    todo, redone = plan_resume(manifest, identity, int(dataset.episodes))
+    todo, redone = plan_resume(manifest, dataset.episodes)
     summary = RecordSummary(
         folder=str(folder),
-        expert=identity["expert"]["name"],
-        episodes=int(dataset.episodes),
-        skipped=int(dataset.episodes) - len(todo),
+        expert=expert.name,
+        episodes=dataset.episodes,
+        skipped=dataset.episodes - len(todo),
         redone=redone,
     )
     bar = tqdm(
@@ -546,66 +454,25 @@ def record_dataset(dataset: Any, expert: Any, ray_cfg: Any, progress: bool = Tru
         bar.set_postfix(steps_s=f"{summary.steps_per_second:.0f}", refresh=False)
         bar.update(1)
 
-    specs = [episode_spec(identity, i) for i in todo]
     try:
-        if specs and ray_cfg.enabled:
-            _record_on_ray(identity, specs, ray_cfg, commit, summary)
+        if todo and ray.enabled:
+            with ray_session(ray) as cpus:
+                summary.workers = cpus
+                try:
+                    for _, (entry, data) in task_map(
+                        record_episode, todo, (dataset, expert), cpus=cpus
+                    ):
+                        commit(entry, data)
+                except TaskFailed as e:
+                    raise DatasetError(
+                        f"episode {e.item}: {e}; the {summary.recorded} episodes finished so "
+                        "far are kept, rerun the same command to resume"
+                    ) from None
         else:
-            for spec in specs:
-                commit(*record_episode(identity, spec))
+            for i in todo:
+                commit(*record_episode(i, dataset, expert))
     finally:
         bar.close()
         manifest.save()
         summary.seconds = time.perf_counter() - t0
     return summary
-
-
-def _record_on_worker(identity: dict, spec: EpisodeSpec) -> tuple[dict, bytes]:
-    """:func:`record_episode` on a Ray worker that holds one CPU.
-
-    Compiled parallel kernels (observations, distance fields) run single-threaded there: with
-    one thread team per worker, concurrent workers would oversubscribe the cores.
-    """
-    import numba
-
-    numba.set_num_threads(1)
-    return record_episode(identity, spec)
-
-
-def _record_on_ray(identity: dict, specs: list[EpisodeSpec], ray_cfg: Any, commit, summary) -> None:
-    """Run :func:`record_episode` on Ray workers, committing episodes as they finish."""
-    import ray
-    from ray.exceptions import RayError, RayTaskError
-
-    with ray_session(ray_cfg) as cpus:
-        summary.workers = cpus
-        remote = ray.remote(num_cpus=1, max_retries=0)(_record_on_worker)
-        ident_ref = ray.put(identity)
-        pending = list(reversed(specs))
-        in_flight: dict[Any, EpisodeSpec] = {}
-        try:
-            while pending or in_flight:
-                while pending and len(in_flight) < 2 * cpus:
-                    spec = pending.pop()
-                    in_flight[remote.remote(ident_ref, spec)] = spec
-                done, _ = ray.wait(list(in_flight), num_returns=1)
-                for ref in done:
-                    spec = in_flight.pop(ref)
-                    try:
-                        entry, data = ray.get(ref)
-                    except RayTaskError as e:
-                        cause = getattr(e, "cause", None)
-                        if isinstance(cause, Primal2Error):
-                            raise type(cause)(str(cause)) from None
-                        raise
-                    except RayError as e:
-                        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-                        raise DatasetError(
-                            f"episode {spec.index}: its Ray worker failed ({type(e).__name__}: "
-                            f"{first}); the {summary.recorded} episodes finished so far are "
-                            "kept, rerun the same command to resume"
-                        ) from None
-                    commit(entry, data)
-        finally:
-            for ref in in_flight:
-                ray.cancel(ref, force=True)

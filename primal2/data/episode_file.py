@@ -41,8 +41,8 @@ from primal2.world.grid import Grid
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
-    from primal2.planners.episode import EpisodeResult
     from primal2.planners.base import Planner
+    from primal2.planners.episode import EpisodeResult
 
 FORMAT_VERSION = 1
 #: What a damaged file raises inside the MCAP reader: bad records, CRCs and compressed chunks, and

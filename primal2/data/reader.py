@@ -65,7 +65,7 @@ class DatasetReader:
     """
 
     def __init__(
-        self, source: str | Path | Sequence[str | Path], strict: bool = False, verify=True
+        self, source: str | Path | Sequence[str | Path], strict: bool = False, verify: bool = True
     ):
         self.files: list[Path] = []
         self.steps: list[int] = []
@@ -181,8 +181,8 @@ class EpisodeRenderer:
     def __init__(
         self,
         states: EpisodeStates,
-        observation: Any = None,
-        conventions: Any = None,
+        observation: ObservationConfig | None = None,
+        conventions: ConventionsConfig | None = None,
     ):
         self.states = states
         self.observer = Observer(states.grid, observation or ObservationConfig(), states.mode)
@@ -245,9 +245,9 @@ class DemonstrationDataset(Dataset):
 
     def __init__(
         self,
-        source: Any,
-        observation: Any = None,
-        conventions: Any = None,
+        source: str | Path | Sequence[str | Path] | DatasetReader,
+        observation: ObservationConfig | None = None,
+        conventions: ConventionsConfig | None = None,
         strict: bool = False,
         cache_episodes: int = 8,
     ):
@@ -307,9 +307,9 @@ class AgentStepDataset(IterableDataset):
 
     def __init__(
         self,
-        source: Any,
-        observation: Any = None,
-        conventions: Any = None,
+        source: str | Path | Sequence[str | Path] | DatasetReader,
+        observation: ObservationConfig | None = None,
+        conventions: ConventionsConfig | None = None,
         shuffle: bool = False,
         shuffle_buffer: int = 4096,
         seed: int = 0,

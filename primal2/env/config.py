@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Optional
+from typing import Optional, TypeVar
 
 from omegaconf import MISSING
 
@@ -41,6 +41,23 @@ class WorldKind(str, Enum):
     maze = "maze"
     movingai = "movingai"
     warehouse = "warehouse"
+
+
+E = TypeVar("E", bound=Enum)
+
+
+def member(key: str, kind: type[E], value: object) -> E:
+    """``value`` as a member of the enum ``kind``: a config built in Python, not composed by
+    Hydra (which checks enums itself), may hold a member's string value.
+
+    Raises:
+        ConfigError: no member has that value, naming ``key`` and the choices.
+    """
+    try:
+        return kind(value)
+    except ValueError:
+        known = ", ".join(str(m.value) for m in kind)
+        raise ConfigError(f"{key}={value!r}: expected one of {known}") from None
 
 
 def _at_least(key: str, value: float, low: float) -> None:
@@ -73,6 +90,7 @@ class EnvConfig:
     """memory bound of the BFS distance-field cache"""
 
     def __post_init__(self) -> None:
+        self.mode = member("env.mode", Mode, self.mode)
         _at_least("env.num_agents", self.num_agents, 1)
         _at_least("env.max_steps", self.max_steps, 1)
         _at_least("env.new_goal_distance", self.new_goal_distance, 1)
@@ -224,6 +242,12 @@ class ObservationConfig:
     """the goal vector's magnitude is clipped here"""
 
     def __post_init__(self) -> None:
+        unknown = [c for c in self.channels if c not in set(Channel)]
+        if unknown:
+            known = ", ".join(c.value for c in Channel)
+            raise ConfigError(
+                f"observation.channels: unknown channel {unknown[0]!r}; known: {known}"
+            )
         self.channels = [Channel(c) for c in self.channels]
         if len(set(self.channels)) != len(self.channels):
             raise ConfigError("observation.channels: a channel appears twice")
@@ -234,7 +258,9 @@ class ObservationConfig:
                 f"observation.n_pred={self.n_pred} must be in [0, fov // 2 = {self.fov // 2}]"
             )
         _at_least("observation.corridor_radius", self.corridor_radius, 0)
-        self.prediction_agents = PredictionAgents(self.prediction_agents)
+        self.prediction_agents = member(
+            "observation.prediction_agents", PredictionAgents, self.prediction_agents
+        )
 
 
 # ------------------------------------------------------------------------------------- training worlds

@@ -419,7 +419,7 @@ def valid_actions(
         blocking = blocking_map(grid, state)
     if blocking is None:
         blocking = np.zeros(grid.shape, dtype=bool)
-    unlock = bool(conventions.no_reversing and getattr(conventions, "reverse_in_deadlock", True))
+    unlock = bool(conventions.no_reversing and conventions.reverse_in_deadlock)
     if not unlock or corridors(grid).num_corridors == 0:
         return _masks(grid, state, conventions, blocking, np.zeros(state.num_agents, dtype=bool))
     args = _queue_args(grid, state, None)
@@ -457,7 +457,7 @@ def _masks(
         bool(conventions.no_return),
         bool(conventions.corridor_blocking),
         bool(conventions.no_reversing),
-        bool(getattr(conventions, "no_following", True)),
+        bool(conventions.no_following),
         may_reverse,
         np.empty(grid.num_cells, dtype=bool),
         mask,

@@ -172,6 +172,23 @@ class Environment:
             self.state.arrival_time[on] = 0
         return self.state
 
+    def reseeded(self, seed: int) -> Environment:
+        """The same world, team, mode and rules, with the starts, first goals and lifelong goal
+        sequences drawn from ``seed`` (a given scenario's starts and goals are not kept)."""
+        return Environment(
+            self.grid,
+            num_agents=self.num_agents,
+            mode=self.mode,
+            max_steps=self.max_steps,
+            seed=seed,
+            observation=self.observation_cfg,
+            conventions=self.conventions,
+            rewards=self.rewards,
+            corridor_placement=self.corridor_placement,
+            start_goal_distance=self.start_goal_distance,
+            new_goal_distance=self.goal_sequences.new_goal_distance,
+        )
+
     def warm_up(self) -> None:
         """Compute the distance fields of the current and next goals (and load the compiled
         kernels) so that the first planning step is not charged for them."""

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from primal2.env.config import EnvConfig, Mode
 from primal2.errors import ConfigError, MapFormatError, Primal2Error
 from primal2.world.grid import Grid
 from primal2.world.movingai import read_map, read_scen, write_map, write_scen
@@ -94,8 +95,6 @@ def goal_lists(env: Environment, goals: int | None = None) -> list[np.ndarray]:
     Returns:
         ``N`` arrays ``(K_i, 2)`` int64 ``(row, col)``, goal 0 first.
     """
-    from primal2.env.config import Mode
-
     lifelong = env.mode == Mode.lifelong
     if goals is not None and goals < 1:
         raise ConfigError(f"task.goals={goals} must be >= 1")
@@ -204,7 +203,7 @@ class FileGoalSequences:
         goals: list[np.ndarray],
         source: str | Path,
         seed: int = 0,
-        new_goal_distance: int = 3,
+        new_goal_distance: int = EnvConfig.new_goal_distance,
     ):
         self.source = Path(source)
         self.seed = int(seed)

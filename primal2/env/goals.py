@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from primal2.env.config import EnvConfig
 from primal2.errors import ConfigError
 from primal2.world.corridors import corridors
 from primal2.world.grid import Grid
@@ -64,8 +65,8 @@ def place_agents(
     grid: Grid,
     num_agents: int,
     seed: int,
-    start_goal_distance: float = 2.0,
-    corridor_rule: bool = True,
+    start_goal_distance: float = EnvConfig.start_goal_distance,
+    corridor_rule: bool = EnvConfig.corridor_placement,
     max_rounds: int = 64,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Draw starts and first goals.
@@ -155,7 +156,13 @@ class GoalSequences:
         max_attempts: rejection-sampling attempts before any other cell of the component is taken.
     """
 
-    def __init__(self, grid: Grid, seed: int, new_goal_distance: int = 3, max_attempts: int = 64):
+    def __init__(
+        self,
+        grid: Grid,
+        seed: int,
+        new_goal_distance: int = EnvConfig.new_goal_distance,
+        max_attempts: int = 64,
+    ):
         self.grid = grid
         self.seed = int(seed)
         self.new_goal_distance = int(new_goal_distance)

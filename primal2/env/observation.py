@@ -65,6 +65,7 @@ PARALLEL_MIN_AGENTS = 256
 #: threads render a 1024-agent team about 1.5x faster.
 RENDER_THREADS = numba.config.NUMBA_NUM_THREADS if "NUMBA_NUM_THREADS" in os.environ else 1
 
+
 def channel_names(cfg: ObservationConfig) -> list[str]:
     """The names of the ``C`` channels, with ``predictions`` expanded to ``pred_1..pred_n``."""
     names = []
@@ -146,8 +147,8 @@ class Observer:
         occupant = np.full(grid.num_cells, -1, dtype=np.int64)
         occupant[grid.flat(pos[active])] = np.flatnonzero(active)
         dist = distance_fields(grid)
-        k = cfg.n_pred if "predictions" in cfg.channels else 0
-        want_path = "path_length" in cfg.channels
+        k = cfg.n_pred if Channel.predictions in cfg.channels else 0
+        want_path = Channel.path_length in cfg.channels
         goal_cells = grid.flat(goals)
         # One slots() call for every field this step needs, so none is evicted in between.
         need_next = np.zeros(n, dtype=bool)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
@@ -43,7 +43,11 @@ except ImportError as e:  # pragma: no cover - depends on the installed extras
 
 from primal2.env.config import Mode
 from primal2.env.environment import Environment
+from primal2.env.factory import make_env
 from primal2.errors import Primal2Error
+
+if TYPE_CHECKING:
+    from primal2.config import Config
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
@@ -125,11 +129,13 @@ class Primal2ParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(0.0, 1.0, shape=(3, h, w), dtype=np.float32)
 
     @classmethod
-    def from_config(cls, cfg: Any, **kwargs: Any) -> Primal2ParallelEnv:
-        """The adapter over ``make_env(cfg)`` for a composed primal2 config."""
-        from primal2.env.factory import make_env
-
-        return cls(make_env(cfg), **kwargs)
+    def from_config(
+        cls, cfg: Config, render_mode: str | None = None, reseed: bool = True
+    ) -> Primal2ParallelEnv:
+        """The adapter over the environment of a typed config (``env``, ``observation``,
+        ``conventions``, ``rewards``; :func:`primal2.config.to_config` of a composed one)."""
+        env = make_env(cfg.env, cfg.observation, cfg.conventions, cfg.rewards)
+        return cls(env, render_mode=render_mode, reseed=reseed)
 
     # ------------------------------------------------------------------------------ spaces
     # One space object per agent, the same on every call (the API's rule for seeding).
@@ -153,7 +159,7 @@ class Primal2ParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, dict], dict[str, dict]]:
         if seed is not None:
             if self.reseed and int(seed) != self.env.seed:
-                self.env = _reseeded(self.env, int(seed))
+                self.env = self.env.reseeded(int(seed))
             for i, a in enumerate(self.possible_agents):
                 self._act_spaces[a].seed(int(seed) + i)
                 self._obs_spaces[a].seed(int(seed) + i)
@@ -163,7 +169,7 @@ class Primal2ParallelEnv(ParallelEnv):
         infos = self._infos(self.agents, np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
         return self._observations(self.agents), infos
 
-    def step(self, actions: dict[str, Any]):
+    def step(self, actions: dict[str, int]):
         """One joint move. Returns ``(observations, rewards, terminations, truncations, infos)``,
         each keyed by the agents that were live before the move."""
         env = self.env
@@ -246,23 +252,6 @@ class Primal2ParallelEnv(ParallelEnv):
         pass
 
 
-def _reseeded(env: Environment, seed: int) -> Environment:
-    """The same world and settings, with starts, goals and goal sequences drawn from ``seed``."""
-    return Environment(
-        env.grid,
-        num_agents=env.num_agents,
-        mode=env.mode,
-        max_steps=env.max_steps,
-        seed=seed,
-        observation=env.observation_cfg,
-        conventions=env.conventions,
-        rewards=env.rewards,
-        corridor_placement=env.corridor_placement,
-        start_goal_distance=env.start_goal_distance,
-        new_goal_distance=env.goal_sequences.new_goal_distance,
-    )
-
-
 def parallel_env(
     overrides: Sequence[str] = (), render_mode: str | None = None, reseed: bool = True
 ) -> Primal2ParallelEnv:
@@ -274,14 +263,14 @@ def parallel_env(
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from primal2.config import register_configs
+    # The root config registers every schema on import.
+    from primal2.config import to_config
 
-    register_configs()
     if GlobalHydra.instance().is_initialized():
-        cfg = compose("config", overrides=list(overrides))
+        node = compose("config", overrides=list(overrides))
     else:
         with initialize_config_dir(
             version_base="1.3", config_dir=str(CONF_DIR), job_name="pettingzoo"
         ):
-            cfg = compose("config", overrides=list(overrides))
-    return Primal2ParallelEnv.from_config(cfg, render_mode=render_mode, reseed=reseed)
+            node = compose("config", overrides=list(overrides))
+    return Primal2ParallelEnv.from_config(to_config(node), render_mode=render_mode, reseed=reseed)

@@ -4,7 +4,9 @@ Each scenario is one task (:func:`evaluate_scenario`): build its environment, pl
 (:func:`primal2.planners.episode.run_episode`, with the planner's time limit per planning call),
 score it (:mod:`primal2.eval.metrics`) and, for a centralized planner in one-shot mode that
 failed, play the 95 % subsets. Tasks run on Ray workers (``ray.enabled``: a local cluster of
-``ray.num_cpus`` CPUs, or the cluster at ``ray.address``), or one after another in this process.
+``ray.num_cpus`` CPUs, or the cluster at ``ray.address``; :func:`primal2.parallel.task_map`), or
+one after another in this process. A worker receives the scenario and an :class:`EvalJob`, the
+typed configs it needs.
 
 ``results.jsonl`` gets one JSON object per finished scenario, appended as it finishes::
 
@@ -23,8 +25,8 @@ half-written last line (a crash mid-write) is dropped.
 
 Saved episodes (``suite.save_episodes``: the first k scenarios of each cell) are written by the
 worker to a temporary file and returned as bytes, with a rerun recording (``.rrd``) unless
-``record.rerun=false``; the driver writes them under ``episodes/LABEL/CELL/`` beside the
-results, so remote workers need no shared file system.
+``record.rerun=false``; the driver writes them under ``episodes/LABEL/CELL/`` beside the results,
+so remote workers need no shared file system.
 """
 
 from __future__ import annotations
@@ -35,54 +37,74 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-from omegaconf import OmegaConf
+import numpy as np
 
-from primal2.data.dataset import ray_session, to_plain
 from primal2.data.episode_file import read_episode, write_rollout
-from primal2.env.config import Mode
+from primal2.env.config import (
+    ConventionsConfig,
+    EnvConfig,
+    Mode,
+    ObservationConfig,
+    RewardConfig,
+)
 from primal2.env.environment import Environment
 from primal2.env.factory import world_meta
-from primal2.errors import ConfigError, Primal2Error
-from primal2.planners.episode import run_episode
+from primal2.errors import ConfigError
+from primal2.eval.config import SuiteConfig
 from primal2.eval.metrics import EpisodeScore, agent_subsets, score_result
 from primal2.eval.scenarios import Scenario, build_env, env_config, env_digest
+from primal2.parallel import RayConfig, ray_session, task_map
+from primal2.plain import plain
 from primal2.planners.base import Planner, make_planner
+from primal2.planners.config import PlannerConfig
+from primal2.planners.episode import run_episode
+from primal2.viz.config import VizConfig
 
 RESULTS_NAME = "results.jsonl"
 RECORD_VERSION = 1
 
 
 # ----------------------------------------------------------------------------------- jobs
-def job_config(cfg: Any, label: str | None = None) -> Any:
-    """The part of a full config that a worker needs, as one small config node."""
-    return OmegaConf.create(
-        {
-            "label": label or cfg.planner.name,
-            "planner": cfg.planner,
-            "observation": cfg.observation,
-            "conventions": cfg.conventions,
-            "rewards": cfg.rewards,
-            "env": {"distance_cache_mb": int(cfg.env.distance_cache_mb)},
-            "suite": {
-                "success_fraction": float(cfg.suite.success_fraction),
-                "subsets": int(cfg.suite.subsets),
-            },
-            "record": {"rerun": bool(OmegaConf.select(cfg, "record.rerun", default=False))},
-            "viz": OmegaConf.select(cfg, "viz", default=None),
-        }
-    )
+@dataclass
+class EvalJob:
+    """What a worker needs to play scenarios: the planner and its view of the world, and the
+    rules of the metrics and of saved episodes (it travels to Ray workers as it is)."""
+
+    label: str
+    """the planner's name in results and reports"""
+    planner: PlannerConfig
+    """who acts"""
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    """the observation channels the planner sees"""
+    conventions: ConventionsConfig = field(default_factory=ConventionsConfig)
+    """the corridor conventions of the valid-action masks"""
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    """the reward constants"""
+    distance_cache_mb: int = EnvConfig.distance_cache_mb
+    """memory bound of the distance fields (env.distance_cache_mb)"""
+    success_fraction: float = SuiteConfig.success_fraction
+    """one-shot: the share of the team that must arrive for the relaxed success metric"""
+    subsets: int = SuiteConfig.subsets
+    """one-shot, centralized planners: team subsets tried for the relaxed success metric"""
+    rerun: bool = False
+    """saved episodes get a rerun recording (.rrd) too"""
+    viz: VizConfig = field(default_factory=VizConfig)
+    """what those recordings show"""
 
 
-def agent_key(job: Any) -> str:
+def agent_key(job: EvalJob) -> str:
     """16 hex digits identifying what decides a planner's behaviour (label, planner config,
     observation and conventions)."""
-    d = {k: to_plain(job[k]) for k in ("planner", "observation", "conventions")}
-    d["label"] = job.label
+    d = {
+        "planner": plain(job.planner),
+        "observation": plain(job.observation),
+        "conventions": plain(job.conventions),
+        "label": job.label,
+    }
     text = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -90,16 +112,16 @@ def agent_key(job: Any) -> str:
 _PLANNERS: dict[str, Planner] = {}
 
 
-def _planner(job: Any) -> Planner:
+def _planner(job: EvalJob) -> Planner:
     """The job's planner, built once per process (``reset`` prepares it for each episode)."""
-    key = json.dumps(to_plain(job.planner), sort_keys=True)
+    key = json.dumps(plain(job.planner), sort_keys=True)
     if key not in _PLANNERS:
         _PLANNERS.clear()
         _PLANNERS[key] = make_planner(job.planner)
     return _PLANNERS[key]
 
 
-def _subset_env(env: Environment, agents: Any) -> Environment:
+def _subset_env(env: Environment, agents: np.ndarray) -> Environment:
     """The scenario with only ``agents`` (the others removed from the map)."""
     env.reset()
     s = env.state
@@ -120,15 +142,15 @@ def _subset_env(env: Environment, agents: Any) -> Environment:
 
 
 def evaluate_scenario(
-    scenario: Scenario, job: Any, save_episode: bool = False
+    scenario: Scenario, job: EvalJob, save_episode: bool = False
 ) -> tuple[dict, dict[str, bytes]]:
     """Play one scenario (on a worker or in this process).
 
     Args:
         scenario: the task.
-        job: :func:`job_config`'s node.
+        job: the planner and the rules.
         save_episode: also return the episode file's bytes (MCAP, and the rerun recording
-            unless ``record.rerun`` is off).
+            when ``job.rerun``).
 
     Returns:
         ``(record, files)``: the results record (``episode`` still None) and, when
@@ -140,7 +162,7 @@ def evaluate_scenario(
     """
     planner = _planner(job)
     t0 = time.perf_counter()
-    env = build_env(scenario, job)
+    env = build_env(scenario, job.observation, job.conventions, job.rewards, job.distance_cache_mb)
     digest = env_digest(env)
     if scenario.extra.get("digest") not in (None, digest):
         raise ConfigError(
@@ -149,7 +171,6 @@ def evaluate_scenario(
             f"({scenario.extra['digest']}); the generator has changed since it was written"
         )
     setup = time.perf_counter() - t0
-    fraction = float(job.suite.success_fraction)
 
     files: dict[str, bytes] = {}
     with tempfile.TemporaryDirectory(prefix="primal2-eval-") as scratch:
@@ -169,11 +190,11 @@ def evaluate_scenario(
         episode_seconds = time.perf_counter() - t1
         if result.interrupted:
             raise KeyboardInterrupt
-        score = score_result(env, result, fraction)
-        subset_runs = relaxed_success(planner, env, score, job)
+        score = score_result(env, result, job.success_fraction)
+        subset_runs = relaxed_success(planner, env, score, job.success_fraction, job.subsets)
         if save_episode:
             files[".mcap"] = mcap.read_bytes()
-            if job.record.rerun:
+            if job.rerun:
                 from primal2.viz.rerun_log import log_episode
 
                 rrd = log_episode(
@@ -185,7 +206,7 @@ def evaluate_scenario(
         "scenario": scenario.hash,
         "agent": agent_key(job),
         "label": job.label,
-        "planner": str(job.planner.name),
+        "planner": job.planner.name,
         "centralized": bool(planner.centralized),
         "params": scenario.params(),
         "metrics": {**score.as_dict(), "subset_runs": subset_runs},
@@ -203,28 +224,33 @@ def evaluate_scenario(
         },
         "episode": None,
         "rerun": None,
-        "planner_cfg": to_plain(job.planner),
+        "planner_cfg": plain(job.planner),
     }
     return record, files
 
 
-def relaxed_success(planner: Planner, env: Environment, score: EpisodeScore, job: Any) -> int:
+def relaxed_success(
+    planner: Planner,
+    env: Environment,
+    score: EpisodeScore,
+    fraction: float,
+    subsets: int,
+) -> int:
     """For a centralized planner in one-shot/classic mode, set ``score.success_95`` from up to
-    ``suite.subsets`` subset runs (the paper's adaptation); returns how many were played."""
+    ``subsets`` runs on random ``fraction`` subsets of the team (the paper's adaptation); returns
+    how many were played."""
     if not planner.centralized or env.mode == Mode.lifelong:
         return 0
     if score.success:
         score.success_95 = True
         return 0
-    subsets = agent_subsets(
-        env.num_agents, float(job.suite.success_fraction), int(job.suite.subsets), env.seed
-    )
-    if len(subsets) == 1 and subsets[0].size == env.num_agents:
+    teams = agent_subsets(env.num_agents, fraction, subsets, env.seed)
+    if len(teams) == 1 and teams[0].size == env.num_agents:
         score.success_95 = False  # the subset is the whole team, already played
         return 0
     runs = 0
     score.success_95 = False
-    for agents in subsets:
+    for agents in teams:
         sub = _subset_env(env, agents)
         result = run_episode(sub, planner)
         runs += 1
@@ -320,36 +346,37 @@ def episode_file(label: str, scenario: Scenario) -> str:
 
 def run_scenarios(
     scenarios: list[Scenario],
-    cfg: Any,
+    job: EvalJob,
     out_dir: str | Path,
-    label: str | None = None,
+    ray: RayConfig,
     progress: bool = True,
-    save_episodes: int | None = None,
+    save_episodes: int = 0,
 ) -> RunSummary:
-    """Run ``cfg.planner`` on every scenario not yet in ``out_dir/results.jsonl``.
+    """Run ``job.planner`` on every scenario not yet in ``out_dir/results.jsonl``.
 
     Args:
         scenarios: the tasks (duplicates by hash run once).
-        cfg: the full config (``planner``, ``observation``, ``conventions``, ``rewards``,
-            ``env.distance_cache_mb``, ``suite``, ``ray``).
+        job: the planner, its view of the world and the rules (:class:`EvalJob`).
         out_dir: the run dir.
-        label: the planner's name in results (default ``planner.name``).
+        ray: where the scenarios run (``ray.enabled=false``: one after another in this process).
         progress: show a tqdm bar on stderr.
-        save_episodes: save the first k scenarios of each cell (default ``suite.save_episodes``).
+        save_episodes: save the first k scenarios of each cell (``suite.save_episodes``).
 
     Returns:
         :class:`RunSummary`, with this run's and the earlier records of this agent.
+
+    Raises:
+        Primal2Error: a scenario's own error (as raised on its worker).
+        TaskFailed: a Ray worker that died, naming the scenario.
     """
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
-    job = job_config(cfg, label)
     key = agent_key(job)
     results = ResultsFile(out_dir / RESULTS_NAME)
     mine = {r["scenario"]: r for r in results.load(repair=True) if r.get("agent") == key}
     unique = list({s.hash: s for s in scenarios}.values())
     pending = [s for s in unique if s.hash not in mine]
-    keep = int(cfg.suite.save_episodes if save_episodes is None else save_episodes)
     summary = RunSummary(
         label=job.label,
         scenarios=len(unique),
@@ -359,7 +386,7 @@ def run_scenarios(
     t0 = time.perf_counter()
     bar = tqdm(
         total=len(pending),
-        desc=f"{job.label}",
+        desc=job.label,
         unit="scenario",
         disable=not progress,
         file=sys.stderr,
@@ -382,12 +409,10 @@ def run_scenarios(
         summary.timeouts += bool(record["metrics"]["timed_out"])
         bar.update(1)
 
-    tasks = [(s, s.index < keep) for s in pending]
+    tasks = [(s, s.index < save_episodes) for s in pending]
     try:
-        if not tasks:
-            pass
-        elif cfg.ray.enabled:
-            summary.workers = _run_on_ray(tasks, job, cfg.ray, commit)
+        if tasks and ray.enabled:
+            summary.workers = _run_on_ray(tasks, job, ray, commit)
         else:
             for s, save in tasks:
                 commit(s, *evaluate_scenario(s, job, save))
@@ -398,43 +423,22 @@ def run_scenarios(
     return summary
 
 
+def _evaluate_task(task: tuple[Scenario, bool], job: EvalJob) -> tuple[dict, dict[str, bytes]]:
+    """One :func:`task_map` task: ``(scenario, save_episode)``."""
+    return evaluate_scenario(task[0], job, task[1])
+
+
 def _run_on_ray(
     tasks: list[tuple[Scenario, bool]],
-    job: Any,
-    ray_cfg: Any,
+    job: EvalJob,
+    ray: RayConfig,
     commit: Callable[[Scenario, dict, dict[str, bytes]], None],
 ) -> int:
     """Run :func:`evaluate_scenario` on Ray workers, committing results as they finish; returns
     the number of workers."""
-    import ray
-    from ray.exceptions import RayTaskError
-
-    with ray_session(ray_cfg) as cpus:
-        remote = ray.remote(num_cpus=1, max_retries=0)(evaluate_scenario)
-        job_ref = ray.put(job)
-        todo: Iterator[tuple[Scenario, bool]] = iter(tasks)
-        in_flight: dict[Any, Scenario] = {}
-        try:
-            while True:
-                while len(in_flight) < 2 * cpus:
-                    nxt = next(todo, None)
-                    if nxt is None:
-                        break
-                    in_flight[remote.remote(nxt[0], job_ref, nxt[1])] = nxt[0]
-                if not in_flight:
-                    break
-                done, _ = ray.wait(list(in_flight), num_returns=1)
-                for ref in done:
-                    scenario = in_flight.pop(ref)
-                    try:
-                        record, files = ray.get(ref)
-                    except RayTaskError as e:
-                        cause = getattr(e, "cause", None)
-                        if isinstance(cause, Primal2Error):
-                            raise type(cause)(str(cause)) from None
-                        raise
-                    commit(scenario, record, files)
-        finally:
-            for ref in in_flight:
-                ray.cancel(ref, force=True)
+    with ray_session(ray) as cpus:
+        for (scenario, _save), (record, files) in task_map(
+            _evaluate_task, tasks, shared=(job,), cpus=cpus
+        ):
+            commit(scenario, record, files)
     return cpus

@@ -1,7 +1,10 @@
 """Test scenarios: fully seeded tasks that every planner faces identically (the paper's Sec. VI).
 
 A :class:`Scenario` is a complete ``env`` config (``kind``, world parameters or map path,
-``num_agents``, ``mode``, ``max_steps``, ``seed`` and the placement rules). The seed fixes the
+``num_agents``, ``mode``, ``max_steps``, ``seed`` and the placement rules), kept as plain data
+(:func:`primal2.plain.plain` of its :class:`~primal2.env.config.EnvConfig`) for files and hashes;
+its environment is built from the typed config again (:func:`env_config`, :func:`build_env`,
+through :mod:`primal2.env.factory`). The seed fixes the
 world (when generated), the starts and first goals (unless a ``.scen`` gives them) and the whole
 lifelong goal sequence (:class:`primal2.env.goals.GoalSequences` is a pure function of the seed),
 so the same scenario is the same task for every planner, on every machine.
@@ -23,17 +26,15 @@ read back is checked against the world this package builds from ``env``.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import json
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from primal2.env.config import (
     ConventionsConfig,
@@ -47,13 +48,19 @@ from primal2.env.config import (
 from primal2.env.environment import Environment
 from primal2.env.factory import make_env, make_grid
 from primal2.errors import ConfigError
+from primal2.eval.config import SuiteWorld
+from primal2.plain import from_plain, plain
 from primal2.world.grid import Grid
 
 #: Env keys every scenario carries, whatever its world (the common keys of EnvConfig).
 COMMON_KEYS = tuple(f.name for f in dataclasses.fields(EnvConfig) if f.name != "distance_cache_mb")
 #: Env keys that are run-time settings, not part of the task (left out of scenarios).
 RUNTIME_KEYS = ("distance_cache_mb",)
-SCHEMAS = {"maze": MazeEnvConfig, "movingai": MovingAIEnvConfig}
+#: The env schema of each world a scenario may have (a suite's worlds).
+SCHEMAS: dict[str, type[EnvConfig]] = {
+    SuiteWorld.maze.value: MazeEnvConfig,
+    SuiteWorld.movingai.value: MovingAIEnvConfig,
+}
 
 
 @dataclass
@@ -157,30 +164,19 @@ def scenario_hash(env: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-@functools.cache
-def _defaults(kind: str) -> dict:
-    """The env schema's default values of a world kind, as plain values."""
-    return OmegaConf.to_container(OmegaConf.structured(SCHEMAS[kind]), enum_to_str=True)
-
-
-def scenario_env(kind: str, base: dict, **values: Any) -> dict:
-    """A scenario's env dict: the ``kind`` schema's defaults, the common keys of ``base`` (an env
-    config as a plain dict; all its keys when it is of the same kind), then ``values``.
-
-    Raises:
-        ConfigError: an unknown world kind.
+def scenario_env(world: SuiteWorld, base: EnvConfig, **values: Any) -> dict:
+    """A scenario's env as plain data: the ``world`` schema with every key of ``base`` when it is
+    of the same world (else only its common keys, the placement rules and the seed), then
+    ``values``; checked by the schema (an impossible value is a :class:`ConfigError` naming it).
     """
-    if kind not in SCHEMAS:
-        raise ConfigError(f"suite.world={kind!r}: expected one of {', '.join(SCHEMAS)}")
-    out = dict(_defaults(kind))
-    keys = [k for k in base if k in out] if base.get("kind") == kind else list(COMMON_KEYS)
-    out.update({k: base[k] for k in keys if k in base})
-    out.update(values)
-    out["kind"] = kind
+    schema = SCHEMAS[SuiteWorld(world).value]
+    same = isinstance(base, schema)
+    keys = [f.name for f in dataclasses.fields(schema) if f.name != "kind"]
+    inherited = {k: getattr(base, k) for k in keys if same or k in COMMON_KEYS}
+    env = schema(**{**inherited, **values})
+    out = plain(env)
     for k in RUNTIME_KEYS:
         out.pop(k, None)
-    if isinstance(out.get("mode"), Mode):
-        out["mode"] = out["mode"].value
     return out
 
 
@@ -247,16 +243,26 @@ _GRIDS: OrderedDict[str, tuple[Grid, np.ndarray | None, np.ndarray | None]] = Or
 _GRID_CACHE_SIZE = 2
 
 
-def env_config(scenario: Scenario, distance_cache_mb: int | None = None) -> Any:
-    """The scenario's env as a schema-checked config node (for :func:`make_grid`)."""
-    node = OmegaConf.structured(SCHEMAS[scenario.env["kind"]])
+def env_config(scenario: Scenario, distance_cache_mb: int | None = None) -> EnvConfig:
+    """The scenario's env as its typed config (for :func:`make_grid` and :func:`make_env`).
+
+    Raises:
+        ConfigError: an env that its world's schema refuses (an unknown world or key, a wrong
+            type, an impossible value), naming the scenario.
+    """
     values = dict(scenario.env)
+    kind = values.get("kind")
+    if kind not in SCHEMAS:
+        raise ConfigError(
+            f"scenario {scenario.hash}: env.kind={kind!r}; expected one of {', '.join(SCHEMAS)}"
+        )
     if distance_cache_mb is not None:
         values["distance_cache_mb"] = int(distance_cache_mb)
     try:
-        return OmegaConf.merge(node, values)
-    except Exception as e:  # omegaconf's validation errors name the key
-        raise ConfigError(f"scenario {scenario.hash}: bad env ({e})") from None
+        return from_plain(SCHEMAS[kind], values)
+    except (OmegaConfBaseException, ConfigError) as e:
+        first = str(e).strip().splitlines()[0]
+        raise ConfigError(f"scenario {scenario.hash}: bad env ({first})") from None
 
 
 def build_world(
@@ -289,32 +295,31 @@ def build_world(
     return built
 
 
-def build_env(scenario: Scenario, cfg: Any) -> Environment:
-    """The scenario's environment.
+def build_env(
+    scenario: Scenario,
+    observation: ObservationConfig | None = None,
+    conventions: ConventionsConfig | None = None,
+    rewards: RewardConfig | None = None,
+    distance_cache_mb: int | None = None,
+) -> Environment:
+    """The scenario's environment, through :func:`primal2.env.factory.make_env`.
 
     Args:
         scenario: the task.
-        cfg: a config with ``observation``, ``conventions`` and ``rewards`` (the planner's view
-            of the world; not part of the task), and optionally ``env.distance_cache_mb``.
+        observation, conventions, rewards: the planner's view of the world (not part of the
+            task; their defaults where None).
+        distance_cache_mb: the memory bound of the distance fields (default: the env schema's).
     """
-    cache_mb = getattr(getattr(cfg, "env", None), "distance_cache_mb", None)
-    grid, starts, goals = build_world(scenario, cache_mb)
-    # Plain dataclasses, not config nodes: the env reads them every step, and a config node's
-    # attribute access costs about as much as a small team's whole step.
-    full = SimpleNamespace(
-        env=env_config(scenario, cache_mb),
-        observation=_plain_node(cfg.observation, ObservationConfig),
-        conventions=_plain_node(cfg.conventions, ConventionsConfig),
-        rewards=_plain_node(cfg.rewards, RewardConfig),
+    grid, starts, goals = build_world(scenario, distance_cache_mb)
+    return make_env(
+        env_config(scenario, distance_cache_mb),
+        observation,
+        conventions,
+        rewards,
+        grid=grid,
+        starts=starts,
+        goals=goals,
     )
-    return make_env(full, grid=grid, starts=starts, goals=goals)
-
-
-def _plain_node(node: Any, schema: type) -> Any:
-    """A config node as an instance of its dataclass ``schema``."""
-    if isinstance(node, schema):
-        return node
-    return schema(**OmegaConf.to_container(node, resolve=True))
 
 
 def world_digest(grid: Grid, starts: np.ndarray, goals: np.ndarray) -> str:
@@ -349,10 +354,7 @@ def goal_sequences(env: Environment, length: int) -> np.ndarray:
 def materialize_scenario(scenario: Scenario) -> dict:
     """The fields of a materialized scenario line: ``world``, ``starts``, ``goals``,
     ``goal_sequences`` (lifelong) and ``digest``."""
-    cfg = SimpleNamespace(
-        observation=ObservationConfig(), conventions=ConventionsConfig(), rewards=RewardConfig()
-    )
-    env = build_env(scenario, cfg)
+    env = build_env(scenario)
     s = env.state
     out = {
         "world": env.grid.to_strings(),

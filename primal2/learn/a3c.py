@@ -14,14 +14,16 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict, deque
-from typing import Any
 
 import numpy as np
-from omegaconf import OmegaConf
 
+from primal2.config import Config
+from primal2.errors import ConfigError
+from primal2.learn.config import A3CConfig
 from primal2.learn.gradients import apply_gradient
 from primal2.learn.session import TrainingSession
-from primal2.learn.workers import IL, RL, TrainingWorker, run_job_pool
+from primal2.learn.workers import IL, RL, TrainingWorker
+from primal2.parallel import ActorPool, ray_session
 from primal2.policy.losses import set_learning_rate
 
 
@@ -51,33 +53,40 @@ class _Stats:
         return out
 
 
-def train_a3c(cfg: Any, session: TrainingSession, progress=None) -> TrainingSession:
-    """Run A3C + imitation until the budget is spent (see the module docstring)."""
+def train_a3c(cfg: Config, session: TrainingSession, progress=None) -> TrainingSession:
+    """Run A3C + imitation until the budget is spent (see the module docstring).
+
+    Raises:
+        ConfigError: ``cfg.learner`` is not an :class:`A3CConfig`.
+    """
     learner = cfg.learner
-    plain = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else cfg
-    # At least one worker: TrainingSession checked the counts (primal2.learn.preflight).
-    kinds = [RL] * int(learner.rl_workers) + [IL] * int(learner.il_workers)
+    if not isinstance(learner, A3CConfig):
+        raise ConfigError(f"learner={learner.name}: train_a3c needs learner=a3c")
+    # At least one worker: the schema checked the counts.
+    kinds = [RL] * learner.rl_workers + [IL] * learner.il_workers
+    args = [TrainingWorker.args(cfg, kind, i) for i, kind in enumerate(kinds)]
     stats = _Stats()
-    next_episode = session.episode
     session.install_signal_handlers()
     try:
         if cfg.ray.enabled:
-            _run_on_ray(cfg, plain, kinds, session, stats, progress)
+            _run_on_ray(cfg, args, session, stats, progress)
         else:
-            workers = [TrainingWorker(plain, k, i) for i, k in enumerate(kinds)]
+            workers = [TrainingWorker(*a) for a in args]
+            next_episode = session.episode
             while not session.out_of_budget():
                 w = workers[next_episode % len(workers)]
                 result = w.job(_weights(session), next_episode)
                 next_episode += 1
-                _apply(cfg, session, result, stats, progress)
+                _apply(learner, session, result, stats, progress)
     finally:
         session.restore_signal_handlers()
     return session
 
 
-def _apply(cfg: Any, session: TrainingSession, result: dict, stats: _Stats, progress) -> None:
+def _apply(
+    learner: A3CConfig, session: TrainingSession, result: dict, stats: _Stats, progress
+) -> None:
     """Apply one job's gradients, count the episode, log and checkpoint on schedule."""
-    learner = cfg.learner
     lr = set_learning_rate(session.optimizer, session.episode, learner.loss)
     norms = [
         apply_gradient(session.net, session.optimizer, g, learner.loss) for g in result["gradients"]
@@ -89,34 +98,41 @@ def _apply(cfg: Any, session: TrainingSession, result: dict, stats: _Stats, prog
         s["grad_norm"] = float(np.mean(norms))
     s["learning_rate"] = lr
     stats.add(kind, s)
-    if session.episode % max(int(learner.log_every), 1) == 0:
+    if session.episode % learner.log_every == 0:
         for k in list(stats.buf):
             session.metrics.log(session.episode, k, stats.flush(k))
-    if session.episode % max(int(learner.checkpoint_every), 1) == 0:
+    if session.episode % learner.checkpoint_every == 0:
         session.checkpoint("latest")
     if progress is not None:
         progress.update(1)
 
 
-def _run_on_ray(cfg, plain, kinds, session: TrainingSession, stats: _Stats, progress) -> None:
+def _run_on_ray(
+    cfg: Config, args: list[tuple], session: TrainingSession, stats: _Stats, progress
+) -> None:
+    """The workers as Ray actors, each given the newest weights with its next episode."""
     import ray
 
-    from primal2.data.dataset import ray_session
-
+    learner = session.learner
     with ray_session(cfg.ray):
-        actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=0)(TrainingWorker)
-        workers = [actor.remote(plain, k, i) for i, k in enumerate(kinds)]
+        pool = ActorPool(TrainingWorker, args)
         weights = ray.put(_weights(session))
 
-        def on_result(result: dict) -> None:
+        def on_result(episode: int, result: dict) -> None:
             nonlocal weights
-            _apply(cfg, session, result, stats, progress)
+            _apply(learner, session, result, stats, progress)
             weights = ray.put(_weights(session))
 
-        run_job_pool(
-            session,
-            workers,
-            lambda w, ep: w.job.remote(weights, ep),
-            on_result,
-            int(cfg.learner.max_episodes),
-        )
+        def on_restart(index: int) -> None:
+            session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
+
+        try:
+            pool.run(
+                iter(range(session.episode, learner.max_episodes)),
+                lambda worker, episode: worker.job.remote(weights, episode),
+                on_result,
+                session.out_of_budget,
+                on_restart,
+            )
+        finally:
+            pool.kill()

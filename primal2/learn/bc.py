@@ -12,17 +12,21 @@ For the budget, one bc "episode" is one optimizer step.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 
+from primal2.config import Config
 from primal2.data.reader import DatasetReader
+from primal2.env.config import ConventionsConfig, ObservationConfig
 from primal2.errors import ConfigError
+from primal2.learn.config import BCConfig
 from primal2.learn.rollouts import ImitationEpisode, imitation_from_states
 from primal2.learn.session import TrainingSession
 from primal2.policy.losses import convention_imitation_loss, valid_loss
+from primal2.policy.net import Primal2Net
 
 
 @dataclass
@@ -36,14 +40,13 @@ class _Sequences:
     mask: np.ndarray  # (S, T) bool
 
 
-def open_datasets(sources: Any) -> DatasetReader:
-    """One reader over the episodes of one or several dataset folders (``learner.dataset`` is a
-    path or a list of paths)."""
+def open_datasets(sources: Sequence[str]) -> DatasetReader:
+    """One reader over the episodes of the dataset folders ``sources`` (``learner.dataset``)."""
     if not sources:
         raise ConfigError(
-            "learner.dataset=PATH (or [PATH, ...]) is required: folders made by task=record"
+            "learner.dataset=[PATH, ...] is required: dataset folders made by task=record"
         )
-    paths = [sources] if isinstance(sources, str) else list(sources)
+    paths = list(sources)
     readers = [DatasetReader(p) for p in paths]
     files = [f for r in readers for f in r.files]
     if not files:
@@ -80,9 +83,13 @@ def _bucket_bytes(ep: ImitationEpisode) -> int:
 
 
 def load_sequences(
-    cfg: Any, progress: bool = False
+    learner: BCConfig,
+    observation: ObservationConfig,
+    conventions: ConventionsConfig,
+    progress: bool = False,
 ) -> tuple[list[_Sequences], list[_Sequences], dict]:
-    """Render a dataset into training and validation sequences (split by episode).
+    """Render ``learner.dataset`` into training and validation sequences (split by episode), for
+    ``observation``'s channels and ``conventions``' masks.
 
     Episodes are grouped by their length, one :class:`_Sequences` per length, so that short
     episodes are not padded to the longest. At most ``learner.agents_per_episode`` agents of an
@@ -91,11 +98,10 @@ def load_sequences(
     Raises:
         ConfigError: the rendered observations would exceed ``learner.cache_mb``.
     """
-    learner = cfg.learner
     reader = open_datasets(learner.dataset)
     rng = np.random.default_rng([learner.seed, 99])
     order = rng.permutation(len(reader))
-    n_val = round(len(reader) * float(learner.val_fraction))
+    n_val = round(len(reader) * learner.val_fraction)
     n_val = min(n_val, len(reader) - 1)
     val_idx = set(order[:n_val].tolist())
     it = range(len(reader))
@@ -107,14 +113,14 @@ def load_sequences(
     val: dict[int, list[ImitationEpisode]] = {}
     steps = 0
     used = 0
-    budget = int(learner.cache_mb) * 2**20
-    cap = int(learner.agents_per_episode)
+    budget = learner.cache_mb * 2**20
+    cap = learner.agents_per_episode
     for i in it:
         states = reader.states(i)
         agents = None
         if cap and states.num_agents > cap:
             agents = np.sort(rng.choice(states.num_agents, size=cap, replace=False))
-        ep = imitation_from_states(states, cfg.observation, cfg.conventions, agents)
+        ep = imitation_from_states(states, observation, conventions, agents)
         used += _bucket_bytes(ep)
         if used > budget:
             raise ConfigError(
@@ -163,7 +169,9 @@ def _batch(seqs: _Sequences, idx: np.ndarray, start: np.ndarray, length: int):
 
 
 @torch.inference_mode()
-def evaluate_sequences(net, sources: _Sequences | list[_Sequences], batch: int = 64) -> dict:
+def evaluate_sequences(
+    net: Primal2Net, sources: _Sequences | list[_Sequences], batch: int = 64
+) -> dict:
     """Accuracy against the expert and valid rate of the argmax action, on whole sequences."""
     hits = total = valid_hits = 0
     for seqs in [sources] if isinstance(sources, _Sequences) else sources:
@@ -186,18 +194,18 @@ def mean_stats(rows: list[dict]) -> dict:
 
 
 def bc_step(
-    net,
-    opt,
+    net: Primal2Net,
+    opt: torch.optim.Optimizer,
     seqs: _Sequences,
     usable: np.ndarray,
     lengths: np.ndarray,
     length: int,
     rng: np.random.Generator,
-    learner: Any,
+    learner: BCConfig,
 ) -> dict:
-    """One behaviour-cloning step on ``batch_size`` random windows of ``length`` steps of the
-    ``usable`` sequences (``lengths`` active steps each); returns its stats."""
-    idx = rng.choice(usable, size=int(learner.batch_size))
+    """One behaviour-cloning step on ``learner.batch_size`` random windows of ``length`` steps of
+    the ``usable (U,)`` sequences (``lengths (S,)`` active steps each); returns its stats."""
+    idx = rng.choice(usable, size=learner.batch_size)
     start = rng.integers(0, np.maximum(lengths[idx] - length, 0) + 1)
     maps, goal, actions, valid, mask = _batch(seqs, idx, start, length)
     out = net.unroll(maps, goal)
@@ -223,11 +231,20 @@ def bc_step(
     return stats
 
 
-def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSession:
-    """Behaviour cloning until the budget is spent (see the module docstring)."""
+def train_bc(cfg: Config, session: TrainingSession, progress=None) -> TrainingSession:
+    """Behaviour cloning until the budget is spent (see the module docstring).
+
+    Raises:
+        ConfigError: ``cfg.learner`` is not a :class:`BCConfig`, or its dataset holds nothing
+            to imitate.
+    """
     learner = cfg.learner
-    torch.set_num_threads(max(int(learner.threads), 1))
-    train, val, info = load_sequences(cfg, progress=progress is not None)
+    if not isinstance(learner, BCConfig):
+        raise ConfigError(f"learner={learner.name}: train_bc needs learner=bc")
+    torch.set_num_threads(learner.threads)
+    train, val, info = load_sequences(
+        learner, cfg.observation, cfg.conventions, progress=progress is not None
+    )
     session.metrics.log(session.episode, "data", {k: float(v) for k, v in info.items()})
     # Windows that hold at least one active step; each step draws one source (episode length)
     # in proportion to its active steps.
@@ -237,21 +254,21 @@ def train_bc(cfg: Any, session: TrainingSession, progress=None) -> TrainingSessi
     rng = np.random.default_rng([learner.seed, session.episode])
     net, opt = session.net, session.optimizer
     for group in opt.param_groups:
-        group["lr"] = float(learner.bc_lr)
+        group["lr"] = learner.bc_lr
     session.install_signal_handlers()
     window: list[dict] = []
     try:
         while not session.out_of_budget():
             j = int(rng.choice(len(train), p=weight / weight.sum()))
-            length = min(int(learner.seq_len), train[j].actions.shape[1])
+            length = min(learner.seq_len, train[j].actions.shape[1])
             window.append(bc_step(net, opt, train[j], usable[j], lengths[j], length, rng, learner))
             session.episode += 1
             if progress is not None:
                 progress.update(1)
-            if session.episode % max(int(learner.log_every), 1) == 0:
+            if session.episode % learner.log_every == 0:
                 session.metrics.log(session.episode, "bc", mean_stats(window))
                 window = []
-            if session.episode % max(int(learner.checkpoint_every), 1) == 0:
+            if session.episode % learner.checkpoint_every == 0:
                 if val:
                     session.metrics.log(session.episode, "bc_val", evaluate_sequences(net, val))
                 session.checkpoint("latest")

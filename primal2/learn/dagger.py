@@ -13,20 +13,22 @@ out of the imitation loss; ``unlabelled_steps`` counts them per episode.
 
 Collectors run on Ray workers with the latest weights while the learner takes behaviour-cloning
 steps (:func:`primal2.learn.bc.bc_step`) on the buffer, ``dagger_steps`` per collected episode
-(with and without Ray). Worlds follow the episode randomization
-(:mod:`primal2.learn.randomization`: ``team_range``, ``warehouse_fraction``). One DAgger "episode"
-of the budget is one collected episode.
+(with and without Ray). Worlds follow the episode randomization of ``learner.worlds``
+(:func:`primal2.env.randomization.training_env`: ``team_range``, ``warehouse_fraction``, ...).
+One DAgger "episode" of the budget is one collected episode.
 """
 
 from __future__ import annotations
 
 import os
-from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
 
+from primal2.config import Config
+from primal2.env.config import ConventionsConfig, ObservationConfig, RewardConfig
+from primal2.env.randomization import training_env
 from primal2.errors import ConfigError
 from primal2.learn.bc import (
     _Sequences,
@@ -36,53 +38,103 @@ from primal2.learn.bc import (
     mean_stats,
     windows,
 )
-from primal2.learn.randomization import training_env
+from primal2.learn.config import DaggerConfig
 from primal2.learn.rollouts import ImitationEpisode
 from primal2.learn.session import TrainingSession
-from primal2.learn.workers import run_job_pool
+from primal2.parallel import ActorPool, RayConfig, ray_session
+from primal2.planners.base import make_planner
+from primal2.planners.config import PlannerConfig
+from primal2.policy.config import PolicyConfig
 from primal2.policy.losses import sample_actions
 from primal2.policy.net import make_training_net
 
 
 class DaggerCollector:
-    """Plays episodes with the policy and labels them with the expert."""
+    """Plays episodes with the policy and labels them with the expert.
 
-    def __init__(self, cfg: Any, worker_id: int = 0):
-        from primal2.planners.base import make_planner
+    Args:
+        learner: the DAgger learner (its worlds, episode length and agents kept per episode).
+        policy: the network's widths.
+        observation: the observation channels.
+        conventions: the conventions of the valid-action masks.
+        rewards: the reward constants.
+        expert: the planner that labels every visited state.
+        worker_id: the collector's index.
 
-        self.cfg: DictConfig = cfg if isinstance(cfg, DictConfig) else OmegaConf.create(cfg)
-        torch.set_num_threads(int(self.cfg.learner.threads))
-        if self.cfg.get("expert") is None:
+    Raises:
+        ConfigError: no expert.
+    """
+
+    def __init__(
+        self,
+        learner: DaggerConfig,
+        policy: PolicyConfig,
+        observation: ObservationConfig,
+        conventions: ConventionsConfig,
+        rewards: RewardConfig,
+        expert: PlannerConfig | None,
+        worker_id: int = 0,
+    ):
+        torch.set_num_threads(learner.threads)
+        if expert is None:
             raise ConfigError("learner=dagger needs an expert= planner (e.g. expert=pibt)")
-        self.net = make_training_net(self.cfg)
-        self.expert = make_planner(self.cfg.expert)
+        self.learner = learner
+        self.observation = observation
+        self.conventions = conventions
+        self.rewards = rewards
+        self.time_limit = expert.time_limit
+        self.net = make_training_net(policy, observation, learner.precision)
+        self.expert = make_planner(expert)
         self.worker_id = worker_id
 
+    @classmethod
+    def args(cls, cfg: Config, worker_id: int = 0) -> tuple:
+        """The constructor's arguments for the nodes of ``cfg`` (whose learner is dagger)."""
+        if not isinstance(cfg.learner, DaggerConfig):
+            raise ConfigError(f"learner={cfg.learner.name}: a DaggerCollector needs learner=dagger")
+        return (
+            cfg.learner,
+            cfg.policy,
+            cfg.observation,
+            cfg.conventions,
+            cfg.rewards,
+            cfg.expert,
+            worker_id,
+        )
+
     def pid(self) -> int:
-        """The collector's process id (the job pool probes a restarting actor with it)."""
+        """The collector's process id (the actor pool probes a restarting actor with it)."""
         return os.getpid()
 
     def collect(self, weights: dict, episode: int, beta: float) -> tuple[ImitationEpisode, dict]:
-        """Episode ``episode`` with the policy of ``weights``; returns its labelled sequences."""
+        """Episode ``episode`` with the policy of ``weights``; returns its labelled sequences
+        (``(T, K, ...)`` for the ``K`` agents kept) and its stats."""
         self.net.load_state_dict(weights)
-        learner = self.cfg.learner
-        env = training_env(self.cfg, episode, learner.rl_steps)
-        rng = np.random.default_rng(np.random.SeedSequence([int(learner.seed), episode, 53]))
+        learner = self.learner
+        env, _ = training_env(
+            learner.worlds,
+            learner.seed,
+            episode,
+            learner.episode_steps,
+            self.observation,
+            self.conventions,
+            self.rewards,
+        )
+        rng = np.random.default_rng(np.random.SeedSequence([learner.seed, episode, 53]))
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         env.reset()
         env.warm_up()
         self.expert.reset(env)
         n = env.num_agents
-        cap = int(learner.agents_per_episode)
+        cap = learner.agents_per_episode
         keep = np.sort(rng.choice(n, size=min(cap, n), replace=False)) if cap else np.arange(n)
         state = self.net.initial_state(n)
         maps, goals, labels, valid, mask = [], [], [], [], []
         agree = total = unlabelled = 0
-        limit = float(self.cfg.expert.get("time_limit", 60.0))
         while not env.done:
             obs = env.observe()
             v = env.valid_actions()
-            label = env.check_actions(self.expert.act(env, limit))
+            label = env.check_actions(self.expert.act(env, self.time_limit))
             labelled = not self.expert.gave_up  # its "everyone waits" is no label
             unlabelled += not labelled
             with torch.inference_mode():
@@ -125,13 +177,12 @@ class DaggerCollector:
 def mix(weight: np.ndarray, n_seed: int, has_buffer: bool, fraction: float | None) -> np.ndarray:
     """Sampling weights ``(K,)`` of ``n_seed`` recorded sources followed (``has_buffer``) by the
     collected buffer: ``weight``, proportional to active agent steps, when ``fraction`` is None;
-    otherwise the recorded sources share ``fraction`` of the draws (in proportion among them) and
-    the buffer the rest. Returns a copy; all-zero when nothing can be drawn."""
+    otherwise the recorded sources share ``fraction`` (in [0, 1], ``learner.dataset_fraction``)
+    of the draws (in proportion among them) and the buffer the rest. Returns a copy; all-zero
+    when nothing can be drawn."""
     w = np.asarray(weight, dtype=np.float64).copy()
     if fraction is None or not has_buffer or n_seed == 0:
         return w
-    if not 0.0 <= fraction <= 1.0:
-        raise ConfigError(f"learner.dataset_fraction={fraction}: expected a value in [0, 1]")
     seed_total = w[:n_seed].sum()
     out = np.zeros_like(w)
     if seed_total > 0:
@@ -178,27 +229,32 @@ class _Ring:
         return self.size
 
 
-def train_dagger(cfg: Any, session: TrainingSession, progress=None) -> TrainingSession:
-    """DAgger until the budget is spent (see the module docstring)."""
+def train_dagger(cfg: Config, session: TrainingSession, progress=None) -> TrainingSession:
+    """DAgger until the budget is spent (see the module docstring).
+
+    Raises:
+        ConfigError: ``cfg.learner`` is not a :class:`DaggerConfig`, or there is no expert.
+    """
     learner = cfg.learner
-    torch.set_num_threads(max(int(learner.threads), 1))
-    buffer = _Ring(int(learner.dagger_buffer), int(learner.rl_steps))
+    if not isinstance(learner, DaggerConfig):
+        raise ConfigError(f"learner={learner.name}: train_dagger needs learner=dagger")
+    torch.set_num_threads(learner.threads)
+    buffer = _Ring(learner.dagger_buffer, learner.episode_steps)
     seed: list[_Sequences] = []
     if learner.dataset:
-        seed, _, info = load_sequences(cfg)
+        seed, _, info = load_sequences(learner, cfg.observation, cfg.conventions)
         session.metrics.log(session.episode, "data", {k: float(v) for k, v in info.items()})
-    plain = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else cfg
     net, opt = session.net, session.optimizer
     for group in opt.param_groups:
-        group["lr"] = float(learner.bc_lr)
-    rng = np.random.default_rng([int(learner.seed), session.episode, 59])
-    length = min(int(learner.seq_len), int(learner.rl_steps))
+        group["lr"] = learner.bc_lr
+    rng = np.random.default_rng([learner.seed, session.episode, 59])
+    length = min(learner.seq_len, learner.episode_steps)
     window: list[dict] = []
     collected: list[dict] = []
-    steps_per_episode = max(int(learner.dagger_steps), 1)
+    steps_per_episode = learner.dagger_steps
 
     def beta(ep: int) -> float:
-        return float(learner.dagger_beta) * float(learner.dagger_decay) ** ep
+        return learner.dagger_beta * learner.dagger_decay**ep
 
     def weights() -> dict:
         return {k: v.detach().clone() for k, v in net.state_dict().items()}
@@ -209,19 +265,19 @@ def train_dagger(cfg: Any, session: TrainingSession, progress=None) -> TrainingS
         collected.append(stats)
         if progress is not None:
             progress.update(1)
-        if session.episode % max(int(learner.log_every), 1) == 0:
+        if session.episode % learner.log_every == 0:
             session.metrics.log(
                 session.episode, "dagger", {**mean_stats(collected), "buffer": float(len(buffer))}
             )
             collected.clear()
-        if session.episode % max(int(learner.checkpoint_every), 1) == 0:
+        if session.episode % learner.checkpoint_every == 0:
             session.checkpoint("latest")
 
     def train(k: int) -> None:
         # Each step draws from the recorded seed data or the collected buffer, in proportion
         # to their active agent steps or by learner.dataset_fraction.
         sources = list(seed)
-        if len(buffer):
+        if len(buffer) and buffer.seqs is not None:
             sources.append(buffer.seqs)
         if not sources:
             return
@@ -233,39 +289,47 @@ def train_dagger(cfg: Any, session: TrainingSession, progress=None) -> TrainingS
             j = int(rng.choice(len(sources), p=weight / weight.sum()))
             seg = min(length, sources[j].actions.shape[1])
             window.append(bc_step(net, opt, sources[j], usable[j], lengths[j], seg, rng, learner))
-        if len(window) >= int(learner.log_every):
+        if len(window) >= learner.log_every:
             session.metrics.log(session.episode, "bc", mean_stats(window))
             window.clear()
 
     session.install_signal_handlers()
     try:
         if not cfg.ray.enabled:
-            collector = DaggerCollector(plain)
+            collector = DaggerCollector(*DaggerCollector.args(cfg))
             while not session.out_of_budget():
                 ep, stats = collector.collect(weights(), session.episode, beta(session.episode))
                 ingest(ep, stats)
                 train(steps_per_episode)
         else:
-            _dagger_on_ray(cfg, plain, session, weights, beta, ingest, train, steps_per_episode)
+            args = [DaggerCollector.args(cfg, i) for i in range(learner.dagger_workers)]
+            _dagger_on_ray(cfg.ray, learner, args, session, weights, beta, ingest, train)
     finally:
         session.restore_signal_handlers()
     return session
 
 
-def _dagger_on_ray(cfg, plain, session, weights, beta, ingest, train, steps_per_episode) -> None:
+def _dagger_on_ray(
+    ray_cfg: RayConfig,
+    learner: DaggerConfig,
+    args: list[tuple],
+    session: TrainingSession,
+    weights: Callable[[], dict],
+    beta: Callable[[int], float],
+    ingest: Callable[[ImitationEpisode, dict], None],
+    train: Callable[[int], None],
+) -> None:
+    """The collectors as Ray actors; the learner trains on the buffer while they play."""
     import ray
 
-    from primal2.data.dataset import ray_session
-
-    learner = cfg.learner
-    with ray_session(cfg.ray):
-        actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=0)(DaggerCollector)
-        workers = [actor.remote(plain, i) for i in range(max(int(learner.dagger_workers), 1))]
+    steps_per_episode = learner.dagger_steps
+    with ray_session(ray_cfg):
+        pool = ActorPool(DaggerCollector, args)
         # The learner trains while the collectors play, but at most dagger_steps steps per
         # collected episode (one episode of lead per worker), so a small early buffer is not
         # over-trained.
         count = {"ingested": 0, "trained": 0}
-        lead = steps_per_episode * len(workers)
+        lead = steps_per_episode * len(args)
 
         def idle() -> bool:
             allowance = steps_per_episode * count["ingested"] + lead - count["trained"]
@@ -276,15 +340,21 @@ def _dagger_on_ray(cfg, plain, session, weights, beta, ingest, train, steps_per_
             count["trained"] += k
             return True
 
-        def on_result(result: tuple) -> None:
+        def on_result(episode: int, result: tuple[ImitationEpisode, dict]) -> None:
             ingest(*result)
             count["ingested"] += 1
 
-        run_job_pool(
-            session,
-            workers,
-            lambda w, ep: w.collect.remote(ray.put(weights()), ep, beta(ep)),
-            on_result,
-            int(learner.max_episodes),
-            idle,
-        )
+        def on_restart(index: int) -> None:
+            session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
+
+        try:
+            pool.run(
+                iter(range(session.episode, learner.max_episodes)),
+                lambda worker, ep: worker.collect.remote(ray.put(weights()), ep, beta(ep)),
+                on_result,
+                session.out_of_budget,
+                on_restart,
+                idle,
+            )
+        finally:
+            pool.kill()

@@ -6,12 +6,11 @@ order, so that the learner can apply it to its own copy of the network.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import torch
 
 from primal2.learn.rollouts import ImitationEpisode, Segment
+from primal2.policy.config import InvalidLabels, LossConfig
 from primal2.policy.losses import (
     a3c_loss,
     clip_gradients,
@@ -55,7 +54,7 @@ def _unroll(
 
 
 def segment_gradient(
-    net: Primal2Net, seg: Segment, loss_cfg: Any, value_head_only: bool = False
+    net: Primal2Net, seg: Segment, loss_cfg: LossConfig, value_head_only: bool = False
 ) -> tuple[Gradient, dict]:
     """The A3C gradient of one agent's segment (``learner.rl_update=segment``): unroll the
     network from the segment's starting LSTM state, then back-propagate the combined loss (value,
@@ -68,7 +67,7 @@ def segment_gradient(
 def episode_gradient(
     net: Primal2Net,
     segments: list[Segment],
-    loss_cfg: Any,
+    loss_cfg: LossConfig,
     value_head_only: bool = False,
     chunk_steps: int = 1024,
 ) -> tuple[Gradient, dict]:
@@ -124,9 +123,9 @@ def episode_gradient(
 def imitation_gradient(
     net: Primal2Net,
     ep: ImitationEpisode,
-    loss_cfg: Any,
+    loss_cfg: LossConfig,
     with_valid: bool = True,
-    invalid_labels: Any = "keep",
+    invalid_labels: InvalidLabels = InvalidLabels.keep,
 ) -> tuple[Gradient, dict]:
     """The behaviour-cloning gradient of a team's expert episode (all agents unrolled together,
     inactive steps left out), with the valid loss when ``with_valid`` (``learner.il_valid``);
@@ -158,7 +157,7 @@ def imitation_gradient(
 
 
 def apply_gradient(
-    net: Primal2Net, optimizer: torch.optim.Optimizer, grad: Gradient, loss_cfg: Any
+    net: Primal2Net, optimizer: torch.optim.Optimizer, grad: Gradient, loss_cfg: LossConfig
 ) -> float:
     """Load ``grad`` into ``net``'s parameters, clip its global norm to ``loss_cfg.grad_clip``
     and take one optimizer step; returns the norm before clipping."""

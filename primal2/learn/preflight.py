@@ -1,11 +1,13 @@
-"""What a training run checks before it writes anything: the learner's budgets and the run dir.
+"""What a training run checks before it writes anything: its config and its run dir.
 
-A fresh run (``learner.resume=false``) refuses a run dir that holds an earlier run's training
-outputs (``checkpoints/*.pt``, ``metrics.jsonl``, ``tb/``, ``training_curves.png``), so that
-rerunning a command without ``learner.resume=true`` never replaces hours of training;
+Impossible budgets and sizes (``learner.max_episodes=0``, ``learner.rl_workers=-1``) are
+rejected by the learner schemas (:mod:`primal2.learn.config`) when the composed config becomes
+dataclasses. A fresh run (``learner.resume=false``) refuses a run dir that holds an earlier run's
+training outputs (``checkpoints/*.pt``, ``metrics.jsonl``, ``tb/``, ``training_curves.png``), so
+that rerunning a command without ``learner.resume=true`` never replaces hours of training;
 ``learner.overwrite=true`` deletes those outputs and starts afresh. :class:`TrainingSession
-<primal2.learn.session.TrainingSession>` runs both checks; :class:`PreflightCallback` runs them
-again on the command line, before Hydra writes the run's ``.hydra/`` files into the run dir.
+<primal2.learn.session.TrainingSession>` checks the run dir; :class:`PreflightCallback` checks
+both on the command line, before Hydra writes the run's ``.hydra/`` files into the run dir.
 
 This module imports neither torch nor Ray: the callback runs for every command.
 """
@@ -17,82 +19,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
+from primal2.config import to_config
 from primal2.errors import ConfigError
-
-#: learner key -> the smallest value that can train (a3c's worker counts are checked together).
-_AT_LEAST = {
-    "max_episodes": 1,
-    "checkpoint_every": 1,
-    "log_every": 1,
-    "num_agents": 1,
-    "rl_steps": 1,
-    "il_steps": 1,
-    "rl_workers": 0,
-    "il_workers": 0,
-    "critic_warmup": 0,
-    "agents_per_episode": 0,
-    "max_segment": 1,
-    "threads": 1,
-    "batch_size": 1,
-    "seq_len": 1,
-    "cache_mb": 1,
-    "dagger_buffer": 1,
-    "dagger_steps": 1,
-    "dagger_workers": 1,
-}
-
-#: learner key -> (low, high, whether low itself is allowed): the closed or half-open range of a
-#: fraction or rate.
-_IN_RANGE = {
-    "val_fraction": (0.0, 1.0, True),
-    "warehouse_fraction": (0.0, 1.0, True),
-    "max_fill": (0.0, 1.0, False),
-    "dagger_beta": (0.0, 1.0, True),
-    "dagger_decay": (0.0, 1.0, False),
-    "dataset_fraction": (0.0, 1.0, True),
-}
-
-
-def check_learner(learner: Any) -> None:
-    """Reject budgets and sizes with which a ``learner`` config (``cfg.learner``) cannot train
-    (a run that trains nothing would still write an untrained ``final.pt``).
-
-    Raises:
-        ConfigError: naming the first key at fault and its value.
-    """
-    minutes = learner.get("max_minutes")
-    if minutes is not None and not float(minutes) > 0:
-        raise ConfigError(
-            f"learner.max_minutes={minutes}: expected a number of minutes > 0 "
-            "(or null for no time limit)"
-        )
-    for key, low in _AT_LEAST.items():
-        value = learner.get(key)
-        if value is not None and int(value) < low:
-            raise ConfigError(f"learner.{key}={value}: expected an integer >= {low}")
-    for key, (low, high, closed) in _IN_RANGE.items():
-        value = learner.get(key)
-        if value is None:
-            continue
-        v = float(value)
-        if not (low <= v <= high) or (v == low and not closed):
-            raise ConfigError(
-                f"learner.{key}={value}: expected a value in {'[' if closed else '('}{low}, {high}]"
-            )
-    if float(learner.get("bc_lr", 1.0)) <= 0:
-        raise ConfigError(f"learner.bc_lr={learner.bc_lr}: expected a learning rate > 0")
-    if learner.get("name") == "a3c" and int(learner.rl_workers) + int(learner.il_workers) < 1:
-        raise ConfigError(
-            f"learner.rl_workers={learner.rl_workers} + learner.il_workers="
-            f"{learner.il_workers}: a3c needs at least one worker"
-        )
-    if learner.get("resume") and learner.get("overwrite"):
-        raise ConfigError(
-            "learner.resume=true and learner.overwrite=true: choose one (continue the run in "
-            "the run dir, or delete its outputs and start afresh)"
-        )
+from primal2.learn.config import LearnerConfig
 
 
 def training_outputs(run_dir: str | Path) -> list[Path]:
@@ -106,7 +37,7 @@ def training_outputs(run_dir: str | Path) -> list[Path]:
     return found
 
 
-def check_run_dir(run_dir: str | Path, learner: Any) -> list[Path]:
+def check_run_dir(run_dir: str | Path, learner: LearnerConfig) -> list[Path]:
     """Check that a run of ``learner`` may write into ``run_dir``; returns the earlier outputs
     that ``learner.overwrite=true`` will delete (:func:`clear_outputs`), else an empty list.
 
@@ -114,10 +45,10 @@ def check_run_dir(run_dir: str | Path, learner: Any) -> list[Path]:
         ConfigError: a fresh run (``learner.resume=false``) in a run dir that holds an earlier
             run's outputs, without ``learner.overwrite=true``.
     """
-    if learner.get("resume"):
+    if learner.resume:
         return []
     found = training_outputs(run_dir)
-    if not found or learner.get("overwrite"):
+    if not found or learner.overwrite:
         return found
     names = ", ".join(str(p.relative_to(run_dir)) for p in found[:4])
     more = f" and {len(found) - 4} more" if len(found) > 4 else ""
@@ -137,12 +68,25 @@ def clear_outputs(found: list[Path]) -> None:
             path.unlink(missing_ok=True)
 
 
-def _run_dir_of(config: Any) -> Path | None:
+def _run_dir_of(config: DictConfig) -> Path | None:
     """The run dir a single (not multirun) job will use, or None if it cannot be told yet."""
     try:
         return Path(str(OmegaConf.select(config, "hydra.run.dir", throw_on_missing=True)))
     except Exception:  # an interpolation only Hydra's job can resolve: the session checks later
         return None
+
+
+def _typed_learner(config: DictConfig) -> LearnerConfig:
+    """The composed config (with Hydra's own ``hydra`` node) checked by the schemas; returns
+    its learner.
+
+    Raises:
+        ConfigError: an impossible value, naming its key.
+    """
+    job = config.copy()
+    with read_write(job), open_dict(job):
+        job.pop("hydra", None)
+    return to_config(job).learner
 
 
 try:
@@ -153,15 +97,15 @@ except ImportError:  # pragma: no cover - Hydra is a dependency
 
 class PreflightCallback(_Callback):  # type: ignore[misc,valid-type]
     """Hydra callback (``hydra.callbacks.preflight`` in ``conf/config.yaml``): a ``task=train``
-    run that fails :func:`check_learner` or :func:`check_run_dir` stops with a one-line error
-    and exit status 2 before Hydra writes into the run dir (its ``.hydra/`` config included)."""
+    run whose config the schemas reject, or that fails :func:`check_run_dir`, stops with a
+    one-line error and exit status 2 before Hydra writes into the run dir (its ``.hydra/``
+    config included)."""
 
-    def on_run_start(self, config: Any, **kwargs: Any) -> None:
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         if OmegaConf.select(config, "task.name") != "train":
             return
-        learner = config.learner
         try:
-            check_learner(learner)
+            learner = _typed_learner(config)
             run_dir = _run_dir_of(config)
             if run_dir is not None:
                 check_run_dir(run_dir, learner)

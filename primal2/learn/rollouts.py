@@ -15,11 +15,12 @@ cloning loss.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import torch
 
+from primal2.data.replay_state import EpisodeStates
+from primal2.env.config import ConventionsConfig, ObservationConfig
 from primal2.env.environment import Environment
 from primal2.planners.base import Planner
 from primal2.policy.net import Primal2Net
@@ -190,11 +191,13 @@ class ImitationEpisode:
 
 
 def imitation_from_states(
-    states: Any, observation: Any, conventions: Any, agents: np.ndarray | None = None
+    states: EpisodeStates,
+    observation: ObservationConfig,
+    conventions: ConventionsConfig,
+    agents: np.ndarray | None = None,
 ) -> ImitationEpisode:
-    """A recorded expert episode (:class:`primal2.data.replay_state.EpisodeStates`) as team
-    sequences of ``agents`` (default: all), its observations rendered for ``observation`` and
-    masks for ``conventions``."""
+    """A recorded expert episode as team sequences of ``agents (K,)`` int (default: all), its
+    observations rendered for ``observation`` and masks for ``conventions``."""
     from primal2.data.reader import EpisodeRenderer
 
     renderer = EpisodeRenderer(states, observation, conventions)

@@ -14,43 +14,54 @@ A fresh run refuses a run dir that holds an earlier run's outputs unless ``learn
 from __future__ import annotations
 
 import signal
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import torch
-from omegaconf import OmegaConf
 
+from primal2.config import Config
 from primal2.errors import ConfigError
+from primal2.learn.preflight import check_run_dir, clear_outputs
 from primal2.learn.training_log import MetricsLog, plot_curves
-from primal2.learn.preflight import check_learner, check_run_dir, clear_outputs
+from primal2.models import resolve_checkpoint
+from primal2.plain import plain
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
 from primal2.policy.losses import make_optimizer
-from primal2.policy.net import make_training_net
+from primal2.policy.net import Primal2Net, make_training_net
+
+#: builds the optimizer of a network
+OptimizerFactory = Callable[[Primal2Net], torch.optim.Optimizer]
 
 
 class TrainingSession:
     """The state of one training run.
 
     Args:
-        cfg: the full config (``learner``, ``policy``, ``observation``, ...).
+        cfg: the typed config (``learner``, ``policy``, ``observation``, ...), kept in every
+            checkpoint as plain data.
         out_dir: the run dir.
         optimizer_factory: builds the optimizer for a network (default: the A3C NAdam schedule).
 
     Raises:
-        ConfigError: an impossible budget, or a fresh run in a run dir that holds an earlier
-            run (:mod:`primal2.learn.preflight`); nothing has been written then.
+        ConfigError: a fresh run in a run dir that holds an earlier run
+            (:mod:`primal2.learn.preflight`), or a resume without a checkpoint; nothing has been
+            written then.
     """
 
-    def __init__(self, cfg: Any, out_dir: str | Path, optimizer_factory=None):
+    def __init__(
+        self,
+        cfg: Config,
+        out_dir: str | Path,
+        optimizer_factory: OptimizerFactory | None = None,
+    ):
         self.cfg = cfg
         self.learner = cfg.learner
         self.dir = Path(out_dir)
-        check_learner(self.learner)
         earlier = check_run_dir(self.dir, self.learner)
         self.ckpt_dir = self.dir / "checkpoints"
         # The initial weights follow learner.seed, as the worlds and the sampling do.
-        torch.manual_seed(int(self.learner.seed))
-        self.net = make_training_net(cfg)
+        torch.manual_seed(self.learner.seed)
+        self.net = make_training_net(cfg.policy, cfg.observation, self.learner.precision)
         self.episode = 0
         elapsed = 0.0
         self.extra: dict = {}
@@ -71,9 +82,7 @@ class TrainingSession:
             elapsed = float(self.extra.get("elapsed", 0.0))
         else:
             if self.learner.init:
-                from primal2.models import resolve_checkpoint
-
-                init = resolve_checkpoint(str(self.learner.init))
+                init = resolve_checkpoint(self.learner.init)
                 ck = load_checkpoint(init, cfg.observation, cfg.policy)
                 self.net.load_state_dict(ck.net_state)
             self.optimizer = make_opt(self.net)
@@ -90,10 +99,10 @@ class TrainingSession:
         if self.stop_requested or self.episode >= self.learner.max_episodes:
             return True
         minutes = self.learner.max_minutes
-        return minutes is not None and self.metrics.elapsed >= 60.0 * float(minutes)
+        return minutes is not None and self.metrics.elapsed >= 60.0 * minutes
 
     def remaining_episodes(self) -> int:
-        return max(int(self.learner.max_episodes) - self.episode, 0)
+        return max(self.learner.max_episodes - self.episode, 0)
 
     # ---------------------------------------------------------------------------------- signals
     def install_signal_handlers(self) -> None:
@@ -112,14 +121,14 @@ class TrainingSession:
 
     # ---------------------------------------------------------------------------------- files
     def checkpoint(self, name: str = "latest") -> Path:
-        cfg = (
-            OmegaConf.to_container(self.cfg, resolve=True)
-            if OmegaConf.is_config(self.cfg)
-            else self.cfg
-        )
         extra = {**self.extra, "elapsed": self.metrics.elapsed}
         return save_checkpoint(
-            self.ckpt_dir / f"{name}.pt", self.net, self.optimizer, self.episode, cfg, extra
+            self.ckpt_dir / f"{name}.pt",
+            self.net,
+            self.optimizer,
+            self.episode,
+            plain(self.cfg),
+            extra,
         )
 
     def close(self, keep: bool) -> None:

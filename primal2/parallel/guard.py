@@ -1,7 +1,7 @@
 """Guards around ``ray.init``: fail fast on a cluster address that nothing answers, and make a
 local cluster die with the driver that started it.
 
-Joining: ``ray.init(address=...)`` retries an unreachable GCS for many minutes, printing a
+Joining: Ray, given an ``address``, retries an unreachable GCS for many minutes, printing a
 warning every few seconds. :func:`probe_address` connects to the address's TCP port first (for
 ``auto``: the cluster that ``RAY_ADDRESS`` or Ray's address file names) and raises a one-line
 :class:`~primal2.errors.ConfigError` when nothing listens; :func:`short_join_timeouts` bounds the
@@ -48,7 +48,7 @@ _GCS_PORT, _CLIENT_PORT = 6379, 10001
 
 # ----------------------------------------------------------------------------------- joining
 def cluster_endpoint(address: str) -> tuple[str, int, str]:
-    """``(host, port, origin)`` that ``ray.init(address=address)`` will connect to; ``origin``
+    """``(host, port, origin)`` that Ray, joining ``address``, will connect to; ``origin``
     says where an ``auto`` address was found ("" otherwise). Raises :class:`ConfigError` for a
     malformed address, or for ``auto`` when no cluster is recorded on this machine."""
     origin = ""

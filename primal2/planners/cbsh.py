@@ -48,6 +48,7 @@ if TYPE_CHECKING:
     from primal2.env.environment import Environment
     from primal2.world.grid import Grid
 
+
 def classifies(opt: CBSHConfig) -> bool:
     """Whether a search under ``opt`` needs the MDD classification of its conflicts at all."""
     return (
@@ -719,7 +720,6 @@ class CBSHPlanner(OneShotPlanner):
 
     def reset(self, env: Environment) -> None:
         super().reset(env)
-        self.options = self.cfg
         warm_up()
         self._low = SpaceTimeAStar(env.grid)
         self.last_stats: CBSStats | None = None
@@ -729,7 +729,7 @@ class CBSHPlanner(OneShotPlanner):
     ) -> Plan:
         stay = env.mode == Mode.classic
         search = CBSSearch(
-            self._low, grid.flat(starts), grid.flat(goals), stay, self.options, deadline=deadline
+            self._low, grid.flat(starts), grid.flat(goals), stay, self.cfg, deadline=deadline
         )
         try:
             res = search.solve()

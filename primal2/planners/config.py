@@ -10,6 +10,7 @@ from typing import Optional
 
 from omegaconf import MISSING
 
+from primal2.env.config import member
 from primal2.errors import ConfigError
 from primal2.policy.config import Precision
 
@@ -86,6 +87,10 @@ class CBSHConfig(PlannerConfig):
     """target reasoning (length constraints for agents crossing a finished agent's goal)"""
     wdg_node_limit: int = 10
     """expansions of each two-agent search behind a WDG edge weight"""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.heuristic = member("planner.heuristic", Heuristic, self.heuristic)
 
     @classmethod
     def plain(cls, **keys) -> CBSHConfig:
@@ -174,6 +179,9 @@ class PolicyPlannerConfig(PlannerConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        self.precision = member("planner.precision", Precision, self.precision)
+        if self.shield is not None:
+            self.shield = member("planner.shield", Shield, self.shield)
         if not self.temperature > 0:
             raise ConfigError(f"planner.temperature={self.temperature} must be > 0")
         if self.threads < 1:

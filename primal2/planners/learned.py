@@ -73,9 +73,6 @@ class LearnedPlanner(Planner):
             )
         self.checkpoint = load_checkpoint(resolve_checkpoint(cfg.checkpoint))
         self.net = InferenceNet(self.checkpoint.build_net(), precision=cfg.precision)
-        self.greedy = cfg.greedy
-        self.mask_invalid = cfg.mask_invalid
-        self.temperature = cfg.temperature
         self.state: tuple[torch.Tensor, torch.Tensor] | None = None
         self._pibt = None
         if cfg.shield == Shield.pibt:
@@ -106,8 +103,8 @@ class LearnedPlanner(Planner):
         with torch.inference_mode():
             if self._pibt is not None:
                 logits = self._forward(env, obs, idx)
-                scores = torch.log_softmax(logits / self.temperature, dim=-1)
-                if not self.greedy:
+                scores = torch.log_softmax(logits / self.cfg.temperature, dim=-1)
+                if not self.cfg.greedy:
                     # Gumbel-max: the candidates in the order of a draw without replacement
                     # from the policy (Plackett-Luce), so the first is a sample of it.
                     u = torch.rand(scores.shape, generator=self.generator).clamp_(1e-12, 1.0)
@@ -138,11 +135,11 @@ class LearnedPlanner(Planner):
         logits = self._forward(env, obs, idx)
         everyone = idx.size == env.num_agents
         valid = None
-        if self.mask_invalid:
+        if self.cfg.mask_invalid:
             mask = env.valid_actions()
             valid = torch.from_numpy(mask if everyone else mask[idx])
         return sample_actions(
-            logits, valid, self.greedy, self.generator, temperature=self.temperature
+            logits, valid, self.cfg.greedy, self.generator, temperature=self.cfg.temperature
         )
 
 

@@ -340,9 +340,7 @@ class PBSPlanner(OneShotPlanner):
 
     def reset(self, env: Environment) -> None:
         super().reset(env)
-        self.window = self.cfg.window
-        self.horizon = self.cfg.horizon
-        self.replan_every = self.horizon
+        self.replan_every = self.cfg.horizon
         warm_up()
         self._low = SpaceTimeAStar(env.grid)
         self.last_stats: PBSStats | None = None
@@ -353,7 +351,7 @@ class PBSPlanner(OneShotPlanner):
     ) -> Plan:
         stay = env.mode == Mode.classic
         search = WindowedPBS(
-            self._low, grid.flat(starts), grid.flat(goals), stay, self.window, deadline
+            self._low, grid.flat(starts), grid.flat(goals), stay, self.cfg.window, deadline
         )
         try:
             flat, solved = search.solve()

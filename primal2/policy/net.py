@@ -42,7 +42,6 @@ from primal2.policy.precision import (
     CpuFeatures,
     bfloat16_warning,
     cpu_features,
-    precision_name,
     torso_dtype,
 )
 
@@ -299,7 +298,7 @@ class InferenceNet:
     ``channels_last`` layout. Outputs equal the network's up to float rounding. Build a new
     snapshot after the network's weights change.
 
-    With ``precision="bfloat16"`` the torso (about 95 % of the multiply-adds) runs in bfloat16
+    With bfloat16 ``precision`` the torso (about 95 % of the multiply-adds) runs in bfloat16
     with float32 accumulation. On a CPU with bfloat16 units (AVX512-BF16, AMX) oneDNN runs it
     2.5-4.5x faster than float32; on other CPUs it runs the way
     :mod:`primal2.policy.precision` describes (emulated by oneDNN, or as plain PyTorch bfloat16
@@ -310,12 +309,11 @@ class InferenceNet:
     Args:
         net: the network (copied; later changes to it do not reach the snapshot).
         mkldnn: use oneDNN where available.
-        precision: ``"float32"`` or ``"bfloat16"`` (or a :class:`primal2.config.Precision`),
-            the torso's arithmetic.
+        precision: the torso's arithmetic (``planner.precision``).
         features: the CPU's bfloat16 features; this machine's if None.
 
     Attributes:
-        precision: the torso's arithmetic, ``"float32"`` or ``"bfloat16"``.
+        precision: the torso's arithmetic.
         mkldnn: whether the torso runs on oneDNN tensors.
     """
 
@@ -323,16 +321,16 @@ class InferenceNet:
         self,
         net: Primal2Net,
         mkldnn: bool = True,
-        precision: object = "float32",
+        precision: Precision = Precision.float32,
         features: CpuFeatures | None = None,
     ):
         self.net = copy.deepcopy(net).eval().requires_grad_(False)
         self.spec = net.spec
-        self.precision = precision_name(precision, "planner.precision")
-        self.dtype = PRECISIONS[self.precision]
+        self.precision = precision
+        self.dtype = PRECISIONS[precision]
         path = (features or cpu_features()).bfloat16_path
         self.mkldnn = bool(mkldnn) and torch.backends.mkldnn.is_available()
-        if self.precision == "bfloat16" and path is Bfloat16Path.eager:
+        if precision == Precision.bfloat16 and path is Bfloat16Path.eager:
             self.mkldnn = False
         # The torso without its Flatten and ReLU, which run on dense tensors.
         torso = copy.deepcopy(self.net.torso[:-2])
@@ -347,7 +345,7 @@ class InferenceNet:
                 path = Bfloat16Path.eager
         if self._torso is None:
             self._torso = torso.to(dtype=self.dtype, memory_format=torch.channels_last)
-        if self.precision == "bfloat16":
+        if precision == Precision.bfloat16:
             message = bfloat16_warning("planner.precision", path)
             if message is not None:
                 warnings.warn(message, RuntimeWarning, stacklevel=2)

@@ -27,10 +27,11 @@ from pathlib import Path
 
 import torch
 
-from primal2.errors import ConfigError
+from primal2.policy.config import Precision
 
-#: The arithmetic of the convolutional torso (``learner.precision``, ``planner.precision``).
-PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+#: The dtype of each arithmetic of the convolutional torso (``learner.precision``,
+#: ``planner.precision``).
+PRECISIONS = {Precision.float32: torch.float32, Precision.bfloat16: torch.bfloat16}
 
 _CPUINFO = Path("/proc/cpuinfo")
 
@@ -102,18 +103,6 @@ def cpu_features() -> CpuFeatures:
     return CpuFeatures.from_torch() if flags is None else CpuFeatures.from_flags(flags)
 
 
-def precision_name(precision: object, key: str) -> str:
-    """The name of a precision config value (a string or an enum member).
-
-    Raises:
-        ConfigError: an unknown precision, naming the config ``key``.
-    """
-    name = str(getattr(precision, "value", precision))
-    if name not in PRECISIONS:
-        raise ConfigError(f"{key}={name!r}: expected one of {', '.join(PRECISIONS)}")
-    return name
-
-
 def bfloat16_warning(key: str, path: Bfloat16Path) -> str | None:
     """The one warning for ``key=bfloat16`` run the ``path`` way, or None where it is fast."""
     if path is Bfloat16Path.native:
@@ -131,20 +120,16 @@ def bfloat16_warning(key: str, path: Bfloat16Path) -> str | None:
     )
 
 
-def torso_dtype(precision: object, key: str, features: CpuFeatures | None = None) -> torch.dtype:
-    """The dtype of a precision config value, warning once where bfloat16 is slow on this CPU.
+def torso_dtype(precision: Precision, key: str, features: CpuFeatures | None = None) -> torch.dtype:
+    """The dtype of a precision, warning once where bfloat16 is slow on this CPU.
 
     Args:
-        precision: ``"float32"`` or ``"bfloat16"`` (or an enum member of that value).
+        precision: float32 or bfloat16.
         key: the config key, for the messages (``learner.precision``).
         features: the CPU; this machine's (:func:`cpu_features`) if None.
-
-    Raises:
-        ConfigError: an unknown precision, naming ``key``.
     """
-    name = precision_name(precision, key)
-    if name == "bfloat16":
+    if precision == Precision.bfloat16:
         message = bfloat16_warning(key, (features or cpu_features()).bfloat16_path)
         if message is not None:
             warnings.warn(message, RuntimeWarning, stacklevel=3)
-    return PRECISIONS[name]
+    return PRECISIONS[precision]

@@ -10,16 +10,21 @@ each).
 from __future__ import annotations
 
 import json
-from typing import Any
 
+from primal2.config import Config
+from primal2.errors import ConfigError
 from primal2.policy.averaging import write_average
 from primal2.tasks.common import run_dir
+from primal2.tasks.config import AverageTaskConfig
 
 
-def run(cfg: Any) -> dict:
+def run(cfg: Config) -> dict:
+    """Write the average of ``task.checkpoints``; returns the summary it prints last."""
     t = cfg.task
+    if not isinstance(t, AverageTaskConfig):
+        raise ConfigError(f"task={t.name}: primal2.tasks.average runs task=average")
     out = t.out if t.out else run_dir() / "averaged.pt"
-    path, sources = write_average(list(t.checkpoints), out, list(t.weights))
+    path, sources = write_average(t.checkpoints, out, t.weights)
     for s in sources:
         print(f"  {s['weight']:.3f} x {s['checkpoint']} (episode {s['episode']})")
     print(f"wrote {path}; run it with planner=primal2 planner.checkpoint={path}")

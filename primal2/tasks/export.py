@@ -11,17 +11,19 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
-from primal2.env.factory import make_env
-from primal2.tasks.common import run_dir
+from primal2.config import Config
 from primal2.env.exchange import export_scenario
+from primal2.env.factory import make_env
+from primal2.tasks.common import run_dir, task_keys
+from primal2.tasks.config import ExportTaskConfig
 
 
-def run(cfg: Any) -> dict:
-    env = make_env(cfg)
-    out_dir = Path(cfg.task.dir) if cfg.task.dir else run_dir()
-    files = export_scenario(env, out_dir, stem=cfg.task.stem, goals=cfg.task.goals)
+def run(cfg: Config) -> dict:
+    task = task_keys(cfg.task, ExportTaskConfig)
+    env = make_env(cfg.env, cfg.observation, cfg.conventions, cfg.rewards)
+    out_dir = Path(task.dir) if task.dir else run_dir()
+    files = export_scenario(env, out_dir, stem=task.stem, goals=task.goals)
     overrides = " ".join(files.overrides(env))
     summary = {
         "map": str(files.map),

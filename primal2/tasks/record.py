@@ -12,12 +12,16 @@ recorded. The LAST stdout line is one JSON object: ``folder``, ``expert``, ``epi
 from __future__ import annotations
 
 import json
-from typing import Any
 
+from primal2.config import Config
 from primal2.data.dataset import record_dataset
+from primal2.errors import ConfigError
 
 
-def run(cfg: Any) -> dict:
+def run(cfg: Config) -> dict:
+    """Record ``cfg.dataset`` with ``cfg.expert``; print a summary line, then its JSON."""
+    if cfg.expert is None:
+        raise ConfigError("expert: no expert planner selected (e.g. expert=odrmstar)")
     summary = record_dataset(cfg.dataset, cfg.expert, cfg.ray, progress=cfg.task.progress)
     out = summary.as_dict()
     print(

@@ -22,8 +22,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
+from primal2.config import Config
 from primal2.data.episode_file import read_episode
 from primal2.errors import ConfigError, EpisodeFormatError
 from primal2.viz.rerun_log import log_episode
@@ -107,7 +107,7 @@ def spawn_viewer(path: Path) -> subprocess.Popen:
     )
 
 
-def run(cfg: Any) -> dict:
+def run(cfg: Config) -> dict:
     if not cfg.path:
         raise ConfigError("task=replay needs path=FILE (an episode .mcap or a .rrd recording)")
     src = Path(cfg.path)
@@ -120,7 +120,7 @@ def run(cfg: Any) -> dict:
         rrd = src
         check_rrd(rrd)
     elif src.suffix == ".mcap":
-        rrd = output_path(src, cfg.replay.output, bool(cfg.replay.overwrite))
+        rrd = output_path(src, cfg.replay.output, cfg.replay.overwrite)
         log_episode(read_episode(src), rrd, cfg.viz)
         converted = True
     else:

@@ -8,17 +8,20 @@ Prints the Markdown report; the LAST stdout line is one JSON object: ``path``, `
 from __future__ import annotations
 
 import json
-from typing import Any
 
+from primal2.config import Config
 from primal2.errors import ConfigError
 from primal2.eval.report import load_results, write_report
+from primal2.tasks.common import task_keys
+from primal2.tasks.config import ReportTaskConfig
 
 
-def run(cfg: Any) -> dict:
+def run(cfg: Config) -> dict:
+    task = task_keys(cfg.task, ReportTaskConfig)
     if not cfg.path:
         raise ConfigError("task=report needs path=DIR (a run or multirun dir of task=evaluate)")
     records = load_results(cfg.path)
-    written = write_report(cfg.path, records=records, bins=cfg.task.bins, plots=cfg.task.plots)
+    written = write_report(cfg.path, records=records, bins=task.bins, plots=task.plots)
     print(written.pop("markdown"))
     summary = {
         "path": str(cfg.path),

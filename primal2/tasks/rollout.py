@@ -15,17 +15,21 @@ from __future__ import annotations
 import json
 import tempfile
 from pathlib import Path
-from typing import Any
 
+from primal2.config import Config
 from primal2.data.episode_file import read_episode, write_rollout
+from primal2.env.environment import Environment
 from primal2.env.factory import make_env, world_meta
 from primal2.errors import ConfigError
-from primal2.planners.episode import run_episode
 from primal2.planners.base import make_planner
-from primal2.tasks.common import run_dir
+from primal2.planners.episode import EpisodeResult, run_episode
+from primal2.tasks.common import run_dir, task_keys
+from primal2.tasks.config import RolloutTaskConfig
 
 
-def summarize(cfg: Any, env, result, episode_path: Path | None) -> dict:
+def summarize(
+    cfg: Config, env: Environment, result: EpisodeResult, episode_path: Path | None
+) -> dict:
     """The rollout summary dict (the firm contract of ``DESIGN.md``)."""
     m = result.metrics
     out = {
@@ -100,10 +104,11 @@ def check_outputs(out_dir: Path, mcap: bool, rerun: bool, overwrite: bool) -> No
         )
 
 
-def run(cfg: Any) -> dict:
+def run(cfg: Config) -> dict:
+    task = task_keys(cfg.task, RolloutTaskConfig)
     out_dir = Path(cfg.record.out_dir) if cfg.record.out_dir else run_dir()
     check_outputs(out_dir, cfg.record.mcap, cfg.record.rerun, cfg.record.overwrite)
-    env = make_env(cfg)
+    env = make_env(cfg.env, cfg.observation, cfg.conventions, cfg.rewards)
     planner = make_planner(cfg.planner)
     episode_path = mcap_path = None
     scratch = None
@@ -132,7 +137,7 @@ def run(cfg: Any) -> dict:
         scratch.cleanup()
     summary = summarize(cfg, env, result, episode_path)
     summary["rrd"] = None if rrd_path is None else str(rrd_path)
-    if not cfg.task.quiet:
+    if not task.quiet:
         print(readable(summary))
     print(json.dumps(summary))
     if result.interrupted:

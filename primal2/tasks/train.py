@@ -1,4 +1,5 @@
-"""``task=train``: train a policy (``learner=a3c`` on Ray, or ``learner=bc`` from a dataset).
+"""``task=train``: train a policy (``learner=a3c`` or ``learner=dagger`` on Ray, or ``learner=bc``
+from a dataset).
 
 The ``+experiment=NAME`` files select this task. The run dir receives ``checkpoints/*.pt``,
 ``metrics.jsonl``, TensorBoard events (``tb/``) and ``training_curves.png``; the last stdout line is
@@ -10,30 +11,33 @@ replaced with ``learner.overwrite=true``; otherwise the run stops before writing
 from __future__ import annotations
 
 import json
-from typing import Any
 
+from primal2.config import Config
 from primal2.errors import ConfigError
+from primal2.learn.config import A3CConfig, BCConfig, DaggerConfig
 from primal2.learn.session import TrainingSession
 from primal2.tasks.common import run_dir
+from primal2.tasks.config import TrainTaskConfig
 
 
-def run(cfg: Any) -> dict:
-    from primal2.env.observation import validate
-
+def run(cfg: Config) -> dict:
+    """Train under ``cfg.learner`` in the run dir; returns the summary it prints last."""
     learner = cfg.learner
-    validate(cfg.observation)
+    task = cfg.task
+    if not isinstance(task, TrainTaskConfig):
+        raise ConfigError(f"task={task.name}: primal2.tasks.train runs task=train")
     out = run_dir()
-    if learner.name == "a3c":
+    if isinstance(learner, A3CConfig):
         from primal2.learn.a3c import train_a3c as train
 
         session = TrainingSession(cfg, out)
-    elif learner.name in ("bc", "dagger"):
+    elif isinstance(learner, BCConfig):  # DaggerConfig is a BCConfig: both use bc_lr
         import torch
 
-        if learner.name == "bc":
-            from primal2.learn.bc import train_bc as train
-        else:
+        if isinstance(learner, DaggerConfig):
             from primal2.learn.dagger import train_dagger as train
+        else:
+            from primal2.learn.bc import train_bc as train
 
         session = TrainingSession(
             cfg,
@@ -41,14 +45,14 @@ def run(cfg: Any) -> dict:
             optimizer_factory=lambda net: torch.optim.NAdam(net.parameters(), lr=learner.bc_lr),
         )
     else:
-        raise ConfigError(f"learner.name={learner.name!r}: expected a3c, bc or dagger")
+        raise ConfigError(f"learner={learner.name}: expected a3c, bc or dagger")
     start = session.episode
     progress = None
-    if cfg.task.progress:
+    if task.progress:
         from tqdm import tqdm
 
         progress = tqdm(
-            total=max(int(learner.max_episodes) - start, 0),
+            total=max(learner.max_episodes - start, 0),
             desc=f"train ({learner.name})",
             unit="ep",
             dynamic_ncols=True,
@@ -61,7 +65,7 @@ def run(cfg: Any) -> dict:
         if progress is not None:
             progress.close()
         if finished:
-            final = session.finish(plot=cfg.task.plot)
+            final = session.finish(plot=task.plot)
         else:
             # A run that failed keeps what it trained in latest.pt, but writes no final.pt.
             session.close(keep=session.episode > start)

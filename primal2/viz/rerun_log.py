@@ -31,7 +31,6 @@ from __future__ import annotations
 import os
 import uuid
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -84,7 +83,7 @@ def cell_centers(rc: np.ndarray) -> np.ndarray:
 
 def episode_blueprint(name: str, one_shot: bool, has_timing: bool) -> rrb.Blueprint:
     """The default layout: the world on the left, the metrics and metadata on the right."""
-    plots: list[Any] = [
+    plots: list[rrb.View] = [
         rrb.TimeSeriesView(origin="/metrics/throughput", name="throughput"),
         rrb.TimeSeriesView(origin="/metrics/goals_reached", name="goals reached per step"),
     ]
@@ -117,7 +116,7 @@ def _metadata_text(meta: dict) -> str:
 def log_episode(
     episode: Episode,
     path: str | Path,
-    viz: Any = None,
+    viz: VizConfig | None = None,
     step_seconds: list[float] | np.ndarray | None = None,
 ) -> Path:
     """Write an episode as a rerun recording.
@@ -125,7 +124,8 @@ def log_episode(
     Args:
         episode: the episode (as read by :func:`primal2.data.episode_file.read_episode`).
         path: the ``.rrd`` file to write (atomically: a temporary file beside it, renamed).
-        viz: a :class:`primal2.config.VizConfig` node (default: its defaults).
+        viz: what the recording shows besides the world, agents and goals (default: the
+            schema's defaults).
         step_seconds: ``(T,)`` planning time of each step; default: the file's
             ``step_seconds`` metadata, if any.
 
@@ -167,7 +167,7 @@ def log_episode(
     return path
 
 
-def _log_static(rec: rr.RecordingStream, episode: Episode, viz: Any) -> None:
+def _log_static(rec: rr.RecordingStream, episode: Episode, viz: VizConfig) -> None:
     grid = episode.grid
     n = episode.num_agents
     colors = agent_colors(n)
@@ -222,7 +222,7 @@ def _log_agents(
     pos: np.ndarray,
     goals: np.ndarray,
     active: np.ndarray,
-    viz: Any,
+    viz: VizConfig,
 ) -> None:
     t1, n = active.shape
     steps = rr.TimeColumn("step", sequence=np.arange(t1))

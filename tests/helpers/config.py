@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig
 
-import primal2.config  # noqa: F401  (registers the schemas)
+from primal2.config import Config, to_config
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
 
@@ -19,7 +20,13 @@ TINY_TRAINING = [
 ]
 
 
-def compose_config(*overrides: str):
-    """The composed root config (``conf/config.yaml``) with ``overrides``."""
+def compose_node(*overrides: str) -> DictConfig:
+    """The composed root config (``conf/config.yaml``) with ``overrides``, as Hydra gives it."""
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         return compose("config", overrides=list(overrides))
+
+
+def compose_config(*overrides: str) -> Config:
+    """The composed root config with ``overrides``, typed (:func:`primal2.config.to_config`), as
+    every task receives it."""
+    return to_config(compose_node(*overrides))
