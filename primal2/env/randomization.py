@@ -46,11 +46,6 @@ class EpisodeSpec:
     density: float
     corridor_length: int
 
-    @property
-    def file(self) -> str:
-        """The episode's file name in a dataset."""
-        return f"episode_{self.index:06d}.mcap"
-
 
 def episode_spec(
     worlds: TrainingWorldsConfig, seed: int, index: int, attempt: int = 0

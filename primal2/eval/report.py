@@ -58,6 +58,10 @@ def world_label(params: dict) -> str:
     return str(params.get("map"))
 
 
+#: The team-size bins of the paper's Table I, as "lo-hi" (inclusive).
+TABLE1_BINS: tuple[str, ...] = ("4-64", "128-512", "1024-2048")
+
+
 def parse_bins(bins: Iterable[str]) -> list[tuple[int, int, str]]:
     """``["4-64", ...]`` as ``(lo, hi, label)``, inclusive.
 
@@ -310,7 +314,7 @@ def _safe(name: str) -> str:
 def write_report(
     path: str | Path,
     records: list[dict] | None = None,
-    bins: Iterable[str] = ("4-64", "128-512", "1024-2048"),
+    bins: Iterable[str] = TABLE1_BINS,
     plots: bool = True,
 ) -> dict:
     """Write ``report.md``, ``table1.csv``, ``cells.csv`` and the plots into ``path``.

@@ -8,6 +8,8 @@ from typing import Optional
 
 from omegaconf import MISSING
 
+from primal2.eval.report import TABLE1_BINS
+
 
 @dataclass
 class TaskConfig:
@@ -73,7 +75,7 @@ class ReportTaskConfig(TaskConfig):
     """Tables and plots of every results.jsonl under path= (primal2.tasks.report)."""
 
     name: str = "report"
-    bins: list[str] = field(default_factory=lambda: ["4-64", "128-512", "1024-2048"])
+    bins: list[str] = field(default_factory=lambda: list(TABLE1_BINS))
     """team-size bins of the Table I layout, as "lo-hi" (inclusive)"""
     plots: bool = True
     """draw the PNG figures beside the tables"""
