@@ -67,7 +67,7 @@ from primal2.policy.checkpoint import save_checkpoint
 from primal2.policy.config import PolicyConfig, Precision
 from primal2.policy.losses import sample_actions
 from primal2.policy.net import InferenceNet, NetSpec, Primal2Net, make_net
-from primal2.policy.precision import cpu_features
+from primal2.policy.precision import Bfloat16Path, cpu_features
 from primal2.world.warehouse import generate_warehouse
 
 NETS = {
@@ -106,7 +106,7 @@ class _Tuple(torch.nn.Module):
         return out.logits, out.value, *out.state
 
 
-def variants(spec: NetSpec, batch: int) -> dict:
+def variants(spec: NetSpec, batch: int, bf16: bool = True) -> dict:
     """Callables, each one team step of ``batch`` agents."""
     torch.manual_seed(0)
     net = Primal2Net(spec).eval()
@@ -121,7 +121,7 @@ def variants(spec: NetSpec, batch: int) -> dict:
         traced = torch.jit.trace(_Tuple(net).eval(), (maps[:2], goal[:2], *net.initial_state(2)))
         frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
     fast = InferenceNet(net)
-    fast_bf16 = InferenceNet(net, precision=Precision.bfloat16)
+    fast_bf16 = InferenceNet(net, precision=Precision.bfloat16) if bf16 else None
 
     def eager():
         with torch.inference_mode():
@@ -151,7 +151,7 @@ def variants(spec: NetSpec, batch: int) -> dict:
         "channels_last": channels_last,
         "jit_frozen": jit_frozen,
         "inference_net": inference_net,
-        "inference_bf16": inference_bf16,
+        **({"inference_bf16": inference_bf16} if bf16 else {}),
     }
 
 
@@ -247,14 +247,16 @@ class PlanningRun:
         return CLOCK() - t0
 
 
-def planning_steps(agents: int, reps: int, threads: int, tmp: Path) -> dict[str, dict]:
+def planning_steps(
+    agents: int, reps: int, threads: int, tmp: Path, precisions=PLANNER_PRECISIONS
+) -> dict[str, dict]:
     """Median seconds of each part of a decentralized planning step, and of an untouched
     ``env.step(planner.act(env))``, for each of :data:`PLANNER_NETS` in each of
     :data:`PLANNER_PRECISIONS`; they take turns."""
     runs = {
         (name, prec): PlanningRun(policy, agents, threads, tmp, prec)
         for name, (policy, _) in PLANNER_NETS.items()
-        for prec in PLANNER_PRECISIONS
+        for prec in precisions
     }
     parts = {name: {k: [] for k in (*PARTS, "end_to_end")} for name in runs}
     for _ in range(reps):
@@ -331,6 +333,13 @@ def main() -> None:
         "--planner-only", action="store_true", help="the planning steps only, no variant table"
     )
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall")
+    ap.add_argument(
+        "--bf16",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="time the bfloat16 rows (auto: only where oneDNN has bfloat16 kernels; the plain "
+        "PyTorch bfloat16 convolutions of other CPUs take many minutes at 2048 agents)",
+    )
     args = ap.parse_args()
     global CLOCK
     CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
@@ -338,7 +347,9 @@ def main() -> None:
     reps = 3 if args.quick else args.reps
     nets = {k: v for k, v in NETS.items() if not args.quick or k.startswith("default")}
     peak = matmul_peak(reps)
-    peak16 = matmul_peak(reps, dtype=torch.bfloat16)
+    path = cpu_features().bfloat16_path
+    bf16 = args.bf16 == "on" or (args.bf16 == "auto" and path is not Bfloat16Path.eager)
+    peak16 = matmul_peak(reps, dtype=torch.bfloat16) if bf16 else float("nan")
     print(
         f"torch {torch.__version__}, {args.threads} threads, {args.agents} agents, {reps} reps, "
         f"{args.clock} clock"
@@ -347,6 +358,11 @@ def main() -> None:
         f"matmul peak (4096^3 torch.mm, median): float32 {peak:.0f} GFLOP/s, bfloat16 "
         f"{peak16:.0f} GFLOP/s (bfloat16 units: {'yes' if cpu_features().bf16_units else 'no'})\n"
     )
+    if not bf16:
+        print(
+            f"bfloat16 rows left out: this CPU runs bfloat16 convolutions as {path.value} "
+            "PyTorch code (--bf16=on times them anyway)\n"
+        )
     if not args.planner_only:
         head = (
             f"{'net':<18} {'variant':<14} {'ms/step':>9} {'GFLOP':>7} {'GFLOP/s':>8} "
@@ -356,7 +372,7 @@ def main() -> None:
         print("-" * len(head))
         for name, spec in nets.items():
             gflop = team_gflop(spec, args.agents)
-            med = time_interleaved(variants(spec, args.agents), reps)
+            med = time_interleaved(variants(spec, args.agents, bf16), reps)
             for k, sec in med.items():
                 rate = gflop / sec
                 share = rate / (peak16 if k.endswith("bf16") else peak)
@@ -371,7 +387,13 @@ def main() -> None:
             f"{args.agents} agents, ms (median of {reps} steps):"
         )
         with tempfile.TemporaryDirectory() as tmp:
-            res = planning_steps(args.agents, reps, args.threads, Path(tmp))
+            res = planning_steps(
+                args.agents,
+                reps,
+                args.threads,
+                Path(tmp),
+                PLANNER_PRECISIONS if bf16 else (Precision.float32,),
+            )
         print_planning(res, {Precision.float32: peak, Precision.bfloat16: peak16})
     print(f"float32 matmul peak after the runs: {matmul_peak(reps):.0f} GFLOP/s")
 
