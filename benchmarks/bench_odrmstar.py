@@ -7,9 +7,11 @@ included) and the number solved within the time limit; an unsolved instance coun
 Times are CPU seconds of this process (``time.process_time``; the machine is shared, so wall
 times are noisier; they are printed too).
 
-Two objectives: ``classic``, the true sum of costs (ours, the default: waits on the goal are free
-only if the agent stays), and ``free_wait``, the original od_mstar3's cost (every wait on the goal
-is free), on which the anchors below were measured.
+Objectives: ``classic``, the true sum of costs (ours, the default: waits on the goal are free
+only if the agent stays), which races its two state spaces; ``parked`` alone, the search before
+the race (before / after in the same run); and ``free_wait``, the original od_mstar3's cost
+(every wait on the goal is free), on which the anchors below were measured. See
+docs/baselines.md.
 
 The ablation runs the same instances with M* variants, without operator decomposition, without
 recursion, and without both, each against full ODrM* in the same process.
@@ -163,7 +165,7 @@ def main() -> None:
     ap.add_argument("--instances", type=int, default=20)
     ap.add_argument("--sizes", type=int, nargs="+", default=[20, 40])
     ap.add_argument("--eps", type=float, nargs="+", default=[2.0, 1.0])
-    ap.add_argument("--costs", nargs="+", default=["classic", "free_wait"])
+    ap.add_argument("--costs", nargs="+", default=["classic", "parked", "free_wait"])
     ap.add_argument("--ablation-eps", type=float, default=2.0)
     ap.add_argument("--ablation-time-limit", type=float, default=10.0)
     ap.add_argument("--ablation-costs", default="free_wait")

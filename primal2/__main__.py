@@ -10,16 +10,20 @@ from omegaconf import DictConfig
 
 from primal2.config import to_config
 from primal2.errors import Primal2Error
+from primal2.resources import conf_dir, conf_path
 
-# An absolute path: a relative one resolves against the calling module, which differs between
-# ``python -m primal2`` and the ``primal2`` console script.
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+#: The folder of the configs (the packaged primal2.conf, or a checkout's conf/).
+CONF_DIR = str(conf_dir())
 
 
-@hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
+# ``pkg://primal2.conf`` or an absolute path: a relative one resolves against the calling module,
+# which differs between ``python -m primal2`` and the ``primal2`` console script.
+@hydra.main(config_path=conf_path(), config_name="config", version_base="1.3")
 def app(cfg: DictConfig) -> None:
+    from primal2 import kernels
     from primal2.tasks import run_task
 
+    kernels.announce(sys.stderr)
     try:
         run_task(to_config(cfg))
     except Primal2Error as e:

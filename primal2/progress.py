@@ -47,6 +47,7 @@ class Progress:
         stream: where to write (default ``sys.stderr``).
         plain: plain lines instead of a redrawn bar (default: when ``stream`` is not a terminal).
         interval: seconds between two plain lines.
+        delay: seconds before anything is shown (a job that ends sooner prints nothing).
     """
 
     def __init__(
@@ -58,6 +59,7 @@ class Progress:
         stream: Optional[IO[str]] = None,
         plain: Optional[bool] = None,
         interval: float = PLAIN_INTERVAL,
+        delay: float = 0.0,
     ):
         self.total = total
         self.desc = desc
@@ -67,6 +69,7 @@ class Progress:
         isatty = getattr(self.stream, "isatty", None)
         self.plain = plain if plain is not None else not (isatty is not None and isatty())
         self.interval = interval
+        self.delay = delay
         self.n = 0
         self.figures: dict[str, object] = {}
         self.start = time.monotonic()
@@ -77,7 +80,12 @@ class Progress:
             from tqdm import tqdm
 
             self._bar = tqdm(
-                total=total, desc=desc, unit=unit, file=self.stream, dynamic_ncols=True
+                total=total,
+                desc=desc,
+                unit=unit,
+                file=self.stream,
+                dynamic_ncols=True,
+                delay=delay,
             )
 
     # ------------------------------------------------------------------------------ counting
@@ -93,6 +101,8 @@ class Progress:
             self._bar.update(n)
             return
         now = time.monotonic()
+        if now - self.start < self.delay:
+            return
         if now - self._last_line >= self.interval or self._done():
             self._last_line = now
             self._printed_n = self.n
@@ -111,14 +121,15 @@ class Progress:
         else:
             self._write(message)
 
-    def close(self) -> None:
-        """End the bar; a plain log gets a last line with the final count."""
+    def close(self, final: bool = True) -> None:
+        """End the bar; a plain log gets a last line with the final count (unless ``final`` is
+        false, or the job ended within ``delay``)."""
         if not self.enabled:
             return
         if self._bar is not None:
             self._bar.close()
             self._bar = None
-        elif self.n != self._printed_n:
+        elif final and self.n != self._printed_n and time.monotonic() - self.start >= self.delay:
             self._write(self.line())
         self.enabled = False
 
@@ -144,5 +155,6 @@ class Progress:
     def __enter__(self) -> Progress:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        # On an error the error's own line is the last word: no final count after it.
+        self.close(final=exc_type is None)

@@ -6,14 +6,13 @@ from pathlib import Path
 
 import pytest
 
+from primal2.eval.suites import SHIPPED_MAPS
+
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).parent / "fixtures"
-SHARED_MOVINGAI = ROOT.parent / "shared" / "movingai"
 
 
 @pytest.fixture
 def movingai_dir() -> Path:
-    """The shared moving.ai benchmark maps; tests using them skip when the folder is absent."""
-    if not SHARED_MOVINGAI.is_dir():
-        pytest.skip("../shared/movingai is not present")
-    return SHARED_MOVINGAI
+    """The moving.ai benchmark maps that ship in the package (primal2/maps)."""
+    return SHIPPED_MAPS

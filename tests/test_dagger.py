@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import numpy as np
@@ -293,14 +294,22 @@ def test_dagger_on_ray_logs_one_restart_per_killed_collector(tmp_path):
     class Killer:
         """A progress object that kills the collector's process after the first episode."""
 
-        def update(self, n):
+        def set(self, **figures):
+            pass
+
+        def note(self, text):
+            pass
+
+        def update(self, n=1, **figures):
             if killed or session.episode < 1:
                 return
-            for proc in psutil.process_iter(["pid", "cmdline"]):
-                if "ray::DaggerCollector" in " ".join(proc.info["cmdline"] or []):
-                    os.kill(proc.info["pid"], signal.SIGKILL)
-                    killed.append(proc.info["pid"])
-                    break
+            # Only this test's own cluster: its collectors descend from this driver's raylet.
+            for proc in psutil.Process().children(recursive=True):
+                with contextlib.suppress(psutil.Error):
+                    if "ray::DaggerCollector" in " ".join(proc.cmdline()):
+                        os.kill(proc.pid, signal.SIGKILL)
+                        killed.append(proc.pid)
+                        break
 
     train_dagger(cfg, session, progress=Killer())
     assert killed, "no collector was killed"

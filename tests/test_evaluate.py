@@ -228,6 +228,16 @@ def test_agent_keys_are_pinned():
     assert agent_key(evaluation_job(cfg_of("planner=pibt", "task.label=mine"))) != (
         "3514228b72fe622d"
     )
+    # The learned planner's key leaves out where it runs and the options of a shield that is
+    # off; a shield whose ranking changed gets a key of its own.
+    primal2 = agent_key(evaluation_job(cfg_of("planner=primal2")))
+    assert primal2 == "463cc46e61289f01"
+    assert agent_key(evaluation_job(cfg_of("planner=primal2", "planner.device=cpu"))) == primal2
+    assert agent_key(evaluation_job(cfg_of("planner=primal2", "planner.shield_weight=2"))) == (
+        primal2
+    )
+    shield = agent_key(evaluation_job(cfg_of("planner=primal2", "planner.shield=pibt")))
+    assert shield not in (primal2, "2059682db703ba2c")
 
 
 def test_unknown_suite_key_fails_with_its_name():

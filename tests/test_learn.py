@@ -148,7 +148,7 @@ def test_resume_continues_with_identical_step_count_and_optimizer_state(tmp_path
 
 
 def test_critic_warmup_updates_the_value_head_only():
-    cfg = compose_cfg("ray.enabled=false", "learner.critic_warmup=3")
+    cfg = compose_cfg("ray.enabled=false", "learner.critic_warmup=3", "learner.update=gradients")
     rl = worker(cfg, Kind.rl)
     weights = make_net(cfg.policy, cfg.observation).state_dict()
     names = [name for name, _ in rl.net.named_parameters()]
@@ -204,7 +204,12 @@ def test_rl_update_episode_sends_one_gradient_per_episode():
     weights = make_net(*_net_cfg()).state_dict()
     steps = {}
     for mode in ("segment", "episode"):
-        rl = worker(compose_cfg("ray.enabled=false", f"learner.rl_update={mode}"), Kind.rl)
+        rl = worker(
+            compose_cfg(
+                "ray.enabled=false", f"learner.rl_update={mode}", "learner.update=gradients"
+            ),
+            Kind.rl,
+        )
         out = rl.job(weights, 5)
         steps[mode] = (len(out["gradients"]), out["stats"]["segments"])
         assert out["stats"]["optimizer_steps"] == len(out["gradients"])
@@ -218,7 +223,7 @@ def test_a3c_imitation_episodes_follow_il_valid(il_valid):
     from primal2.learn.rollouts import collect_imitation_episode
     from primal2.planners.base import make_planner
 
-    cfg = compose_cfg(f"learner.il_valid={il_valid}")
+    cfg = compose_cfg(f"learner.il_valid={il_valid}", "learner.update=gradients")
     il = worker(cfg, Kind.il)
     weights = {k: v.clone() for k, v in il.net.state_dict().items()}
     out = il.job(weights, 0)
@@ -237,13 +242,20 @@ def test_a3c_imitation_episodes_follow_il_valid(il_valid):
         assert same == (with_valid == il_valid)
 
 
-def test_an_imitation_worker_replays_a_recorded_dataset():
+@pytest.mark.parametrize("update", ["gradients", "experience"])
+def test_an_imitation_worker_replays_a_recorded_dataset(update):
     tiny = ROOT / "datasets" / "fixtures" / "tiny"
-    cfg = compose_cfg("learner.il_source=dataset", f"learner.dataset=[{tiny}]")
+    cfg = compose_cfg(
+        "learner.il_source=dataset", f"learner.dataset=[{tiny}]", f"learner.update={update}"
+    )
     il = worker(cfg, Kind.il)
     assert il.expert is None and len(il.reader) > 0
     out = il.job({k: v.clone() for k, v in il.net.state_dict().items()}, 3)
-    assert out["kind"] == "il" and len(out["gradients"]) == 1
+    if update == "gradients":
+        assert out["kind"] == "il" and len(out["gradients"]) == 1
+    else:
+        assert out["kind"] == "il" and out["imitation"].maps.dtype == np.float16
+        assert out["imitation"].mask.any()
     assert out["stats"]["episode_length"] > 0
 
 
@@ -342,7 +354,13 @@ def test_a3c_on_ray_survives_a_killed_worker(tmp_path):
     class Killer:
         """A progress object that kills one worker's process after the first episode."""
 
-        def update(self, n):
+        def set(self, **figures):
+            pass
+
+        def note(self, text):
+            pass
+
+        def update(self, n=1, **figures):
             if killed or session.episode < 1:
                 return
             import psutil

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -222,3 +223,50 @@ def test_gradients_are_clipped_at_10():
     net.weight.grad = torch.tensor([[3.0, 4.0]])  # under the limit: untouched
     clip_gradients(net, LossConfig())
     close(net.weight.grad, [[3.0, 4.0]])
+
+
+def test_the_padded_a3c_loss_is_the_length_weighted_sum_of_the_segments_losses():
+    from primal2.policy.losses import a3c_loss, a3c_loss_padded, padded_returns
+
+    g = torch.Generator().manual_seed(3)
+    cfg = LossConfig()
+    lengths = np.array([7, 3, 5])
+    big_l, b = int(lengths.max()), lengths.size
+    logits = torch.randn(big_l, b, 5, generator=g)
+    values = torch.randn(big_l, b, generator=g)
+    actions = torch.randint(0, 5, (big_l, b), generator=g)
+    rewards = torch.randn(big_l, b, generator=g)
+    valid = torch.rand(big_l, b, 5, generator=g) < 0.6
+    boot = np.array([0.0, 1.5, -0.7], np.float32)
+    mask = torch.from_numpy(np.arange(big_l)[:, None] < lengths[None, :])
+    # Padding holds garbage: it must change nothing.
+    rewards_np = np.where(mask.numpy(), rewards.numpy(), 99.0).astype(np.float32)
+    returns, last = padded_returns(rewards_np, lengths, boot, cfg.gamma)
+    total = int(lengths.sum())
+    got = a3c_loss_padded(
+        logits,
+        values,
+        actions,
+        torch.from_numpy(rewards_np),
+        torch.from_numpy(returns),
+        torch.from_numpy(last),
+        valid,
+        mask,
+        total,
+        cfg,
+    )
+    want = {k: 0.0 for k in got.as_dict()}
+    for j, n in enumerate(lengths):
+        terms = a3c_loss(
+            logits[:n, j],
+            values[:n, j],
+            actions[:n, j],
+            rewards[:n, j],
+            valid[:n, j],
+            float(boot[j]),
+            cfg,
+        )
+        for k, v in terms.as_dict().items():
+            want[k] += n / total * v
+    for k, v in got.as_dict().items():
+        assert v == pytest.approx(want[k], rel=1e-5, abs=1e-6), k

@@ -484,3 +484,21 @@ def test_parallel_and_single_thread_rendering_agree(monkeypatch, mode, whose):
     assert (serial.maps == parallel.maps).all()
     assert (serial.goal_vector == parallel.goal_vector).all()
     assert serial.maps[env.state.active].any(axis=(1, 2, 3)).all()
+
+
+@pytest.mark.parametrize("spread", [50, 100_000])
+def test_path_length_ranks_match_a_sort_in_both_kernel_paths(spread):
+    # 50: the counting pass; 100_000: a value range wider than the scratch space, the sorted path
+    # (cells near in the view but far apart around walls).
+    from primal2.env._render import _dense_rank
+
+    rng = np.random.default_rng(7)
+    raw = rng.integers(1, spread, size=(11, 11)).astype(np.int64)
+    raw[rng.random((11, 11)) < 0.2] = -1
+    raw[5, 5] = 0
+    raw[0, 0] = raw[0, 1]  # ties share a rank
+    out = np.zeros((11, 11), dtype=np.float32)
+    _dense_rank(raw, out, np.empty(16 * 11 * 11, dtype=np.int64))
+    distinct = np.unique(raw[raw > 0])
+    want = np.where(raw > 0, (np.searchsorted(distinct, raw) + 1) / distinct.size, raw)
+    np.testing.assert_allclose(out, want.astype(np.float32), rtol=0, atol=0)

@@ -208,6 +208,37 @@ def test_inflated_plans_are_valid_and_within_eps(eps, variant):
         assert opt <= true_soc(paths, goals) <= eps * opt
 
 
+@pytest.mark.parametrize("costs", ["parked", "commit"])
+@pytest.mark.parametrize("variant", ["ODrM*", "M*", "no memory"])
+def test_each_true_cost_state_space_alone_is_optimal_and_within_eps(costs, variant):
+    # costs="classic" races the two state spaces of the true sum of costs: each must be exact.
+    for grid, starts, goals, opt in solvable_instances(40, seed=1):
+        paths = solve(
+            grid, starts, goals, 1.0, costs=costs, stats=(stats := {}), **VARIANTS[variant]
+        )
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert true_soc(paths, goals) == opt == stats["cost"], (grid.name, starts, goals)
+    for grid, starts, goals, opt in solvable_instances(40, seed=2):
+        paths = solve(grid, starts, goals, 2.0, costs=costs, **VARIANTS[variant])
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert opt <= true_soc(paths, goals) <= 2 * opt
+
+
+@pytest.mark.parametrize("size, seed", [(40, 13), (20, 12)])
+def test_a_goal_in_the_way_is_raced_in_the_commit_space(size, seed):
+    # The slowest of the benchmark's instances (8 agents, maze density 0.3): an agent parked on
+    # its goal must make way, and counting its waits there takes the parked space about 35,000
+    # nodes (over 150 ms); the commit space needs under 4,000, and the race answers from it.
+    grid = generate_maze(size, 0.3, 10, seed=seed)
+    starts, goals = place_agents(grid, 8, seed)
+    with pytest.raises(SolverTimeout):
+        solve(grid, starts, goals, 2.0, costs="parked", max_nodes=1 << 15)
+    paths = solve(grid, starts, goals, 2.0, max_nodes=1 << 15, stats=(stats := {}))
+    assert stats["model"] == "commit" and stats["nodes"] < 4000 and stats["tries"] == 2
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == stats["cost"]
+
+
 def test_free_wait_costs_count_no_wait_on_the_goal():
     pocket = Grid.from_strings(WORLDS["pocket"])
     starts, goals = np.array([(1, 3), (1, 1)]), np.array([(1, 3), (1, 5)])

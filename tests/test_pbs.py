@@ -16,12 +16,19 @@ import pytest
 
 from primal2.env.environment import Environment
 from primal2.errors import ConfigError
+from primal2.planners import pbs as pbs_module
 from primal2.planners.base import make_planner
 from primal2.planners.config import PBSConfig
 from primal2.planners.driver import SolverTimeout
 from primal2.planners.episode import run_episode
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
-from primal2.planners.pbs import WindowedPBS, _first_conflict, resolve_first_step
+from primal2.planners.pbs import (
+    WindowedPBS,
+    _first_conflict,
+    _first_conflict_indexed,
+    resolve_first_step,
+)
+from primal2.planners.sipp import WindowPaths
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.warehouse import generate_warehouse
@@ -53,6 +60,41 @@ def test_first_conflict_finds_the_earliest_vertex_or_swap():
     gone = np.array([[0, 1, -1, -1], [2, 2, 1, 0]])
     assert _first_conflict(gone, n) == (-1, -1, -1)
     assert _first_conflict(np.array([[0, 1, 1], [2, 2, 1]]), n) == (2, 0, 1)
+
+
+def test_indexed_first_conflict_equals_the_dense_scan():
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        n, steps = int(rng.integers(1, 9)), int(rng.integers(1, 7))
+        paths = rng.integers(-1, 10, size=(n, steps))
+        wp = WindowPaths(paths, 10)
+        got = _first_conflict_indexed(wp.head, wp.nxt, wp.paths)
+        assert got == _first_conflict(paths, 10)
+
+
+def test_nodes_hold_only_their_changes():
+    # A node keeps the rows it replanned and its priority pair, not N rows and an N x N matrix;
+    # the full paths of any node are rebuilt from its branch and obey its priorities.
+    grid = generate_maze(20, 0.3, 5, seed=3)
+    env = Environment(grid, 40, "lifelong", 1, seed=3)
+    s = env.state
+    pbs = WindowedPBS(SpaceTimeAStar(grid), grid.flat(s.positions), grid.flat(s.goals), False, 5)
+    paths, solved = pbs.solve()
+    assert pbs.stats.expanded >= 3
+    assert _first_conflict(paths, grid.num_cells)[0] == -1 or not solved
+    node, seen = pbs.best, 0
+    while node.parent is not None:
+        assert node.agents.size < pbs.n and node.paths.shape == (node.agents.size, 6)
+        assert not hasattr(node, "higher")
+        full = pbs.paths_of(node)
+        np.testing.assert_array_equal(full[node.agents], node.paths)
+        hi, lo = node.pair
+        # lo's row avoids every agent above it, hi among them.
+        above = np.zeros(pbs.n, dtype=bool)
+        above[pbs._closure(lo, pbs._up)] = True
+        assert above[hi] and pbs.wp.obeys(lo, above)
+        node, seen = node.parent, seen + 1
+    assert node is pbs.root and seen >= 1
 
 
 def test_priorities_resolve_a_crossing_within_the_window():
@@ -114,6 +156,83 @@ def test_fallback_lets_the_free_agents_move():
     assert step[1, 2] == flat(grid, (3, 2))[0] and (step[1, :2] == step[0, :2]).all()
 
 
+def test_search_deadline_ends_the_tree_search_with_the_best_node():
+    # The crossing of the test above, with the tree search's share of time already spent: the
+    # search returns its best node (still conflicting) instead of raising SolverTimeout.
+    grid = Grid.from_strings(["....."] * 5)
+    low = SpaceTimeAStar(grid)
+    starts = flat(grid, (2, 0), (0, 2))
+    goals = flat(grid, (2, 4), (4, 2))
+    now = time.perf_counter()
+    pbs = WindowedPBS(low, starts, goals, False, 5, now + 600, search_deadline=now - 1)
+    paths, solved = pbs.solve()
+    assert not solved and pbs.stats.fallback and pbs.stats.expanded == 0
+    assert _first_conflict(paths, grid.num_cells)[0] == 2
+
+
+def test_expansion_budget_ends_the_tree_search_with_the_best_node():
+    grid = Grid.from_strings(["....."] * 5)
+    starts = flat(grid, (2, 0), (0, 2))
+    goals = flat(grid, (2, 4), (4, 2))
+    pbs = WindowedPBS(SpaceTimeAStar(grid), starts, goals, False, 5, max_expansions=0)
+    paths, solved = pbs.solve()
+    assert not solved and pbs.stats.fallback and pbs.stats.expanded == 0
+    assert _first_conflict(paths, grid.num_cells)[0] == 2
+    pbs = WindowedPBS(SpaceTimeAStar(grid), starts, goals, False, 5, max_expansions=1)
+    assert pbs.solve()[1] and pbs.stats.expanded == 1
+
+
+def test_random_restart_plans_a_collision_free_window():
+    grid = generate_maze(20, 0.3, 5, seed=3)
+    env = Environment(grid, 24, "lifelong", 1, seed=3)
+    low = SpaceTimeAStar(grid)
+    s = env.state
+    pbs = WindowedPBS(low, grid.flat(s.positions), grid.flat(s.goals), False, 5)
+    rng = np.random.default_rng(0)
+    paths = next(p for p in (pbs.restart(rng) for _ in range(20)) if p is not None)
+    assert paths.shape == (24, 6) and _first_conflict(paths, grid.num_cells)[0] == -1
+    assert (paths[:, 0] == grid.flat(s.positions)).all() and pbs.stats.restarts >= 1
+
+
+def test_a_failed_window_falls_back_to_restarts_not_a_timeout(monkeypatch):
+    # Every tree search gives up at once (as a hard window out of its share of time would):
+    # the random restarts plan the windows, and the episode runs to its end without a timeout.
+    def give_up(self, root):
+        raise pbs_module._SearchOver
+
+    monkeypatch.setattr(WindowedPBS, "_search", give_up)
+    grid = generate_maze(20, 0.3, 5, seed=4)
+    env = Environment(grid, 16, "lifelong", 40, seed=4)
+    planner = make_planner(PBSConfig())
+    res = run_episode(env, planner)
+    assert not res.timed_out and res.metrics["steps"] == 40 and res.metrics["collisions"] == 0
+    assert planner.fallbacks == planner.replans and planner.restarted >= 1
+    assert planner.restarted + planner.waited == planner.fallbacks
+    assert res.metrics["goals_reached"] > 0
+
+
+def test_a_failed_window_is_searched_again_over_a_shorter_window(monkeypatch):
+    # Every search over the full window gives up at once; the one-step window then plans every
+    # replan, and the episode runs collision-free with goals reached.
+    search = WindowedPBS._search
+
+    def give_up_long(self, root):
+        if self.window > 1:
+            raise pbs_module._SearchOver
+        return search(self, root)
+
+    monkeypatch.setattr(WindowedPBS, "_search", give_up_long)
+    grid = generate_maze(20, 0.3, 5, seed=4)
+    env = Environment(grid, 16, "lifelong", 40, seed=4)
+    planner = make_planner(PBSConfig(fallback_window=1))
+    res = run_episode(env, planner)
+    assert not res.timed_out and res.metrics["steps"] == 40 and res.metrics["collisions"] == 0
+    assert planner.fallbacks == planner.replans == planner.shortened
+    assert planner.restarted == planner.waited == 0 and res.metrics["goals_reached"] > 0
+    with pytest.raises(ConfigError, match=r"planner\.fallback_window=-1"):
+        PBSConfig(fallback_window=-1)
+
+
 def test_replanning_cadence():
     grid = generate_maze(20, 0.3, 5, seed=4)
     env = Environment(grid, 12, "lifelong", 60, seed=4)
@@ -169,7 +288,7 @@ def test_lifelong_64_agents_1000_steps_collision_free(world):
 
 
 def crowded_warehouse() -> Environment:
-    """2048 agents in the warehouse: a first plan takes 15-25 s here."""
+    """2048 agents in the warehouse (a first plan needs 2048 distance fields and searches)."""
     return Environment(generate_warehouse(), 2048, "lifelong", 8, seed=0)
 
 
@@ -177,11 +296,12 @@ def test_time_limit_raises():
     env = crowded_warehouse()
     warm_up()
     low, grid, s = SpaceTimeAStar(env.grid), env.grid, env.state
+    # Limits no machine can meet, so that the outcome does not depend on its speed.
     with pytest.raises(SolverTimeout):
         WindowedPBS(
-            low, grid.flat(s.positions), grid.flat(s.goals), False, 5, time.perf_counter() + 0.05
+            low, grid.flat(s.positions), grid.flat(s.goals), False, 5, time.perf_counter() - 1.0
         ).solve()
-    res = run_episode(env, make_planner(PBSConfig(time_limit=0.05)))
+    res = run_episode(env, make_planner(PBSConfig(time_limit=1e-6)))
     assert res.timed_out and res.metrics["steps"] == 0
 
 
@@ -213,6 +333,12 @@ def test_config_errors():
         PBSConfig(horizon=0)
     with pytest.raises(ConfigError, match=r"planner\.time_limit=0"):
         PBSConfig(time_limit=0.0)
+    with pytest.raises(ConfigError, match=r"planner\.search_share=1"):
+        PBSConfig(search_share=1.0)
+    with pytest.raises(ConfigError, match=r"planner\.restarts=-1"):
+        PBSConfig(restarts=-1)
+    with pytest.raises(ConfigError, match=r"planner\.expansions_per_agent=0"):
+        PBSConfig(expansions_per_agent=0)
 
 
 @pytest.mark.slow

@@ -52,3 +52,22 @@ def test_a_terminal_gets_a_redrawn_bar_and_notes_above_it():
         bar.note("compiling kernels")
     text = out.getvalue()
     assert "\r" in text and "compiling kernels" in text and "cells_left=2" in text
+
+
+def test_a_job_shorter_than_the_delay_prints_nothing():
+    out = io.StringIO()
+    with Progress(total=3, desc="rollout", stream=out, interval=0, delay=3600) as bar:
+        bar.update(3, goals=2)
+    assert out.getvalue() == "" and bar.n == 3
+
+
+def test_an_error_leaves_no_final_count_after_it():
+    out = io.StringIO()
+    try:
+        with Progress(desc="rollout", stream=out, interval=3600) as bar:
+            bar.update(1)
+            bar.update(1)
+            raise RuntimeError("boom")
+    except RuntimeError:
+        pass
+    assert [line.split(" [")[0] for line in out.getvalue().splitlines()] == ["rollout: 1 it"]

@@ -15,6 +15,7 @@ from primal2.planners.learned import LearnedPlanner
 from primal2.policy.checkpoint import save_checkpoint
 from primal2.policy.config import PolicyConfig
 from primal2.policy.net import make_net
+from primal2.world.distance import distance_fields
 from primal2.world.warehouse import generate_warehouse
 
 SMALL = PolicyConfig(name="small", conv_channels=8, hidden=32, goal_fc=4)
@@ -29,11 +30,12 @@ def ckpt(tmp_path_factory):
     return save_checkpoint(path, net, None, 0, {"observation": obs, "policy": SMALL})
 
 
-def planner(ckpt, shield, greedy=True, seed=0, mask_invalid=True):
+def planner(ckpt, shield, greedy=True, seed=0, mask_invalid=True, weight=0.0):
     return LearnedPlanner(
         PolicyPlannerConfig(
             checkpoint=str(ckpt),
             shield=shield,
+            shield_weight=weight,
             threads=1,
             greedy=greedy,
             seed=seed,
@@ -62,17 +64,30 @@ def test_shielded_joint_moves_never_collide_and_follow_the_policy(ckpt):
     assert collisions[-1] == 0  # the shield resolves every conflict before the env sees it
     assert result.metrics["steps"] == 40
 
-    # Where the policy's favourite action is free of conflicts, the shield keeps it: with
-    # all agents far apart, the shielded action equals the unshielded argmax.
+    # At shield_weight=inf, where the policy's favourite action is free of conflicts, the
+    # shield keeps it: with all agents far apart, the shielded action equals the unshielded
+    # argmax.
     env = Environment(generate_warehouse(), 4, max_steps=1, seed=5, corridor_placement=False)
     env.warm_up()
-    shielded, plain = planner(ckpt, Shield.pibt), planner(ckpt, None, mask_invalid=False)
+    shielded = planner(ckpt, Shield.pibt, weight=float("inf"))
+    plain = planner(ckpt, None, mask_invalid=False)
     shielded.reset(env)
     plain.reset(env)
     a = shielded.act(env, 1.0)
     b = plain.act(env, 1.0)
     moves_ok = env.grid.neighbors[env.grid.flat(env.state.positions), b] >= 0
     assert np.array_equal(a[moves_ok], b[moves_ok])
+    # At shield_weight=0 the distance comes first: every agent, far from the others, steps
+    # along a shortest path to its goal whatever the policy prefers.
+    shielded = planner(ckpt, Shield.pibt, weight=0.0)
+    shielded.reset(env)
+    a = shielded.act(env, 1.0)
+    cells = env.grid.flat(env.state.positions)
+    fields = distance_fields(env.grid)
+    slots = fields.slots(env.grid.flat(env.state.goals))
+    before = fields.table[slots, cells]
+    after = fields.table[slots, env.grid.neighbors[cells, a]]
+    np.testing.assert_array_equal(after, np.maximum(before - 1, 0))
 
 
 def test_the_unshielded_unmasked_policy_collides_where_the_shield_does_not(ckpt):

@@ -38,7 +38,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -51,12 +50,13 @@ from primal2.data.config import DatasetConfig
 from primal2.data.episode_file import FORMAT_VERSION, write_rollout
 from primal2.env.config import MazeEnvConfig, TrainingWorldsConfig
 from primal2.env.factory import world_meta
-from primal2.env.randomization import training_env
+from primal2.env.randomization import generated_identity, training_env
 from primal2.errors import ConfigError, Primal2Error
 from primal2.parallel import RayConfig, TaskFailed, ray_session, task_map
 from primal2.plain import plain
 from primal2.planners.base import make_planner
 from primal2.planners.config import PlannerConfig
+from primal2.progress import Progress
 from primal2.world.maze import maze_side
 
 MANIFEST_NAME = "manifest.json"
@@ -79,8 +79,10 @@ def dataset_identity(dataset: DatasetConfig, expert: PlannerConfig) -> dict:
     ``corridor_placement``, ``start_goal_distance``, ``new_goal_distance`` and ``expert`` (its
     full config). Settings that came later add a key only where they change an episode, so that
     a dataset recorded before them keeps its identity: ``team_range`` (instead of ``num_agents``)
-    for a range of team sizes, ``warehouse_fraction`` when some episodes play the warehouse, and
-    ``max_fill`` when the cap can cut a team (see :func:`_cap_can_bind`).
+    for a range of team sizes, ``warehouse_fraction`` when some episodes play the warehouse,
+    ``max_fill`` when the cap can cut a team (see :func:`_cap_can_bind`), and the generated
+    worlds' and team curriculum's keys where they are on
+    (:func:`primal2.env.randomization.generated_identity`).
     """
     w = plain(dataset.worlds)
     lo, hi = w["team_range"]
@@ -102,6 +104,7 @@ def dataset_identity(dataset: DatasetConfig, expert: PlannerConfig) -> dict:
         identity["warehouse_fraction"] = w["warehouse_fraction"]
     if _cap_can_bind(dataset.worlds):
         identity["max_fill"] = w["max_fill"]
+    identity.update(generated_identity(dataset.worlds))
     return {**identity, "expert": plain(expert)}
 
 
@@ -402,14 +405,13 @@ def record_dataset(
         dataset: what to record, and where.
         expert: the expert planner (any planner); it travels to the Ray workers as is.
         ray: where the episodes run (``ray.enabled=false``: one at a time in this process).
-        progress: show a tqdm bar on stderr.
+        progress: show the episodes done, the time left, the expert steps per second and the
+            expert timeouts on stderr.
 
     Raises:
         ConfigError: a bad dataset config, or one that differs from the existing manifest.
         DatasetError: an unreadable manifest, or a Ray worker that died.
     """
-    from tqdm import tqdm
-
     folder = dataset_folder(dataset)
     identity = dataset_identity(dataset, expert)
     folder.mkdir(parents=True, exist_ok=True)
@@ -427,15 +429,7 @@ def record_dataset(
         skipped=dataset.episodes - len(todo),
         redone=redone,
     )
-    bar = tqdm(
-        total=len(todo),
-        unit="ep",
-        desc=f"record {dataset.name}",
-        disable=not progress,
-        file=sys.stderr,
-        mininterval=0.5,
-        dynamic_ncols=True,
-    )
+    bar = Progress(total=len(todo), desc=f"record {dataset.name}", unit="ep", enabled=progress)
     t0 = time.perf_counter()
 
     def commit(entry: dict, data: bytes) -> None:
@@ -451,8 +445,7 @@ def record_dataset(
         summary.steps += entry["steps"]
         summary.timed_out += int(entry["timed_out"])
         summary.seconds = time.perf_counter() - t0
-        bar.set_postfix(steps_s=f"{summary.steps_per_second:.0f}", refresh=False)
-        bar.update(1)
+        bar.update(1, steps_s=round(summary.steps_per_second), timeouts=summary.timed_out)
 
     try:
         if todo and ray.enabled:

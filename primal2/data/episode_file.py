@@ -43,6 +43,7 @@ if TYPE_CHECKING:
     from primal2.env.environment import Environment
     from primal2.planners.base import Planner
     from primal2.planners.episode import EpisodeResult
+    from primal2.progress import Progress
 
 FORMAT_VERSION = 1
 #: What a damaged file raises inside the MCAP reader: bad records, CRCs and compressed chunks, and
@@ -186,8 +187,10 @@ def write_rollout(
     planner: Planner,
     meta: dict,
     track_valid: bool = False,
+    progress: Progress | None = None,
 ) -> EpisodeResult:
-    """Run one episode of ``planner`` (:func:`primal2.planners.episode.run_episode`) and write it.
+    """Run one episode of ``planner`` (:func:`primal2.planners.episode.run_episode`, which
+    advances ``progress`` by a step per step) and write it.
 
     The metadata gets, besides ``meta``, the planning time of every step (``step_seconds``) and
     ``timed_out`` / ``failed``. An interrupted run (Ctrl-C) is finished with ``complete: false``
@@ -202,7 +205,9 @@ def write_rollout(
         writer.write_step(s.t, s.positions, s.goals, s.active, actions, reached)
 
     try:
-        result = run_episode(env, planner, on_step=on_step, track_valid=track_valid)
+        result = run_episode(
+            env, planner, on_step=on_step, track_valid=track_valid, progress=progress
+        )
     except BaseException:
         writer.close(complete=False)
         raise

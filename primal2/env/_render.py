@@ -1,9 +1,12 @@
-"""Compiled observation kernels (numba), one pass over all agents.
+"""Compiled observation kernels (numba), one pass over a range of agents.
 
-:mod:`primal2.env.observation` documents the channels; these kernels fill them. They run in
-parallel over chunks of agents (``prange``; how many threads: ``observation.RENDER_THREADS`` and
-``observation.PARALLEL_MIN_AGENTS``), so a team of 1024 renders in a few milliseconds; the numpy
-version of the same gathers spent most of its time in temporaries of shape ``(N, F*F)``.
+:mod:`primal2.env.observation` documents the channels; these kernels fill them, a team of 1024
+in a few milliseconds (the numpy version of the same gathers spent most of its time in
+temporaries of shape ``(N, F*F)``). Each kernel fills the agents ``lo <= i < hi`` and releases the
+GIL, so larger teams render on several Python threads at once (how many:
+``observation.RENDER_THREADS`` and ``observation.PARALLEL_MIN_AGENTS``). They are serial kernels,
+not ``parallel=True`` ones: numba's parallel pass tripled their compile time on a first run (19 s
+instead of 6 s of CPU on this project's 2-core machine) for a feature most runs leave off.
 Predictions are short lists of flat cells per agent and step, not windows.
 """
 
@@ -15,8 +18,9 @@ import numpy as np
 LIFELONG, ONESHOT, CLASSIC = 0, 1, 2
 
 
-#: Agents per parallel work item: scratch buffers are allocated once per chunk, not per agent.
-CHUNK = 32
+#: Agents per work item of a threaded render: small enough to balance the threads, large enough
+#: that a call's set-up (its scratch buffers) is spread over many agents.
+CHUNK = 64
 
 
 @numba.njit(cache=True, nogil=True)
@@ -26,8 +30,8 @@ def _dense_rank(raw: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
     Args:
         raw: ``(F, F)`` int64 distances (-1 where none, 0 at the goal).
         out: ``(F, F)`` float32 destination.
-        scratch: int64 work space; a counting pass over the value range is used when the range
-            fits in it (the usual case in an 11x11 view), else a sort.
+        scratch: int64 work space of at least ``F * F``; a counting pass over the value range is
+            used when the range fits in it (the usual case in an 11x11 view), else a sort.
     """
     f = raw.shape[0]
     vmin = np.iinfo(np.int64).max
@@ -61,16 +65,40 @@ def _dense_rank(raw: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
                 v = raw[a, b]
                 out[a, b] = rank[v - vmin] * inv if v > 0 else v
         return
-    srt = np.sort(raw.ravel())
+    # A wide range (cells that are near in the view but far apart around walls): the distinct
+    # values, kept sorted by insertion (at most F*F of them), then a binary search for each rank.
+    # Written out rather than np.sort / np.searchsorted, whose compiled versions took most of
+    # this kernel's compile time.
+    srt = scratch[: f * f]
     distinct = 0
-    for q in range(srt.size):
-        if srt[q] > 0 and (distinct == 0 or srt[q] != srt[distinct - 1]):
-            srt[distinct] = srt[q]
+    for a in range(f):
+        for b in range(f):
+            v = raw[a, b]
+            if v <= 0:
+                continue
+            q = distinct
+            while q > 0 and srt[q - 1] > v:
+                q -= 1
+            if q > 0 and srt[q - 1] == v:
+                continue
+            for u in range(distinct, q, -1):
+                srt[u] = srt[u - 1]
+            srt[q] = v
             distinct += 1
     for a in range(f):
         for b in range(f):
             v = raw[a, b]
-            out[a, b] = (np.searchsorted(srt[:distinct], v) + 1) / distinct if v > 0 else v
+            if v <= 0:
+                out[a, b] = v
+                continue
+            left, right = 0, distinct - 1
+            while left < right:
+                mid = (left + right) // 2
+                if srt[mid] < v:
+                    left = mid + 1
+                else:
+                    right = mid
+            out[a, b] = (left + 1) / distinct
 
 
 def max_predicted_cells(k: int) -> int:
@@ -82,8 +110,10 @@ def max_predicted_cells(k: int) -> int:
     return (k + 1) ** 2
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
 def predict(
+    lo: int,
+    hi: int,
     positions: np.ndarray,
     active: np.ndarray,
     table: np.ndarray,
@@ -101,6 +131,7 @@ def predict(
     ``t`` steps ahead (all tied shortest-path successors), padded with -1.
 
     Args:
+        lo, hi: the agents ``lo <= i < hi`` are predicted (the rest of ``out`` is untouched).
         positions: ``(N, 2)`` cells.
         active: ``(N,)`` bool.
         table: ``(R, H*W)`` distance table; ``slot_cur[i]`` the row of agent i's goal,
@@ -109,9 +140,10 @@ def predict(
         mode: LIFELONG, ONESHOT or CLASSIC (what happens after an arrival).
         out: ``(N, k, M)`` int64 with ``M >= max_predicted_cells(k)``, written in place.
     """
-    n = positions.shape[0]
     m = out.shape[2]
-    for i in numba.prange(n):
+    cur = np.empty(m, dtype=np.int64)
+    nxt = np.empty(m, dtype=np.int64)
+    for i in range(lo, hi):
         for t in range(k):
             for q in range(m):
                 out[i, t, q] = -1
@@ -120,8 +152,6 @@ def predict(
         start = positions[i, 0] * width + positions[i, 1]
         v = table[slot_cur[i], start]
         d0 = -1 if v == unreachable else np.int64(v)
-        cur = np.empty(m, dtype=np.int64)
-        nxt = np.empty(m, dtype=np.int64)
         cur[0] = start
         ncur = 1
         for t in range(1, k + 1):
@@ -181,8 +211,10 @@ def count_predictions(pred: np.ndarray, counts: np.ndarray) -> None:
                 counts[c, t] += 1.0
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
 def render(
+    lo: int,
+    hi: int,
     out: np.ndarray,
     positions: np.ndarray,
     goals: np.ndarray,
@@ -205,7 +237,7 @@ def render(
     pred: np.ndarray,
     visible_only: bool,
 ) -> None:
-    """Fill ``out (N, C, F, F)`` (zeroed by the caller) for every active agent.
+    """Fill ``out (N, C, F, F)`` (zeroed by the caller) for every active agent ``lo <= i < hi``.
 
     ``slots`` holds the channel index of each family, -1 when absent, in the order agents,
     own_goal, others_goals, obstacles, path_length, blocking, delta_x, delta_y, predictions (the
@@ -215,7 +247,6 @@ def render(
     ``visible_only`` they sum instead the predictions of the other agents in the view (``counts``
     is unused).
     """
-    n = positions.shape[0]
     f = out.shape[2]
     p = f // 2
     s_agents, s_own, s_others, s_obst = slots[0], slots[1], slots[2], slots[3]
@@ -223,106 +254,105 @@ def render(
     k = pred.shape[1] if s_pred >= 0 else 0
     mp = pred.shape[2]
     sz = 2 * radius + 1
-    for chunk in numba.prange((n + CHUNK - 1) // CHUNK):
-        raw = np.empty((f, f), dtype=np.int64)
-        scratch = np.empty(16 * f * f, dtype=np.int64)
-        dist = np.empty((sz, sz), dtype=np.int64)
-        qa = np.empty(sz * sz, dtype=np.int64)
-        qb = np.empty(sz * sz, dtype=np.int64)
-        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
-            if not active[i]:
-                continue
-            r0 = positions[i, 0]
-            c0 = positions[i, 1]
-            raw[:] = -1
-            for a in range(f):
-                for b in range(f):
-                    r = r0 + a - p
-                    c = c0 + b - p
-                    inside = 0 <= r < height and 0 <= c < width
-                    if not inside:
-                        if s_obst >= 0:
-                            out[i, s_obst, a, b] = 1.0
-                        continue
-                    cell = r * width + c
-                    if s_obst >= 0 and obstacles[cell]:
+    raw = np.empty((f, f), dtype=np.int64)
+    scratch = np.empty(16 * f * f, dtype=np.int64)
+    dist = np.empty((sz, sz), dtype=np.int64)
+    qa = np.empty(sz * sz, dtype=np.int64)
+    qb = np.empty(sz * sz, dtype=np.int64)
+    for i in range(lo, hi):
+        if not active[i]:
+            continue
+        r0 = positions[i, 0]
+        c0 = positions[i, 1]
+        raw[:] = -1
+        for a in range(f):
+            for b in range(f):
+                r = r0 + a - p
+                c = c0 + b - p
+                inside = 0 <= r < height and 0 <= c < width
+                if not inside:
+                    if s_obst >= 0:
                         out[i, s_obst, a, b] = 1.0
-                    j = occupant[cell]
-                    if j >= 0:
-                        if s_agents >= 0:
-                            out[i, s_agents, a, b] = 1.0
-                        if s_others >= 0 and j != i:
-                            gr = min(max(goals[j, 0] - r0, -p), p) + p
-                            gc = min(max(goals[j, 1] - c0, -p), p) + p
-                            out[i, s_others, gr, gc] = 1.0
-                        if visible_only and j != i:
-                            # A neighbour in view: its predicted cells that fall in the view.
-                            for t in range(k):
-                                for q in range(mp):
-                                    pc = pred[j, t, q]
-                                    if pc < 0:
-                                        break
-                                    pa = pc // width - r0 + p
-                                    pb = pc % width - c0 + p
-                                    if 0 <= pa < f and 0 <= pb < f:
-                                        out[i, s_pred + t, pa, pb] += 1.0
-                    if s_path >= 0 and not obstacles[cell]:
-                        v = table[goal_slot[i], cell]
-                        if v != unreachable:
-                            raw[a, b] = v
-                    if not visible_only:
+                    continue
+                cell = r * width + c
+                if s_obst >= 0 and obstacles[cell]:
+                    out[i, s_obst, a, b] = 1.0
+                j = occupant[cell]
+                if j >= 0:
+                    if s_agents >= 0:
+                        out[i, s_agents, a, b] = 1.0
+                    if s_others >= 0 and j != i:
+                        gr = min(max(goals[j, 0] - r0, -p), p) + p
+                        gc = min(max(goals[j, 1] - c0, -p), p) + p
+                        out[i, s_others, gr, gc] = 1.0
+                    if visible_only and j != i:
+                        # A neighbour in view: its predicted cells that fall in the view.
                         for t in range(k):
-                            cnt = counts[cell, t]
-                            if cnt != 0.0:
-                                out[i, s_pred + t, a, b] = cnt
-            if s_own >= 0:
-                gr = goals[i, 0] - r0 + p
-                gc = goals[i, 1] - c0 + p
-                if 0 <= gr < f and 0 <= gc < f:
-                    out[i, s_own, gr, gc] = 1.0
-            if s_path >= 0:
-                _dense_rank(raw, out[i, s_path], scratch)
-            for t in range(0 if visible_only else k):  # the global counts include its own
-                for q in range(mp):
-                    cell = pred[i, t, q]
-                    if cell < 0:
-                        break
-                    out[i, s_pred + t, cell // width - r0 + p, cell % width - c0 + p] -= 1.0
-            if (s_block >= 0 or s_dx >= 0 or s_dy >= 0) and radius > 0:
-                own = corridor_id[r0 * width + c0]
-                dist[:, :] = -1
-                dist[radius, radius] = 0
-                qa[0] = radius
-                qb[0] = radius
-                head, tail = 0, 1
-                while head < tail:
-                    a0, b0 = qa[head], qb[head]
-                    head += 1
-                    if dist[a0, b0] == radius:
+                            for q in range(mp):
+                                pc = pred[j, t, q]
+                                if pc < 0:
+                                    break
+                                pa = pc // width - r0 + p
+                                pb = pc % width - c0 + p
+                                if 0 <= pa < f and 0 <= pb < f:
+                                    out[i, s_pred + t, pa, pb] += 1.0
+                if s_path >= 0 and not obstacles[cell]:
+                    v = table[goal_slot[i], cell]
+                    if v != unreachable:
+                        raw[a, b] = v
+                if not visible_only:
+                    for t in range(k):
+                        cnt = counts[cell, t]
+                        if cnt != 0.0:
+                            out[i, s_pred + t, a, b] = cnt
+        if s_own >= 0:
+            gr = goals[i, 0] - r0 + p
+            gc = goals[i, 1] - c0 + p
+            if 0 <= gr < f and 0 <= gc < f:
+                out[i, s_own, gr, gc] = 1.0
+        if s_path >= 0:
+            _dense_rank(raw, out[i, s_path], scratch)
+        for t in range(0 if visible_only else k):  # the global counts include its own
+            for q in range(mp):
+                cell = pred[i, t, q]
+                if cell < 0:
+                    break
+                out[i, s_pred + t, cell // width - r0 + p, cell % width - c0 + p] -= 1.0
+        if (s_block >= 0 or s_dx >= 0 or s_dy >= 0) and radius > 0:
+            own = corridor_id[r0 * width + c0]
+            dist[:, :] = -1
+            dist[radius, radius] = 0
+            qa[0] = radius
+            qb[0] = radius
+            head, tail = 0, 1
+            while head < tail:
+                a0, b0 = qa[head], qb[head]
+                head += 1
+                if dist[a0, b0] == radius:
+                    continue
+                for da, db in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                    a1, b1 = a0 + da, b0 + db
+                    if a1 < 0 or a1 >= sz or b1 < 0 or b1 >= sz or dist[a1, b1] >= 0:
                         continue
-                    for da, db in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-                        a1, b1 = a0 + da, b0 + db
-                        if a1 < 0 or a1 >= sz or b1 < 0 or b1 >= sz or dist[a1, b1] >= 0:
-                            continue
-                        r = r0 + a1 - radius
-                        c = c0 + b1 - radius
-                        if not (0 <= r < height and 0 <= c < width) or obstacles[r * width + c]:
-                            continue
-                        dist[a1, b1] = dist[a0, b0] + 1
-                        qa[tail] = a1
-                        qb[tail] = b1
-                        tail += 1
-                for q in range(1, tail):
-                    a1, b1 = qa[q], qb[q]
-                    cell = (r0 + a1 - radius) * width + (c0 + b1 - radius)
-                    if not endpoint[cell] or corridor_id[cell] == own:
+                    r = r0 + a1 - radius
+                    c = c0 + b1 - radius
+                    if not (0 <= r < height and 0 <= c < width) or obstacles[r * width + c]:
                         continue
-                    oa, ob = a1 - radius + p, b1 - radius + p
-                    if oa < 0 or oa >= f or ob < 0 or ob >= f:
-                        continue
-                    if s_block >= 0:
-                        out[i, s_block, oa, ob] = 1.0 if blocking[cell] else 0.0
-                    if s_dx >= 0:
-                        out[i, s_dx, oa, ob] = delta_x[cell]
-                    if s_dy >= 0:
-                        out[i, s_dy, oa, ob] = delta_y[cell]
+                    dist[a1, b1] = dist[a0, b0] + 1
+                    qa[tail] = a1
+                    qb[tail] = b1
+                    tail += 1
+            for q in range(1, tail):
+                a1, b1 = qa[q], qb[q]
+                cell = (r0 + a1 - radius) * width + (c0 + b1 - radius)
+                if not endpoint[cell] or corridor_id[cell] == own:
+                    continue
+                oa, ob = a1 - radius + p, b1 - radius + p
+                if oa < 0 or oa >= f or ob < 0 or ob >= f:
+                    continue
+                if s_block >= 0:
+                    out[i, s_block, oa, ob] = 1.0 if blocking[cell] else 0.0
+                if s_dx >= 0:
+                    out[i, s_dx, oa, ob] = delta_x[cell]
+                if s_dy >= 0:
+                    out[i, s_dy, oa, ob] = delta_y[cell]

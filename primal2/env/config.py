@@ -41,6 +41,8 @@ class WorldKind(str, Enum):
     maze = "maze"
     movingai = "movingai"
     warehouse = "warehouse"
+    rooms = "rooms"
+    obstacles = "obstacles"
 
 
 E = TypeVar("E", bound=Enum)
@@ -164,6 +166,49 @@ class WarehouseEnvConfig(EnvConfig):
         _at_least("env.margin", self.margin, 0)
 
 
+@dataclass
+class RoomsEnvConfig(EnvConfig):
+    """A generated world of rooms and doors (primal2.world.rooms; the training worlds' rooms)."""
+
+    kind: WorldKind = WorldKind.rooms
+    height: int = 32
+    """rows of the world, its border included"""
+    width: int = 32
+    """columns of the world, its border included"""
+    room_size_range: list[int] = field(default_factory=lambda: [3, 10])
+    """[min, max] room side, drawn per row and column of rooms"""
+    door_width_range: list[int] = field(default_factory=lambda: [1, 3])
+    """[min, max] door width, drawn per door"""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _at_least("env.height", self.height, 3)
+        _at_least("env.width", self.width, 3)
+        _check_range("env.room_size_range", self.room_size_range, True, 1)
+        _check_range("env.door_width_range", self.door_width_range, True, 1)
+
+
+@dataclass
+class ObstaclesEnvConfig(EnvConfig):
+    """A generated world of random obstacles, its free space connected (primal2.world.obstacles;
+    the training worlds' random obstacles)."""
+
+    kind: WorldKind = WorldKind.obstacles
+    height: int = 32
+    """rows of the world"""
+    width: int = 32
+    """columns of the world"""
+    density: float = 0.1
+    """fraction of blocked cells, in [0, 1)"""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _at_least("env.height", self.height, 1)
+        _at_least("env.width", self.width, 1)
+        if not 0.0 <= self.density < 1.0:
+            raise ConfigError(f"env.density={self.density} is outside [0, 1)")
+
+
 # ------------------------------------------------------------------------------------- rules
 @dataclass
 class ConventionsConfig:
@@ -267,8 +312,9 @@ class ObservationConfig:
 @dataclass
 class TrainingWorldsConfig:
     """The randomized worlds of training and recorded demonstrations (the paper's Sec. V-A-3):
-    every episode gets its own maze (or, with warehouse_fraction, the warehouse) and team, drawn
-    from the run's seed and the episode's index alone (primal2.env.randomization)."""
+    every episode gets its own maze (or, with the *_fraction keys, the warehouse, a warehouse of
+    random layout, rooms and doors, or random obstacles) and team, drawn from the run's seed and
+    the episode's index alone (primal2.env.randomization)."""
 
     size_range: list[int] = field(default_factory=lambda: [10, 70])
     """[min, max] requested maze side, drawn uniformly (integers, inclusive)"""
@@ -282,6 +328,32 @@ class TrainingWorldsConfig:
     """teams are cut to this fraction of the world's free cells"""
     warehouse_fraction: float = 0.0
     """fraction of the episodes played on the warehouse (env=warehouse's world) instead of a maze"""
+    warehouse_layout_fraction: float = 0.0
+    """fraction of the episodes played on a generated warehouse of random layout (the ranges
+    below; as many shelves as fit sides drawn from size_range)"""
+    shelf_width_range: list[int] = field(default_factory=lambda: [2, 10])
+    """random warehouses: [min, max] cells per shelf along a row"""
+    shelf_height_range: list[int] = field(default_factory=lambda: [1, 3])
+    """random warehouses: [min, max] cells per shelf across rows"""
+    aisle_width_range: list[int] = field(default_factory=lambda: [1, 3])
+    """random warehouses: [min, max] free cells between neighbouring shelves"""
+    margin_range: list[int] = field(default_factory=lambda: [1, 8])
+    """random warehouses: [min, max] free columns left and right of the shelves (the border)"""
+    rooms_fraction: float = 0.0
+    """fraction of the episodes played in a world of rooms and doors (primal2.world.rooms), each
+    side drawn from size_range"""
+    room_size_range: list[int] = field(default_factory=lambda: [3, 10])
+    """rooms: [min, max] room side"""
+    door_width_range: list[int] = field(default_factory=lambda: [1, 3])
+    """rooms: [min, max] door width"""
+    obstacles_fraction: float = 0.0
+    """fraction of the episodes played among random obstacles (primal2.world.obstacles; the free
+    space kept connected), each side drawn from size_range"""
+    obstacle_density_range: list[float] = field(default_factory=lambda: [0.05, 0.3])
+    """random obstacles: [min, max] fraction of blocked cells, drawn uniformly, within [0, 1)"""
+    team_curriculum_episodes: int = 0
+    """the upper end of team_range grows linearly from its min to its max over this many
+    episodes (by episode index; 0: off, every episode draws from the whole range)"""
     mode: Mode = Mode.lifelong
     """env mode of every episode"""
     go_straight: float = GO_STRAIGHT
@@ -302,10 +374,22 @@ class TrainingWorldsConfig:
         _check_range(f"{key}.team_range", self.team_range, integer=True, low=1)
         if not 0.0 < self.max_fill <= 1.0:
             raise ConfigError(f"{key}.max_fill={self.max_fill} must be in (0, 1]")
-        if not 0.0 <= self.warehouse_fraction <= 1.0:
+        fractions = ("warehouse", "warehouse_layout", "rooms", "obstacles")
+        for name in fractions:
+            v = getattr(self, f"{name}_fraction")
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"{key}.{name}_fraction={v} must be in [0, 1]")
+        total = sum(getattr(self, f"{name}_fraction") for name in fractions)
+        if total > 1.0 + 1e-9:
             raise ConfigError(
-                f"{key}.warehouse_fraction={self.warehouse_fraction} must be in [0, 1]"
+                f"{key}.warehouse_fraction + warehouse_layout_fraction + rooms_fraction + "
+                f"obstacles_fraction = {total:g} must be <= 1 (the rest plays mazes)"
             )
+        for name in ("shelf_width", "shelf_height", "aisle_width", "room_size", "door_width"):
+            _check_range(f"{key}.{name}_range", getattr(self, f"{name}_range"), True, 1)
+        _check_range(f"{key}.margin_range", self.margin_range, True, 0)
+        _check_range(f"{key}.obstacle_density_range", self.obstacle_density_range, False, 0.0, 1.0)
+        _at_least(f"{key}.team_curriculum_episodes", self.team_curriculum_episodes, 0)
         if not 0.0 <= self.go_straight <= 1.0:
             raise ConfigError(f"{key}.go_straight={self.go_straight} is outside [0, 1]")
         _at_least(f"{key}.new_goal_distance", self.new_goal_distance, 1)

@@ -12,7 +12,9 @@ from primal2.env.config import (
     MazeEnvConfig,
     MovingAIEnvConfig,
     ObservationConfig,
+    ObstaclesEnvConfig,
     RewardConfig,
+    RoomsEnvConfig,
     WarehouseEnvConfig,
 )
 from primal2.env.environment import Environment
@@ -22,6 +24,8 @@ from primal2.world.distance import bound_cache
 from primal2.world.grid import Grid
 from primal2.world.maze import generate_maze
 from primal2.world.movingai import read_map, read_scen
+from primal2.world.obstacles import generate_obstacles
+from primal2.world.rooms import generate_rooms
 from primal2.world.warehouse import generate_warehouse
 
 
@@ -50,8 +54,16 @@ def make_grid(env: EnvConfig) -> tuple[Grid, np.ndarray | None, np.ndarray | Non
             env.margin,
             name=env.name,
         )
+    elif isinstance(env, RoomsEnvConfig):
+        grid = generate_rooms(
+            env.height, env.width, env.room_size_range, env.door_width_range, seed=env.seed
+        )
+    elif isinstance(env, ObstaclesEnvConfig):
+        grid = generate_obstacles(env.height, env.width, env.density, seed=env.seed)
     else:
-        raise ConfigError(f"env.kind={env.kind!r}: expected maze, movingai or warehouse")
+        raise ConfigError(
+            f"env.kind={env.kind!r}: expected maze, movingai, warehouse, rooms or obstacles"
+        )
     bound_cache(grid, int(env.distance_cache_mb) * 2**20)
     return grid, starts, goals
 

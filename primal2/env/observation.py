@@ -40,6 +40,8 @@ from gathers into padded maps; there is no Python loop over agents.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -56,14 +58,26 @@ from primal2.world.distance import distance_fields
 if TYPE_CHECKING:
     from primal2.world.grid import Grid
 
-#: Teams smaller than this always render on the calling thread: for them the parallel kernels'
-#: start-up and synchronisation cost more than they save.
+#: Teams smaller than this always render on the calling thread: for them starting and joining
+#: threads costs more than it saves.
 PARALLEL_MIN_AGENTS = 256
 #: Threads that render larger teams: ``NUMBA_NUM_THREADS`` where the user sets it, else one. On a
-#: busy 2-core machine two threads were 2-3x slower than one (each parallel region waits for a
+#: busy 2-core machine two threads were 2-3x slower than one (each render waits for a
 #: descheduled thread), and parallel workers (Ray) already fill the cores; on an idle machine two
 #: threads render a 1024-agent team about 1.5x faster.
 RENDER_THREADS = numba.config.NUMBA_NUM_THREADS if "NUMBA_NUM_THREADS" in os.environ else 1
+
+
+def _spread(kernel: Callable[..., None], n: int, threads: int, *args: object) -> None:
+    """``kernel(lo, hi, *args)`` over the agents ``0 <= i < n``: in one call, or in chunks of
+    ``_render.CHUNK`` on ``threads`` Python threads (the kernels release the GIL)."""
+    if threads <= 1 or n <= _render.CHUNK:
+        kernel(0, n, *args)
+        return
+    bounds = range(0, n, _render.CHUNK)
+    with ThreadPoolExecutor(threads) as pool:
+        # list() re-raises a chunk's exception here.
+        list(pool.map(lambda lo: kernel(lo, min(n, lo + _render.CHUNK), *args), bounds))
 
 
 def channel_names(cfg: ObservationConfig) -> list[str]:
@@ -125,19 +139,12 @@ class Observer:
         Returns:
             :class:`Observation` with ``maps (N, C, F, F)`` and ``goal_vector (N, 3)``.
         """
-        want = 1
+        threads = 1
         if state.num_agents >= PARALLEL_MIN_AGENTS:
-            want = max(1, min(RENDER_THREADS, numba.config.NUMBA_NUM_THREADS))
-        before = numba.get_num_threads()
-        if want == before:
-            return self._observe(state, blocking)
-        numba.set_num_threads(want)
-        try:
-            return self._observe(state, blocking)
-        finally:
-            numba.set_num_threads(before)
+            threads = max(1, min(RENDER_THREADS, numba.config.NUMBA_NUM_THREADS))
+        return self._observe(state, blocking, threads)
 
-    def _observe(self, state: State, blocking: np.ndarray | None) -> Observation:
+    def _observe(self, state: State, blocking: np.ndarray | None, threads: int) -> Observation:
         grid, cfg = self.grid, self.cfg
         n, f = state.num_agents, cfg.fov
         h, w = grid.shape
@@ -176,7 +183,10 @@ class Observer:
                 Mode.oneshot: _render.ONESHOT,
                 Mode.classic: _render.CLASSIC,
             }[self.mode]
-            _render.predict(
+            _spread(
+                _render.predict,
+                n,
+                threads,
                 pos,
                 active,
                 table,
@@ -198,7 +208,10 @@ class Observer:
         if blocking is None:
             blocking = np.zeros(grid.shape, dtype=bool)
         maps = np.zeros((n, self.num_channels, f, f), dtype=np.float32)
-        _render.render(
+        _spread(
+            _render.render,
+            n,
+            threads,
             maps,
             pos,
             goals,

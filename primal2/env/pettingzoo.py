@@ -28,7 +28,6 @@ active agents' cells, and their goals.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -45,11 +44,12 @@ from primal2.env.config import Mode
 from primal2.env.environment import Environment
 from primal2.env.factory import make_env
 from primal2.errors import Primal2Error
+from primal2.resources import conf_dir
 
 if TYPE_CHECKING:
     from primal2.config import Config
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+CONF_DIR = conf_dir()
 
 
 def agent_name(i: int) -> str:

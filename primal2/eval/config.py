@@ -53,8 +53,9 @@ class SuiteConfig:
     """maze: the largest team per world side; larger teams are left out (the paper's exclusions)"""
     maps: list[str] = field(default_factory=list)
     """movingai: map names under maps_dir, or .map paths (empty: [env.map])"""
-    maps_dir: str = "/work/shared/movingai"
-    """movingai: the folder of the benchmark .map and .scen files"""
+    maps_dir: Optional[str] = None
+    """movingai: the folder of the benchmark .map and .scen files (None: the maps shipped in the
+    package, primal2/maps)"""
     starts: Starts = Starts.random
     """movingai: random (seeded placement) or scen (scenario i reads MAP-random-{i+1}.scen)"""
     max_fill: float = 0.7

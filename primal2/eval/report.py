@@ -27,13 +27,22 @@ from pathlib import Path
 from primal2.errors import ConfigError
 from primal2.eval.metrics import CellStats, aggregate
 from primal2.eval.runner import RESULTS_NAME, ResultsFile
+from primal2.progress import Progress
 
 NO_DATA = ""
 TIMED_OUT = "-"
 
 
-def load_results(path: str | Path) -> list[dict]:
+#: Seconds before the report shows its progress: a small one prints only its tables.
+PROGRESS_DELAY = 2.0
+
+
+def load_results(path: str | Path, progress: bool = False) -> list[dict]:
     """The records of every ``results.jsonl`` at or under ``path`` (a file or a folder).
+
+    Args:
+        path: a results file, or a run or multirun dir.
+        progress: show the files read and the records so far on stderr.
 
     Raises:
         ConfigError: a missing path, or no results under it.
@@ -45,9 +54,13 @@ def load_results(path: str | Path) -> list[dict]:
     if not files:
         raise ConfigError(f"path={path}: no {RESULTS_NAME} under it (run task=evaluate first)")
     latest: dict[tuple, dict] = {}
-    for f in files:
-        for r in ResultsFile(f).load():
-            latest[(r.get("label"), r.get("scenario"))] = r
+    with Progress(
+        len(files), "report: reading", "file", enabled=progress, delay=PROGRESS_DELAY
+    ) as bar:
+        for f in files:
+            for r in ResultsFile(f).load():
+                latest[(r.get("label"), r.get("scenario"))] = r
+            bar.update(1, records=len(latest))
     return list(latest.values())
 
 
@@ -240,17 +253,22 @@ def _series(records: list[dict]) -> dict[tuple, dict[str, dict[int, CellStats]]]
     return out
 
 
-def plot_figures(records: list[dict], out_dir: str | Path) -> list[Path]:
-    """Draw the PNG figures (see the module docstring) into ``out_dir``; returns their paths."""
+def plot_figures(records: list[dict], out_dir: str | Path, progress: bool = False) -> list[Path]:
+    """Draw the PNG figures (see the module docstring) into ``out_dir``; returns their paths.
+    ``progress`` shows the figures drawn on stderr."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     out_dir = Path(out_dir)
     written = []
-    for (suite, mode), worlds in sorted(_series(records).items()):
-        kinds = ["throughput"] if mode == "lifelong" else ["success"]
-        kinds.append("planning_time")
-        for kind in kinds:
+    jobs = [
+        (suite, mode, worlds, kind)
+        for (suite, mode), worlds in sorted(_series(records).items())
+        for kind in ("throughput" if mode == "lifelong" else "success", "planning_time")
+    ]
+    bar = Progress(len(jobs), "report: plotting", "figure", enabled=progress, delay=PROGRESS_DELAY)
+    with bar:
+        for suite, mode, worlds, kind in jobs:
             names = sorted(worlds)
             ncols = min(3, len(names))
             nrows = -(-len(names) // ncols)
@@ -303,6 +321,7 @@ def plot_figures(records: list[dict], out_dir: str | Path) -> list[Path]:
             path = out_dir / f"{_safe(suite)}_{mode}_{kind}.png"
             fig.savefig(path, dpi=100)
             written.append(path)
+            bar.update(1)
     return written
 
 
@@ -316,6 +335,7 @@ def write_report(
     records: list[dict] | None = None,
     bins: Iterable[str] = TABLE1_BINS,
     plots: bool = True,
+    progress: bool = False,
 ) -> dict:
     """Write ``report.md``, ``table1.csv``, ``cells.csv`` and the plots into ``path``.
 
@@ -324,6 +344,7 @@ def write_report(
         records: the results (default: every ``results.jsonl`` under ``path``).
         bins: the team-size bins of the Table I layout.
         plots: also draw the PNG figures.
+        progress: show the results files read and the figures drawn on stderr.
 
     Returns:
         ``{"report", "table1", "cells", "plots"}``: the written paths (as strings), and
@@ -331,7 +352,7 @@ def write_report(
     """
     path = Path(path)
     if records is None:
-        records = load_results(path)
+        records = load_results(path, progress=progress)
     parsed = parse_bins(bins)
     md = render_markdown(records, parsed)
     out = {
@@ -342,7 +363,7 @@ def write_report(
     out["report"].write_text(md)
     out["table1"].write_text(csv_text(table1_rows(records, parsed)))
     out["cells"].write_text(csv_text(cell_rows(records)))
-    figures = plot_figures(records, path) if plots else []
+    figures = plot_figures(records, path, progress=progress) if plots else []
     result = {k: str(v) for k, v in out.items()}
     result["plots"] = [str(p) for p in figures]
     result["markdown"] = md

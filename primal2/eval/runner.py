@@ -34,9 +34,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +62,7 @@ from primal2.plain import plain
 from primal2.planners.base import Planner, make_planner
 from primal2.planners.config import PlannerConfig
 from primal2.planners.episode import run_episode
+from primal2.progress import Progress
 from primal2.viz.config import VizConfig
 
 RESULTS_NAME = "results.jsonl"
@@ -97,10 +98,11 @@ class EvalJob:
 
 
 def agent_key(job: EvalJob) -> str:
-    """16 hex digits identifying what decides a planner's behaviour (label, planner config,
-    observation and conventions)."""
+    """16 hex digits identifying what decides a planner's behaviour (label, planner config
+    without :meth:`PlannerConfig.unused` keys, observation and conventions)."""
+    unused = job.planner.unused()
     d = {
-        "planner": plain(job.planner),
+        "planner": {k: v for k, v in plain(job.planner).items() if k not in unused},
         "observation": plain(job.observation),
         "conventions": plain(job.conventions),
         "label": job.label,
@@ -359,7 +361,7 @@ def run_scenarios(
         job: the planner, its view of the world and the rules (:class:`EvalJob`).
         out_dir: the run dir.
         ray: where the scenarios run (``ray.enabled=false``: one after another in this process).
-        progress: show a tqdm bar on stderr.
+        progress: show the scenarios and cells done, the time left and the timeouts on stderr.
         save_episodes: save the first k scenarios of each cell (``suite.save_episodes``).
 
     Returns:
@@ -369,8 +371,6 @@ def run_scenarios(
         Primal2Error: a scenario's own error (as raised on its worker).
         TaskFailed: a Ray worker that died, naming the scenario.
     """
-    from tqdm import tqdm
-
     out_dir = Path(out_dir)
     key = agent_key(job)
     results = ResultsFile(out_dir / RESULTS_NAME)
@@ -384,14 +384,18 @@ def run_scenarios(
         results=str(results.path),
     )
     t0 = time.perf_counter()
-    bar = tqdm(
+    # A cell is done when its last pending scenario is: the count of cells left is the figure
+    # that tells how far a Table I sweep has come.
+    left_in_cell = Counter(s.cell for s in pending)
+    cells = len({s.cell for s in unique})
+    cells_done = cells - len(left_in_cell)
+    bar = Progress(
         total=len(pending),
-        desc=job.label,
+        desc=f"evaluate {job.label}",
         unit="scenario",
-        disable=not progress,
-        file=sys.stderr,
-        dynamic_ncols=True,
+        enabled=progress,
     )
+    bar.set(cells=f"{cells_done}/{cells}")
     records = dict(mine)
 
     def commit(scenario: Scenario, record: dict, files: dict[str, bytes]) -> None:
@@ -407,7 +411,10 @@ def run_scenarios(
         records[scenario.hash] = record
         summary.ran += 1
         summary.timeouts += bool(record["metrics"]["timed_out"])
-        bar.update(1)
+        nonlocal cells_done
+        left_in_cell[scenario.cell] -= 1
+        cells_done += left_in_cell[scenario.cell] == 0
+        bar.update(1, cells=f"{cells_done}/{cells}", timeouts=summary.timeouts)
 
     tasks = [(s, s.index < save_episodes) for s in pending]
     try:

@@ -145,24 +145,32 @@ def expand_suite(suite: SuiteConfig, env: EnvConfig) -> list[Scenario]:
     return out
 
 
+#: The moving.ai maps that ship with the package (primal2/maps).
+SHIPPED_MAPS = Path(__file__).resolve().parents[1] / "maps"
+
+
 def resolve_maps(names: list[str], maps_dir: str | None) -> list[Path]:
-    """``.map`` paths of map names (looked up in ``maps_dir``) or paths.
+    """``.map`` paths of map names (looked up in ``maps_dir``, then among the
+    :data:`SHIPPED_MAPS`; ``maps_dir`` None: only there) or paths.
 
     Raises:
         ConfigError: naming the missing folder or map.
     """
+    folder = Path(maps_dir) if maps_dir else SHIPPED_MAPS
     out = []
     for name in names:
         name = str(name)
         if name.endswith(".map") or "/" in name:
             path = Path(name)
         else:
-            if not maps_dir or not Path(maps_dir).is_dir():
+            if not folder.is_dir():
                 raise ConfigError(
                     f"suite.maps_dir={maps_dir}: no such folder; point suite.maps_dir at the "
                     "moving.ai .map/.scen files"
                 )
-            path = Path(maps_dir) / f"{name}.map"
+            path = folder / f"{name}.map"
+            if not path.is_file() and (SHIPPED_MAPS / f"{name}.map").is_file():
+                path = SHIPPED_MAPS / f"{name}.map"  # e.g. suite=unseen's, beside another folder
         if not path.is_file():
             raise ConfigError(f"suite.maps: {name}: no such map file {path}")
         out.append(path)
@@ -193,5 +201,5 @@ def load_scenarios(suite: SuiteConfig, env: EnvConfig) -> list[Scenario]:
     """The scenarios of ``task=evaluate``: ``suite.scenarios`` (a file) if set, else the suite's
     cells (:func:`expand_suite`)."""
     if suite.scenarios:
-        return read_scenarios(suite.scenarios, maps_dir=suite.maps_dir)
+        return read_scenarios(suite.scenarios, maps_dir=suite.maps_dir or SHIPPED_MAPS)
     return expand_suite(suite, env)

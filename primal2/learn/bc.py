@@ -23,10 +23,12 @@ from primal2.data.reader import DatasetReader
 from primal2.env.config import ConventionsConfig, ObservationConfig
 from primal2.errors import ConfigError
 from primal2.learn.config import BCConfig
+from primal2.learn.meter import Meter
 from primal2.learn.rollouts import ImitationEpisode, imitation_from_states
 from primal2.learn.session import TrainingSession
 from primal2.policy.losses import convention_imitation_loss, valid_loss
 from primal2.policy.net import Primal2Net
+from primal2.progress import Progress
 
 
 @dataclass
@@ -104,18 +106,15 @@ def load_sequences(
     n_val = round(len(reader) * learner.val_fraction)
     n_val = min(n_val, len(reader) - 1)
     val_idx = set(order[:n_val].tolist())
-    it = range(len(reader))
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc="rendering demonstrations", unit="ep", leave=False)
+    bar = Progress(total=len(reader), desc="rendering demonstrations", unit="ep", enabled=progress)
     train: dict[int, list[ImitationEpisode]] = {}
     val: dict[int, list[ImitationEpisode]] = {}
     steps = 0
     used = 0
     budget = learner.cache_mb * 2**20
     cap = learner.agents_per_episode
-    for i in it:
+    for i in range(len(reader)):
+        bar.update(1)
         states = reader.states(i)
         agents = None
         if cap and states.num_agents > cap:
@@ -123,6 +122,7 @@ def load_sequences(
         ep = imitation_from_states(states, observation, conventions, agents)
         used += _bucket_bytes(ep)
         if used > budget:
+            bar.close()
             raise ConfigError(
                 f"learner.cache_mb={learner.cache_mb}: the rendered demonstrations of "
                 f"learner.dataset pass it at episode {i + 1} of {len(reader)} "
@@ -131,6 +131,7 @@ def load_sequences(
             )
         steps += int(ep.mask.sum())
         (val if i in val_idx else train).setdefault(ep.actions.shape[0], []).append(ep)
+    bar.close()
     info = {
         "episodes": len(reader),
         "agent_steps": steps,
@@ -157,15 +158,32 @@ def windows(sources: list[_Sequences]) -> tuple[list[np.ndarray], list[np.ndarra
     return lengths, usable, weight
 
 
-def _batch(seqs: _Sequences, idx: np.ndarray, start: np.ndarray, length: int):
+def _batch(
+    seqs: _Sequences,
+    idx: np.ndarray,
+    start: np.ndarray,
+    length: int,
+    device: torch.device | None = None,
+):
+    """Windows ``start (B,)`` + ``length`` of the sequences ``idx (B,)``, time first
+    (``(L, B, ...)``), on ``device`` (the maps travel as float16 and are widened there)."""
     t = start[:, None] + np.arange(length)[None, :]  # (B, L)
     rows = idx[:, None]
-    maps = torch.from_numpy(seqs.maps[rows, t].astype(np.float32)).transpose(0, 1)
-    goal = torch.from_numpy(seqs.goal_vector[rows, t]).transpose(0, 1)
-    actions = torch.from_numpy(seqs.actions[rows, t]).T
-    valid = torch.from_numpy(seqs.valid[rows, t]).transpose(0, 1)
-    mask = torch.from_numpy(seqs.mask[rows, t]).T
+    dev = device or torch.device("cpu")
+
+    def put(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a)).to(dev, non_blocking=True)
+
+    maps = put(seqs.maps[rows, t]).float().transpose(0, 1)
+    goal = put(seqs.goal_vector[rows, t]).transpose(0, 1)
+    actions = put(seqs.actions[rows, t]).T
+    valid = put(seqs.valid[rows, t]).transpose(0, 1)
+    mask = put(seqs.mask[rows, t]).T
     return maps, goal, actions, valid, mask
+
+
+def _device(net: Primal2Net) -> torch.device:
+    return net.lstm.weight.device
 
 
 @torch.inference_mode()
@@ -179,7 +197,7 @@ def evaluate_sequences(
         for k in range(0, seqs.actions.shape[0], batch):
             idx = np.arange(k, min(k + batch, seqs.actions.shape[0]))
             start = np.zeros(idx.size, np.int64)
-            maps, goal, actions, valid, mask = _batch(seqs, idx, start, t_len)
+            maps, goal, actions, valid, mask = _batch(seqs, idx, start, t_len, _device(net))
             out = net.unroll(maps, goal)
             best = out.logits.argmax(dim=-1)
             hits += int(((best == actions) & mask).sum())
@@ -207,13 +225,17 @@ def bc_step(
     the ``usable (U,)`` sequences (``lengths (S,)`` active steps each); returns its stats."""
     idx = rng.choice(usable, size=learner.batch_size)
     start = rng.integers(0, np.maximum(lengths[idx] - length, 0) + 1)
-    maps, goal, actions, valid, mask = _batch(seqs, idx, start, length)
+    maps, goal, actions, valid, mask = _batch(seqs, idx, start, length, _device(net))
     out = net.unroll(maps, goal)
     logits = out.logits[mask]
     loss, _, imitate = convention_imitation_loss(
         logits, actions[mask], valid[mask], learner.invalid_labels
     )
-    stats = {"imitation_loss": float(loss.detach()), "imitated": float(imitate.float().mean())}
+    stats = {
+        "imitation_loss": float(loss.detach()),
+        "imitated": float(imitate.float().mean()),
+        "agent_steps": float(mask.sum()),
+    }
     if learner.bc_valid:
         lv = valid_loss(logits, valid[mask])
         loss = loss + learner.loss.valid_coef * lv
@@ -243,7 +265,10 @@ def train_bc(cfg: Config, session: TrainingSession, progress=None) -> TrainingSe
         raise ConfigError(f"learner={learner.name}: train_bc needs learner=bc")
     torch.set_num_threads(learner.threads)
     train, val, info = load_sequences(
-        learner, cfg.observation, cfg.conventions, progress=progress is not None
+        learner,
+        cfg.observation,
+        cfg.conventions,
+        progress=progress is not None and progress.enabled,
     )
     session.metrics.log(session.episode, "data", {k: float(v) for k, v in info.items()})
     # Windows that hold at least one active step; each step draws one source (episode length)
@@ -257,17 +282,18 @@ def train_bc(cfg: Config, session: TrainingSession, progress=None) -> TrainingSe
         group["lr"] = learner.bc_lr
     session.install_signal_handlers()
     window: list[dict] = []
+    meter = Meter(session.metrics, progress, session.episode, learner.log_every)
     try:
         while not session.out_of_budget():
             j = int(rng.choice(len(train), p=weight / weight.sum()))
             length = min(learner.seq_len, train[j].actions.shape[1])
-            window.append(bc_step(net, opt, train[j], usable[j], lengths[j], length, rng, learner))
+            stats = bc_step(net, opt, train[j], usable[j], lengths[j], length, rng, learner)
+            window.append(stats)
             session.episode += 1
-            if progress is not None:
-                progress.update(1)
-            if session.episode % learner.log_every == 0:
+            if meter.due(session.episode):
                 session.metrics.log(session.episode, "bc", mean_stats(window))
                 window = []
+            meter.episode(session.episode, int(stats["agent_steps"]), stats)
             if session.episode % learner.checkpoint_every == 0:
                 if val:
                     session.metrics.log(session.episode, "bc_val", evaluate_sequences(net, val))

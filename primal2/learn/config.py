@@ -12,7 +12,7 @@ from omegaconf import MISSING
 
 from primal2.env.config import TrainingWorldsConfig
 from primal2.errors import ConfigError
-from primal2.policy.config import InvalidLabels, LossConfig, Precision
+from primal2.policy.config import InvalidLabels, LossConfig, Precision, check_device
 
 
 class RLUpdate(str, Enum):
@@ -20,6 +20,13 @@ class RLUpdate(str, Enum):
 
     segment = "segment"
     episode = "episode"
+
+
+class A3CUpdate(str, Enum):
+    """What A3C's workers send the learner (learner.update)."""
+
+    experience = "experience"
+    gradients = "gradients"
 
 
 class ILSource(str, Enum):
@@ -68,6 +75,10 @@ class LearnerConfig:
     """episode i's world is drawn from (seed, i); the initial weights from seed"""
     threads: int = 1
     """torch threads per worker (and of the learner)"""
+    device: str = "auto"
+    """where the learner's forward/backward passes and optimizer run: auto (the first CUDA
+    device where torch sees one, else the CPU), cpu, cuda or cuda:N; rollout workers stay on
+    the CPU"""
     precision: Precision = Precision.float32
     """float32, or bfloat16: the network's convolutions under bfloat16 autocast in training
     (1.5-2.2x faster per step on a CPU with AMX; on one without bfloat16 units it runs, slower,
@@ -91,6 +102,7 @@ class LearnerConfig:
             )
         for key in ("max_episodes", "checkpoint_every", "log_every", "threads"):
             _at_least(key, getattr(self, key), 1)
+        check_device("learner.device", self.device)
         if self.resume and self.overwrite:
             raise ConfigError(
                 "learner.resume=true and learner.overwrite=true: choose one (continue the run in "
@@ -118,6 +130,17 @@ class A3CConfig(LearnerConfig):
     """RL episodes before this episode index update the value head only (the layers below it run
     without autograd), so that a policy trained by imitation (bc and DAgger train no value head)
     gets a critic before its advantages steer it"""
+    update: A3CUpdate = A3CUpdate.experience
+    """experience: workers play with inference-only networks and send their episodes (float16
+    observations), the learner computes every loss on its device (learner.device); gradients:
+    workers compute the gradients and the learner applies them (the paper's A3C). Both give the
+    same update for the same episodes (docs/scaling.md has the measurement behind the default)"""
+    worlds_per_worker: int = 1
+    """RL worlds each RL worker plays at once, one batched forward pass for all their agents
+    (each world is its own episode of the budget)"""
+    batch_episodes: int = 1
+    """learner.update=experience with rl_update=episode: RL episodes per optimizer step (their
+    agent-steps weighted alike; 1: one step per episode, as rl_update=episode)"""
     rl_update: RLUpdate = RLUpdate.segment
     """segment (one optimizer step per agent's segment, as the original) or episode (one step per
     RL episode on the team's segments together, each weighted by its length: the gradient of the
@@ -136,7 +159,7 @@ class A3CConfig(LearnerConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         self.worlds.check("learner.worlds")
-        for key in ("rl_steps", "il_steps", "max_segment"):
+        for key in ("rl_steps", "il_steps", "max_segment", "worlds_per_worker", "batch_episodes"):
             _at_least(key, getattr(self, key), 1)
         for key in ("rl_workers", "il_workers", "critic_warmup"):
             _at_least(key, getattr(self, key), 0)

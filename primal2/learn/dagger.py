@@ -39,14 +39,15 @@ from primal2.learn.bc import (
     windows,
 )
 from primal2.learn.config import DaggerConfig
+from primal2.learn.meter import Meter
 from primal2.learn.rollouts import ImitationEpisode
 from primal2.learn.session import TrainingSession
-from primal2.parallel import ActorPool, RayConfig, ray_session
+from primal2.parallel import ActorPool, RayConfig, node_id, ray_session
 from primal2.planners.base import make_planner
 from primal2.planners.config import PlannerConfig
 from primal2.policy.config import PolicyConfig
 from primal2.policy.losses import sample_actions
-from primal2.policy.net import make_training_net
+from primal2.policy.net import InferenceNet, make_training_net
 
 
 class DaggerCollector:
@@ -110,6 +111,8 @@ class DaggerCollector:
         """Episode ``episode`` with the policy of ``weights``; returns its labelled sequences
         (``(T, K, ...)`` for the ``K`` agents kept) and its stats."""
         self.net.load_state_dict(weights)
+        # The acting network needs no autograd: the oneDNN snapshot is faster on a CPU.
+        acting = InferenceNet(self.net, precision=self.learner.precision)
         learner = self.learner
         env, _ = training_env(
             learner.worlds,
@@ -128,7 +131,7 @@ class DaggerCollector:
         n = env.num_agents
         cap = learner.agents_per_episode
         keep = np.sort(rng.choice(n, size=min(cap, n), replace=False)) if cap else np.arange(n)
-        state = self.net.initial_state(n)
+        state = acting.initial_state(n)
         maps, goals, labels, valid, mask = [], [], [], [], []
         agree = total = unlabelled = 0
         while not env.done:
@@ -138,7 +141,7 @@ class DaggerCollector:
             labelled = not self.expert.gave_up  # its "everyone waits" is no label
             unlabelled += not labelled
             with torch.inference_mode():
-                out = self.net(torch.from_numpy(obs.maps), torch.from_numpy(obs.goal_vector), state)
+                out = acting(torch.from_numpy(obs.maps), torch.from_numpy(obs.goal_vector), state)
                 act = sample_actions(out.logits, torch.from_numpy(v), generator=gen).numpy()
             state = out.state
             active = env.state.active.copy()
@@ -172,6 +175,11 @@ class DaggerCollector:
             "unlabelled_steps": float(unlabelled),
         }
         return ep, stats
+
+    def job(self, weights: dict, episode: int, beta: float) -> tuple[ImitationEpisode, dict, dict]:
+        """:meth:`collect` on a Ray actor: also says where it ran (``{"worker", "node"}``)."""
+        ep, stats = self.collect(weights, episode, beta)
+        return ep, stats, {"worker": self.worker_id, "node": node_id()}
 
 
 def mix(weight: np.ndarray, n_seed: int, has_buffer: bool, fraction: float | None) -> np.ndarray:
@@ -256,20 +264,19 @@ def train_dagger(cfg: Config, session: TrainingSession, progress=None) -> Traini
     def beta(ep: int) -> float:
         return learner.dagger_beta * learner.dagger_decay**ep
 
-    def weights() -> dict:
-        return {k: v.detach().clone() for k, v in net.state_dict().items()}
+    meter = Meter(session.metrics, progress, session.episode, learner.log_every)
+    version = {"steps": 0, "logged": False}
 
     def ingest(ep: ImitationEpisode, stats: dict) -> None:
         buffer.add(ep)
         session.episode += 1
         collected.append(stats)
-        if progress is not None:
-            progress.update(1)
-        if session.episode % learner.log_every == 0:
+        if meter.due(session.episode):
             session.metrics.log(
                 session.episode, "dagger", {**mean_stats(collected), "buffer": float(len(buffer))}
             )
             collected.clear()
+        meter.episode(session.episode, int(ep.mask.sum()), stats)
         if session.episode % learner.checkpoint_every == 0:
             session.checkpoint("latest")
 
@@ -289,21 +296,27 @@ def train_dagger(cfg: Config, session: TrainingSession, progress=None) -> Traini
             j = int(rng.choice(len(sources), p=weight / weight.sum()))
             seg = min(length, sources[j].actions.shape[1])
             window.append(bc_step(net, opt, sources[j], usable[j], lengths[j], seg, rng, learner))
-        if len(window) >= learner.log_every:
+            version["steps"] += 1
+        meter.show(**window[-1])
+        # The first steps get their record at once, then every log_every steps.
+        if len(window) >= learner.log_every or not version["logged"]:
             session.metrics.log(session.episode, "bc", mean_stats(window))
             window.clear()
+            version["logged"] = True
 
     session.install_signal_handlers()
     try:
         if not cfg.ray.enabled:
             collector = DaggerCollector(*DaggerCollector.args(cfg))
             while not session.out_of_budget():
-                ep, stats = collector.collect(weights(), session.episode, beta(session.episode))
+                ep, stats = collector.collect(
+                    session.weights(), session.episode, beta(session.episode)
+                )
                 ingest(ep, stats)
                 train(steps_per_episode)
         else:
             args = [DaggerCollector.args(cfg, i) for i in range(learner.dagger_workers)]
-            _dagger_on_ray(cfg.ray, learner, args, session, weights, beta, ingest, train)
+            _dagger_on_ray(cfg.ray, learner, args, session, meter, version, beta, ingest, train)
     finally:
         session.restore_signal_handlers()
     return session
@@ -314,7 +327,8 @@ def _dagger_on_ray(
     learner: DaggerConfig,
     args: list[tuple],
     session: TrainingSession,
-    weights: Callable[[], dict],
+    meter: Meter,
+    version: dict,
     beta: Callable[[int], float],
     ingest: Callable[[ImitationEpisode, dict], None],
     train: Callable[[int], None],
@@ -324,7 +338,17 @@ def _dagger_on_ray(
 
     steps_per_episode = learner.dagger_steps
     with ray_session(ray_cfg):
-        pool = ActorPool(DaggerCollector, args)
+        pool = ActorPool(DaggerCollector, args, key="learner.dagger_workers")
+        # The weights go to the object store once per change, however many collectors start
+        # an episode with them.
+        put = {"steps": -1, "ref": None}
+        nodes: dict[int, str] = {}
+
+        def weights() -> object:
+            if put["steps"] != version["steps"]:
+                put["steps"], put["ref"] = version["steps"], ray.put(session.weights())
+            return put["ref"]
+
         # The learner trains while the collectors play, but at most dagger_steps steps per
         # collected episode (one episode of lead per worker), so a small early buffer is not
         # over-trained.
@@ -340,17 +364,22 @@ def _dagger_on_ray(
             count["trained"] += k
             return True
 
-        def on_result(episode: int, result: tuple[ImitationEpisode, dict]) -> None:
-            ingest(*result)
+        def on_result(episode: int, result: tuple[ImitationEpisode, dict, dict]) -> None:
+            ep, stats, where = result
+            if nodes.get(where["worker"]) != where["node"]:
+                nodes[where["worker"]] = where["node"]
+                session.metrics.log_info(session.episode, "worker", where)
+            ingest(ep, stats)
             count["ingested"] += 1
 
         def on_restart(index: int) -> None:
+            meter.restart(session.episode)
             session.metrics.log(session.episode, "events", {"worker_restarts": 1.0})
 
         try:
             pool.run(
                 iter(range(session.episode, learner.max_episodes)),
-                lambda worker, ep: worker.collect.remote(ray.put(weights()), ep, beta(ep)),
+                lambda worker, ep: worker.job.remote(weights(), ep, beta(ep)),
                 on_result,
                 session.out_of_budget,
                 on_restart,

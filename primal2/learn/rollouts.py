@@ -23,7 +23,10 @@ from primal2.data.replay_state import EpisodeStates
 from primal2.env.config import ConventionsConfig, ObservationConfig
 from primal2.env.environment import Environment
 from primal2.planners.base import Planner
-from primal2.policy.net import Primal2Net
+from primal2.policy.net import InferenceNet, Primal2Net
+
+#: A network that acts: the training network, or its inference-only snapshot.
+Policy = Primal2Net | InferenceNet
 
 
 @dataclass
@@ -76,98 +79,188 @@ def sample_valid(probs: np.ndarray, valid: np.ndarray, rng: np.random.Generator)
 
 
 @torch.inference_mode()
-def _step(net: Primal2Net, maps: np.ndarray, goal: np.ndarray, state):
+def _step(net: Policy, maps: np.ndarray, goal: np.ndarray, state):
     out = net(torch.from_numpy(maps), torch.from_numpy(goal), state)
     return out.policy.numpy(), out.value.numpy(), out.state
 
 
-def collect_rl_episode(
-    env: Environment, net: Primal2Net, rng: np.random.Generator, max_segment: int = 256
-) -> RLEpisode:
-    """Play one episode with the current network and cut it into segments (see module doc)."""
-    n = env.num_agents
-    env.reset()
-    env.warm_up()
-    obs = env.observe()
-    valid = env.valid_actions()
-    state = net.initial_state(n)
-    buf: list[list[tuple]] = [[] for _ in range(n)]
-    state0 = [(state[0][i].numpy().copy(), state[1][i].numpy().copy()) for i in range(n)]
-    segments: list[Segment] = []
-    total_reward = 0.0
-    valid_hits = 0
-    argmax_valid = 0
-    decisions = 0
-    stays = 0
+class _World:
+    """One world's part of a batched RL collection: its agents' rows, buffers and tallies."""
 
-    def close(i: int, bootstrap: float, new_state) -> None:
-        rows = buf[i]
+    def __init__(self, env: Environment, rng: np.random.Generator, offset: int, maps_dtype):
+        self.env = env
+        self.rng = rng
+        self.n = env.num_agents
+        self.rows = slice(offset, offset + self.n)
+        self.maps_dtype = maps_dtype
+        self.buf: list[list[tuple]] = [[] for _ in range(self.n)]
+        self.state0: list[tuple[np.ndarray, np.ndarray]] = []
+        self.segments: list[Segment] = []
+        self.total_reward = 0.0
+        self.valid_hits = self.argmax_valid = self.decisions = self.stays = 0
+        self.closing: list[int] = []
+
+    def start(self, state) -> None:
+        env = self.env
+        env.reset()
+        env.warm_up()
+        self.obs = env.observe()
+        self.valid = env.valid_actions()
+        h, c = state[0][self.rows], state[1][self.rows]
+        self.state0 = [(h[i].numpy().copy(), c[i].numpy().copy()) for i in range(self.n)]
+
+    def close(self, i: int, bootstrap: float, h: torch.Tensor, c: torch.Tensor) -> None:
+        """End agent ``i``'s segment; ``h, c`` are this world's rows of the state after it."""
+        rows = self.buf[i]
         if rows:
-            segments.append(
+            self.segments.append(
                 Segment(
-                    maps=np.stack([r[0] for r in rows]),
+                    maps=np.stack([r[0] for r in rows]).astype(self.maps_dtype, copy=False),
                     goal_vector=np.stack([r[1] for r in rows]),
                     actions=np.array([r[2] for r in rows], dtype=np.int64),
                     rewards=np.array([r[3] for r in rows], dtype=np.float32),
                     values=np.array([r[4] for r in rows], dtype=np.float32),
                     valid=np.stack([r[5] for r in rows]),
                     bootstrap=float(bootstrap),
-                    state0=state0[i],
+                    state0=self.state0[i],
                 )
             )
-        buf[i] = []
-        state0[i] = (new_state[0][i].numpy().copy(), new_state[1][i].numpy().copy())
+        self.buf[i] = []
+        self.state0[i] = (h[i].numpy().copy(), c[i].numpy().copy())
 
-    while not env.done:
-        probs, values, new_state = _step(net, obs.maps, obs.goal_vector, state)
-        active = env.state.active.copy()
-        actions = sample_valid(probs, valid, rng)
-        actions[~active] = 0
-        res = env.step(actions)
-        act = np.flatnonzero(active)
-        decisions += act.size
-        valid_hits += int(valid[act, actions[act]].sum())
-        argmax_valid += int(valid[act, probs[act].argmax(axis=1)].sum())
-        stays += int((actions[act] == 0).sum())
-        total_reward += float(res.rewards.sum())
-        for i in act:
-            buf[i].append(
-                (
-                    obs.maps[i],
-                    obs.goal_vector[i],
-                    int(actions[i]),
-                    float(res.rewards[i]),
-                    float(values[i]),
-                    valid[i].copy(),
-                )
+    def stats(self) -> dict:
+        m = self.env.metrics()
+        d, segs = self.decisions, self.segments
+        return {
+            "reward": self.total_reward / self.n,
+            "episode_length": float(m["steps"]),
+            "throughput": float(m["throughput"]),
+            "goals_reached": float(m["goals_reached"]),
+            "valid_rate": self.argmax_valid / d if d else 1.0,
+            "sampled_valid_rate": self.valid_hits / d if d else 1.0,
+            "stay_rate": self.stays / d if d else 0.0,
+            "mean_value": float(np.mean([s.values.mean() for s in segs])) if segs else 0.0,
+            "agent_steps": float(d),
+        }
+
+
+def collect_rl_episode(
+    env: Environment,
+    net: Policy,
+    rng: np.random.Generator,
+    max_segment: int = 256,
+    maps_dtype: type = np.float32,
+) -> RLEpisode:
+    """Play one episode with the current network and cut it into segments (see module doc)."""
+    return collect_rl_episodes([env], net, [rng], max_segment, maps_dtype)[0]
+
+
+def collect_rl_episodes(
+    envs: list[Environment],
+    net: Policy,
+    rngs: list[np.random.Generator],
+    max_segment: int = 256,
+    maps_dtype: type = np.float32,
+) -> list[RLEpisode]:
+    """Play one episode in each of ``envs`` at once, all their agents in one batched forward
+    pass per step (``learner.worlds_per_worker``), and cut each into segments (see the module
+    doc). World ``k`` samples with ``rngs[k]``, so its episode is the one it would play alone
+    (up to the float rounding of a larger batch). ``net`` is a :class:`Primal2Net` or an
+    :class:`InferenceNet`; the segments' maps are stored as ``maps_dtype`` (float16 to travel).
+    """
+    worlds: list[_World] = []
+    offset = 0
+    for env, rng in zip(envs, rngs, strict=True):
+        worlds.append(_World(env, rng, offset, maps_dtype))
+        offset += env.num_agents
+    state = net.initial_state(offset)
+    for w in worlds:
+        w.start(state)
+    while True:
+        live = [w for w in worlds if not w.env.done]
+        if not live:
+            break
+        # The agents of the worlds still playing, in one batch.
+        rows = np.concatenate([np.arange(w.rows.start, w.rows.stop) for w in live])
+        everyone = rows.size == offset
+        sel = torch.from_numpy(rows)
+        maps = np.concatenate([w.obs.maps for w in live]) if len(live) > 1 else live[0].obs.maps
+        goal = (
+            np.concatenate([w.obs.goal_vector for w in live])
+            if len(live) > 1
+            else live[0].obs.goal_vector
+        )
+        st = state if everyone else (state[0][sel], state[1][sel])
+        probs, values, new_state = _step(net, maps, goal, st)
+        if everyone:
+            state = new_state
+        else:
+            # Out of place: the states may be inference tensors, which cannot change in place.
+            state = (
+                state[0].index_copy(0, sel, new_state[0]),
+                state[1].index_copy(0, sel, new_state[1]),
             )
-        state = new_state
-        obs = env.observe()
-        valid = env.valid_actions()
-        full = [i for i in act if len(buf[i]) >= max_segment]
-        ending = env.done
-        need_value = [i for i in act if (ending or i in full) and not res.reached[i] and buf[i]]
-        boot = {}
-        if need_value:
-            _, v_next, _ = _step(net, obs.maps, obs.goal_vector, state)
-            boot = {i: float(v_next[i]) for i in need_value}
-        for i in act:
-            if res.reached[i]:
-                close(i, 0.0, state)
-            elif ending or i in full:
-                close(i, boot.get(i, 0.0), state)
-    m = env.metrics()
-    stats = {
-        "reward": total_reward / n,
-        "episode_length": float(m["steps"]),
-        "throughput": float(m["throughput"]),
-        "goals_reached": float(m["goals_reached"]),
-        "valid_rate": argmax_valid / decisions if decisions else 1.0,
-        "sampled_valid_rate": valid_hits / decisions if decisions else 1.0,
-        "stay_rate": stays / decisions if decisions else 0.0,
-        "mean_value": float(np.mean([s.values.mean() for s in segments])) if segments else 0.0,
-    }
-    return RLEpisode(segments=segments, stats=stats)
+        base = 0
+        need: list[tuple[_World, list[int]]] = []
+        for w in live:
+            k = slice(base, base + w.n)
+            base += w.n
+            _play(w, probs[k], values[k], max_segment, need)
+        boot: dict[int, dict[int, float]] = {}
+        if need:
+            # One forward pass for the bootstrap values of every world that needs some.
+            nrows = np.concatenate([np.arange(w.rows.start, w.rows.stop) for w, _ in need])
+            nsel = torch.from_numpy(nrows)
+            nmaps = np.concatenate([w.obs.maps for w, _ in need])
+            ngoal = np.concatenate([w.obs.goal_vector for w, _ in need])
+            _, v_next, _ = _step(net, nmaps, ngoal, (state[0][nsel], state[1][nsel]))
+            base = 0
+            for w, ids in need:
+                boot[id(w)] = {i: float(v_next[base + i]) for i in ids}
+                base += w.n
+        for w in live:
+            h, c = state[0][w.rows], state[1][w.rows]
+            b = boot.get(id(w), {})
+            for i in w.closing:
+                w.close(i, b.get(i, 0.0), h, c)
+    return [RLEpisode(segments=w.segments, stats=w.stats()) for w in worlds]
+
+
+def _play(w: _World, probs: np.ndarray, values: np.ndarray, max_segment: int, need: list) -> None:
+    """Sample and take one step of world ``w`` (its agents' ``probs (n, 5)`` and ``values
+    (n,)``), buffer the experience and mark the segments it closes (``w.closing``, with the
+    bootstrap each needs); worlds needing bootstrap values are appended to ``need``."""
+    env = w.env
+    active = env.state.active.copy()
+    actions = sample_valid(probs, w.valid, w.rng)
+    actions[~active] = 0
+    res = env.step(actions)
+    act = np.flatnonzero(active)
+    valid, obs = w.valid, w.obs
+    w.decisions += act.size
+    w.valid_hits += int(valid[act, actions[act]].sum())
+    w.argmax_valid += int(valid[act, probs[act].argmax(axis=1)].sum())
+    w.stays += int((actions[act] == 0).sum())
+    w.total_reward += float(res.rewards.sum())
+    for i in act:
+        w.buf[i].append(
+            (
+                obs.maps[i],
+                obs.goal_vector[i],
+                int(actions[i]),
+                float(res.rewards[i]),
+                float(values[i]),
+                valid[i].copy(),
+            )
+        )
+    w.obs = env.observe()
+    w.valid = env.valid_actions()
+    ending = env.done
+    full = {int(i) for i in act if len(w.buf[i]) >= max_segment}
+    w.closing = [int(i) for i in act if res.reached[i] or ending or i in full]
+    ids = [i for i in w.closing if not res.reached[i] and w.buf[i]]
+    if ids:
+        need.append((w, ids))
 
 
 @dataclass

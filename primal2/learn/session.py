@@ -26,6 +26,7 @@ from primal2.learn.training_log import MetricsLog, plot_curves
 from primal2.models import resolve_checkpoint
 from primal2.plain import plain
 from primal2.policy.checkpoint import load_checkpoint, save_checkpoint
+from primal2.policy.device import resolve_device
 from primal2.policy.losses import make_optimizer
 from primal2.policy.net import Primal2Net, make_training_net
 
@@ -44,8 +45,12 @@ class TrainingSession:
 
     Raises:
         ConfigError: a fresh run in a run dir that holds an earlier run
-            (:mod:`primal2.learn.preflight`), or a resume without a checkpoint; nothing has been
-            written then.
+            (:mod:`primal2.learn.preflight`), a resume without a checkpoint, or a
+            ``learner.device`` this machine does not have; nothing has been written then.
+
+    Attributes:
+        device: where the network and the optimizer live (``learner.device``); checkpoints
+            load on any device (they are read onto the CPU, then moved).
     """
 
     def __init__(
@@ -58,6 +63,7 @@ class TrainingSession:
         self.learner = cfg.learner
         self.dir = Path(out_dir)
         earlier = check_run_dir(self.dir, self.learner)
+        self.device = resolve_device(self.learner.device, "learner.device")
         self.ckpt_dir = self.dir / "checkpoints"
         # The initial weights follow learner.seed, as the worlds and the sampling do.
         torch.manual_seed(self.learner.seed)
@@ -75,6 +81,7 @@ class TrainingSession:
                 )
             ck = load_checkpoint(latest, cfg.observation, cfg.policy)
             self.net.load_state_dict(ck.net_state)
+            self.net.to(self.device)
             self.optimizer = make_opt(self.net)
             ck.restore_optimizer(self.optimizer)
             self.episode = int(ck.episode)
@@ -85,6 +92,7 @@ class TrainingSession:
                 init = resolve_checkpoint(self.learner.init)
                 ck = load_checkpoint(init, cfg.observation, cfg.policy)
                 self.net.load_state_dict(ck.net_state)
+            self.net.to(self.device)
             self.optimizer = make_opt(self.net)
         # learner.overwrite=true: the earlier run goes only once this one could start.
         clear_outputs(earlier)
@@ -103,6 +111,10 @@ class TrainingSession:
 
     def remaining_episodes(self) -> int:
         return max(self.learner.max_episodes - self.episode, 0)
+
+    def weights(self) -> dict:
+        """A CPU copy of the network's weights, for the workers (which run on the CPU)."""
+        return {k: v.detach().to("cpu", copy=True) for k, v in self.net.state_dict().items()}
 
     # ---------------------------------------------------------------------------------- signals
     def install_signal_handlers(self) -> None:

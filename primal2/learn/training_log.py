@@ -1,9 +1,11 @@
 """Training metrics: a JSONL file, TensorBoard scalars and a PNG of the curves.
 
 Every record is one JSON object per line in ``metrics.jsonl`` with at least ``episode`` (the global
-episode count), ``kind`` (``rl``, ``il`` or ``bc``) and ``time`` (seconds since the run started);
-the other keys are the measured values (reward, episode length, valid rate, throughput, losses,
-episodes/s). The same values go to TensorBoard under ``KIND/KEY``.
+episode count), ``kind`` (``rl``, ``il``, ``bc``, ``dagger``, ``train``, ...) and ``time``
+(seconds since the run started); the other keys are the measured values (reward, episode length,
+valid rate, throughput, losses, episodes/min). The same values go to TensorBoard under
+``KIND/KEY`` (``RUN_DIR/tb``; ``tensorboard --logdir outputs``). Records of text, such as the Ray
+node each worker ran on (kind ``worker``), go to the JSONL file only.
 """
 
 from __future__ import annotations
@@ -14,10 +16,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-try:  # TensorBoard is optional at run time: the JSONL file is the source of truth.
-    from torch.utils.tensorboard import SummaryWriter
-except ImportError:  # pragma: no cover - tensorboard is a dependency
-    SummaryWriter = None  # type: ignore[assignment]
+from torch.utils.tensorboard import SummaryWriter
 
 
 class MetricsLog:
@@ -35,7 +34,8 @@ class MetricsLog:
         self.path = self.dir / "metrics.jsonl"
         self._file = open(self.path, "a")
         self._t0 = time.monotonic() - start_time
-        self._tb = SummaryWriter(str(self.dir / "tb")) if (tensorboard and SummaryWriter) else None
+        # flush_secs: events reach the file within seconds, so a run can be watched live.
+        self._tb = SummaryWriter(str(self.dir / "tb"), flush_secs=10) if tensorboard else None
 
     @property
     def elapsed(self) -> float:
@@ -52,6 +52,12 @@ class MetricsLog:
                 rec[k] = v
                 if self._tb is not None:
                     self._tb.add_scalar(f"{kind}/{k}", v, episode)
+        self._file.write(json.dumps(rec) + "\n")
+        self._file.flush()
+
+    def log_info(self, episode: int, kind: str, values: dict[str, str | int | float]) -> None:
+        """A record of text and numbers (e.g. a worker's Ray node), to the JSONL file only."""
+        rec = {"episode": int(episode), "kind": kind, "time": round(self.elapsed, 3), **values}
         self._file.write(json.dumps(rec) + "\n")
         self._file.flush()
 
@@ -89,7 +95,10 @@ def plot_curves(metrics_path: str | Path, out_png: str | Path, smooth: int = 20)
     )
     for r in recs:
         for k, v in r.items():
-            if k in ("episode", "kind", "time"):
+            # Text records (a worker's node) and counters of workers are no curves.
+            if k in ("episode", "kind", "time") or r["kind"] == "worker":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float):
                 continue
             xs, ys = series[k][r["kind"]]
             xs.append(r["episode"])

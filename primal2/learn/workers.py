@@ -1,16 +1,23 @@
-"""Training workers (the paper's meta-agents): each plays one episode per job and returns gradients.
+"""Training workers (the paper's meta-agents): each plays episodes with the latest weights and
+returns their experience or their gradients.
 
-An RL worker runs a team drawn from ``learner.worlds`` with the current weights and returns one
-A3C gradient per segment (:mod:`primal2.learn.rollouts`), or with ``learner.rl_update=episode``
-one for the whole episode (the segments' length-weighted mean). An imitation worker returns one
-behaviour cloning gradient per expert episode, the expert being live (the ``expert=`` planner,
-ODrM* eps=2 in the paper) or a recorded dataset. Workers run as Ray actors
-(:mod:`primal2.learn.a3c`) or in the learner's own process.
+An RL worker runs teams drawn from ``learner.worlds`` (``learner.worlds_per_worker`` worlds at
+once, one batched forward pass for all their agents) with an inference-only snapshot of the
+current weights (:class:`primal2.policy.net.InferenceNet`). With ``learner.update=experience``
+it returns the segments (:mod:`primal2.learn.rollouts`; float16 observations) and the learner
+computes the losses on its device; with ``learner.update=gradients`` it returns one A3C
+gradient per segment, or with ``learner.rl_update=episode`` one for the whole episode (the
+segments' length-weighted mean). An imitation worker returns each expert episode (the expert
+live, the ``expert=`` planner, ODrM* eps=2 in the paper, or a recorded dataset), or its behaviour
+cloning gradient. Workers run as Ray actors (:mod:`primal2.learn.a3c`) or in the learner's own
+process; each result names the Ray node it ran on.
 """
 
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Sequence
 from enum import Enum
 
 import numpy as np
@@ -22,17 +29,20 @@ from primal2.env.environment import Environment
 from primal2.env.randomization import training_env
 from primal2.errors import ConfigError
 from primal2.learn.bc import open_datasets
-from primal2.learn.config import A3CConfig, ILSource, RLUpdate
+from primal2.learn.config import A3CConfig, A3CUpdate, ILSource, RLUpdate
 from primal2.learn.gradients import episode_gradient, imitation_gradient
 from primal2.learn.rollouts import (
+    ImitationEpisode,
+    RLEpisode,
     collect_imitation_episode,
-    collect_rl_episode,
+    collect_rl_episodes,
     imitation_from_states,
 )
+from primal2.parallel import node_id
 from primal2.planners.base import Planner, make_planner
 from primal2.planners.config import PlannerConfig
 from primal2.policy.config import PolicyConfig
-from primal2.policy.net import make_training_net
+from primal2.policy.net import InferenceNet, make_training_net
 
 
 class Kind(str, Enum):
@@ -43,6 +53,11 @@ class Kind(str, Enum):
 
 
 RL, IL = Kind.rl, Kind.il
+
+#: The dtype of the observation maps that experience workers send: half the bytes of float32;
+#: the maps are 0/1 except the goal-distance channel, whose float16 rounding (relative 1e-3) is
+#: far below the noise of a policy gradient.
+EXPERIENCE_MAPS = np.float16
 
 
 class TrainingWorker:
@@ -127,55 +142,93 @@ class TrainingWorker:
         return env
 
     def job(self, weights: dict, episode: int) -> dict:
-        """Play episode ``episode`` with ``weights`` and return its gradients.
+        """Play episode ``episode`` with ``weights``; :meth:`play` of that one episode."""
+        return self.play(weights, [episode])[0]
+
+    def play(self, weights: dict, episodes: Sequence[int]) -> list[dict]:
+        """Play ``episodes`` with ``weights`` (RL workers: at once, one batched forward pass;
+        imitation workers: one after the other) and return one result per episode.
 
         Returns:
-            ``{"kind", "episode", "gradients": [list of arrays, ...], "stats": {...}}``, ``kind``
-            the metrics kind (``rl`` or ``il``); an imitation episode whose expert timed out
-            from the start has no gradients.
+            per episode, ``{"kind", "episode", "stats", "worker", "node", ...}`` with
+            ``"gradients": [list of arrays, ...]`` (``learner.update=gradients``; an imitation
+            episode whose expert timed out from the start has none), or ``"segments":
+            [Segment, ...]`` (RL) / ``"imitation": ImitationEpisode | None`` (imitation) with
+            ``learner.update=experience``. ``kind`` is the metrics kind (``rl`` or ``il``);
+            the stats hold the worker's CPU seconds (``cpu_seconds``, shared out evenly).
         """
+        t0 = time.process_time()
         self.net.load_state_dict(weights)
-        learner = self.learner
-        loss_cfg = learner.loss
         if self.kind == RL:
-            env = self._env(episode, learner.rl_steps)
-            rng = np.random.default_rng(np.random.SeedSequence([learner.seed, episode, 7]))
-            ep = collect_rl_episode(env, self.net, rng, max_segment=learner.max_segment)
-            warmup = episode < learner.critic_warmup
-            # One optimizer step per group: the whole episode, or each segment on its own.
-            if learner.rl_update == RLUpdate.episode:
-                groups = [ep.segments] if ep.segments else []
-            else:
-                groups = [[seg] for seg in ep.segments]
-            grads, losses = [], []
-            for group in groups:
-                g, terms = episode_gradient(self.net, group, loss_cfg, warmup)
-                grads.append(g)
-                losses.append(terms)
+            out = self._rl(list(episodes))
+        else:
+            out = [self._il(e) for e in episodes]
+        cpu = (time.process_time() - t0) / max(len(out), 1)
+        node = node_id()
+        for r in out:
+            r["stats"]["cpu_seconds"] = cpu
+            r["worker"] = self.worker_id
+            r["node"] = node
+        return out
+
+    def _rl(self, episodes: list[int]) -> list[dict]:
+        learner = self.learner
+        envs = [self._env(e, learner.rl_steps) for e in episodes]
+        rngs = [
+            np.random.default_rng(np.random.SeedSequence([learner.seed, e, 7])) for e in episodes
+        ]
+        # The acting network needs no autograd: the oneDNN snapshot is faster on a CPU.
+        acting = InferenceNet(self.net, precision=learner.precision)
+        experience = learner.update == A3CUpdate.experience
+        dtype = EXPERIENCE_MAPS if experience else np.float32
+        eps = collect_rl_episodes(envs, acting, rngs, learner.max_segment, dtype)
+        out = []
+        for e, ep in zip(episodes, eps, strict=True):
+            warmup = e < learner.critic_warmup
             stats = dict(ep.stats)
             stats["critic_warmup"] = float(warmup)
-            for key in ("value", "policy", "valid", "entropy"):
-                if losses:
-                    stats[f"{key}_loss"] = float(np.mean([t[key] for t in losses]))
             stats["segments"] = float(len(ep.segments))
-            stats["optimizer_steps"] = float(len(grads))
-            return {"kind": RL.value, "episode": episode, "gradients": grads, "stats": stats}
-        if self.expert is not None:
-            env = self._env(episode, learner.il_steps)
-            ep = collect_imitation_episode(env, self.expert, self.time_limit)
+            if experience:
+                out.append(
+                    {"kind": RL.value, "episode": e, "segments": ep.segments, "stats": stats}
+                )
+            else:
+                out.append(self._rl_gradients(e, ep, warmup, stats))
+        return out
+
+    def _rl_gradients(self, episode: int, ep: RLEpisode, warmup: bool, stats: dict) -> dict:
+        learner = self.learner
+        # One optimizer step per group: the whole episode, or each segment on its own.
+        if learner.rl_update == RLUpdate.episode:
+            groups = [ep.segments] if ep.segments else []
         else:
-            assert self.reader is not None  # learner.il_source=dataset (see __init__)
-            k = int(np.random.default_rng([learner.seed, episode]).integers(len(self.reader)))
-            ep = imitation_from_states(self.reader.states(k), self.observation, self.conventions)
+            groups = [[seg] for seg in ep.segments]
+        grads, losses = [], []
+        for group in groups:
+            g, terms = episode_gradient(self.net, group, learner.loss, warmup)
+            grads.append(g)
+            losses.append(terms)
+        for key in ("value", "policy", "valid", "entropy"):
+            if losses:
+                stats[f"{key}_loss"] = float(np.mean([t[key] for t in losses]))
+        stats["optimizer_steps"] = float(len(grads))
+        return {"kind": RL.value, "episode": episode, "gradients": grads, "stats": stats}
+
+    def _il(self, episode: int) -> dict:
+        learner = self.learner
+        ep = self._imitation_episode(episode)
+        if ep is not None:
+            ep.stats["agent_steps"] = float(ep.mask.sum())
         if ep is None:
-            return {
-                "kind": IL.value,
-                "episode": episode,
-                "gradients": [],
-                "stats": {"expert_timed_out": 1.0},
-            }
+            stats = {"expert_timed_out": 1.0}
+            if learner.update == A3CUpdate.experience:
+                return {"kind": IL.value, "episode": episode, "imitation": None, "stats": stats}
+            return {"kind": IL.value, "episode": episode, "gradients": [], "stats": stats}
+        if learner.update == A3CUpdate.experience:
+            ep.maps = ep.maps.astype(EXPERIENCE_MAPS)
+            return {"kind": IL.value, "episode": episode, "imitation": ep, "stats": dict(ep.stats)}
         g, stats = imitation_gradient(
-            self.net, ep, loss_cfg, learner.il_valid, learner.invalid_labels
+            self.net, ep, learner.loss, learner.il_valid, learner.invalid_labels
         )
         return {
             "kind": IL.value,
@@ -183,3 +236,12 @@ class TrainingWorker:
             "gradients": [g],
             "stats": {**ep.stats, **stats},
         }
+
+    def _imitation_episode(self, episode: int) -> ImitationEpisode | None:
+        learner = self.learner
+        if self.expert is not None:
+            env = self._env(episode, learner.il_steps)
+            return collect_imitation_episode(env, self.expert, self.time_limit)
+        assert self.reader is not None  # learner.il_source=dataset (see __init__)
+        k = int(np.random.default_rng([learner.seed, episode]).integers(len(self.reader)))
+        return imitation_from_states(self.reader.states(k), self.observation, self.conventions)

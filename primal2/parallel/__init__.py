@@ -7,7 +7,7 @@
 - :func:`task_map`: stateless tasks (record an episode, evaluate a scenario), a bounded number in
   flight, results as they finish, a project error raised in a task raised again here.
 - :class:`ActorPool`: stateful workers (training), each busy with one job at a time, restarted by
-  Ray when they die, their lost job given again.
+  Ray when they die, their lost job given to the next free actor.
 
 Record, evaluate, a3c and dagger all go through these.
 """
@@ -19,6 +19,7 @@ import logging
 import signal
 import sys
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Optional, TypeVar
@@ -160,24 +161,39 @@ def _one_cpu(fn: Callable[..., Any], *args: Any) -> Any:
     return fn(*args)
 
 
+#: Times a task lost with its worker or node is run again (Ray's retries of system failures; a
+#: task that raises is never retried).
+TASK_RETRIES = 3
+
+
 def task_map(
-    fn: Callable[..., Any], items: Iterable[T], shared: tuple = (), *, cpus: int
+    fn: Callable[..., Any],
+    items: Iterable[T],
+    shared: tuple = (),
+    *,
+    cpus: int,
+    retries: int = TASK_RETRIES,
 ) -> Iterator[tuple[T, Any]]:
     """``fn(item, *shared)`` for every item, as Ray tasks of one CPU, inside a :func:`ray_session`;
     yields ``(item, result)`` in the order they finish.
 
     At most ``2 * cpus`` tasks are in flight, so that a long list costs no memory up front and
     every worker has its next task waiting. ``shared`` values go to the object store once. Tasks
-    still running when the consumer stops (an error, a ``break``) are cancelled.
+    still running when the consumer stops (an error, a ``break``) are cancelled. A task whose
+    worker process or node is lost (a node leaves the cluster, a worker is killed) runs again,
+    up to ``retries`` times, wherever the cluster has room; a task that raises does not.
 
     Raises:
         Primal2Error: the project error a task raised, as itself.
-        TaskFailed: a task whose worker died; its ``item`` says which.
+        TaskFailed: a task whose worker died more than ``retries`` times; its ``item`` says
+            which.
     """
     import ray
     from ray.exceptions import RayError
 
-    remote = ray.remote(num_cpus=1, max_retries=0)(_one_cpu)
+    # max_retries counts system failures only (retry_exceptions stays off): a project error
+    # is an answer, not a loss.
+    remote = ray.remote(num_cpus=1, max_retries=int(retries))(_one_cpu)
     refs = [ray.put(v) for v in shared]
     todo = iter(items)
     in_flight: dict[Any, T] = {}
@@ -204,6 +220,27 @@ def task_map(
 
 
 _END: Any = object()
+#: What a job function of :meth:`ActorPool.run` returns when it has no more jobs.
+END: Any = _END
+
+
+def cluster_cpus() -> int:
+    """The CPUs of the Ray cluster this process is connected to (all its nodes)."""
+    import ray
+
+    return int(ray.cluster_resources().get("CPU", 0))
+
+
+def check_workers(count: int, key: str) -> None:
+    """Raise a :class:`ConfigError` naming ``key`` when ``count`` one-CPU workers exceed the
+    CPUs of the connected cluster (the extra ones would never start)."""
+    cpus = cluster_cpus()
+    if count > cpus:
+        raise ConfigError(
+            f"{key}={count}: more workers than the {cpus} CPUs of the Ray cluster (raise "
+            "ray.num_cpus for a local cluster, add nodes to the one at ray.address, or use "
+            "fewer workers)"
+        )
 
 
 # ----------------------------------------------------------------------------------- actors
@@ -212,18 +249,30 @@ class ActorPool:
 
     Each actor holds one CPU (plus ``resources``) and is spread over the cluster's nodes. An actor
     that dies is restarted by Ray (``max_restarts=-1``); :meth:`run` reports the death once
-    (``on_restart``), sends the actor ``pid()`` until it answers again, then gives it back the job
-    it lost. Actor classes therefore define ``pid()``.
+    (``on_restart``), gives the job it lost to the next actor that is free (the restarted one
+    included, once it answers ``pid()`` again: actor classes therefore define ``pid()``), so
+    that a job lost with a node that never comes back is done elsewhere.
 
     Args:
         cls: the actor class.
         args: one tuple of constructor arguments per actor.
         resources: extra Ray resources per actor (e.g. ``{"GPU": 1}``).
+        key: the config key that sets the number of actors, for the error below.
+
+    Raises:
+        ConfigError: more actors than the cluster has CPUs (they would wait forever for one).
     """
 
-    def __init__(self, cls: type, args: list[tuple], resources: dict | None = None):
+    def __init__(
+        self,
+        cls: type,
+        args: list[tuple],
+        resources: dict | None = None,
+        key: str = "workers",
+    ):
         import ray
 
+        check_workers(len(args), key)
         options: dict[str, Any] = {
             "num_cpus": 1,
             "max_restarts": -1,
@@ -237,7 +286,7 @@ class ActorPool:
 
     def run(
         self,
-        jobs: Iterator[Any],
+        jobs: Iterator[Any] | Callable[[int], Any],
         call: Callable[[Any, Any], Any],
         on_result: Callable[[Any, Any], None],
         stop: Callable[[], bool],
@@ -247,7 +296,8 @@ class ActorPool:
         """Keep every actor busy until ``jobs`` runs out or ``stop()`` is true.
 
         Args:
-            jobs: the jobs, handed out one at a time as actors come free.
+            jobs: the jobs, handed out one at a time as actors come free; or a function of
+                the actor's index that returns its next job (:data:`END` when there is none).
             call: ``call(actor, job)`` submits a job and returns its object ref.
             on_result: ``on_result(job, result)`` takes each finished job (not called once
                 ``stop()`` is true: results past the budget are dropped).
@@ -261,13 +311,23 @@ class ActorPool:
         died = (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError)
         # ref -> (actor index, its job, whether the ref is a probe of a restarting actor)
         pending: dict[Any, tuple[int, Any, bool]] = {}
+        # Jobs of actors that died, for the next actor that is free: a restarting actor may
+        # never come back (its node left and no other has room), and its job must not wait.
+        lost: deque = deque()
+        free: set[int] = set()  # live actors with nothing to do (the jobs ran out)
 
         def submit(index: int) -> None:
             if stop():
                 return
-            job = next(jobs, _END)
-            if job is not _END:
-                pending[call(self.actors[index], job)] = (index, job, False)
+            if lost:
+                job = lost.popleft()
+            else:
+                job = jobs(index) if callable(jobs) else next(jobs, _END)
+            if job is _END:
+                free.add(index)
+                return
+            free.discard(index)
+            pending[call(self.actors[index], job)] = (index, job, False)
 
         for index in range(len(self.actors)):
             submit(index)
@@ -282,14 +342,17 @@ class ActorPool:
             try:
                 result = ray.get(done[0])
             except died:
+                free.discard(index)
                 if not probing:
                     on_restart(index)
-                pending[actor.pid.remote()] = (index, job, True)
+                    lost.append(job)
+                    while lost and free:
+                        submit(free.pop())
+                pending[actor.pid.remote()] = (index, None, True)
                 continue
             if probing:
-                # Restarted: its lost job again, unless the budget ran out meanwhile.
-                if not stop():
-                    pending[call(actor, job)] = (index, job, False)
+                # Restarted: the next job (a lost one first), unless the budget ran out.
+                submit(index)
                 continue
             if stop():
                 continue

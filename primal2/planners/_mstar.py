@@ -13,6 +13,14 @@ array rows and no Python object:
     until the agent leaves it, and a path's cost is the true sum of costs (each agent's last
     arrival time). After ``pmax`` waits a parked agent stays for good (``goal + HW * (pmax +
     1)``), which keeps the search space finite;
+  - :data:`COMMIT` (the same true sum of costs, another state space): every move and every wait
+    costs 1, except that an agent on its goal may *commit* to it (``HW + goal``, cost 0) and then
+    stays there for good, waiting for free. No counter: the vertex is the cell. Where an agent
+    parked on a goal that lies on another's route must make way, :data:`CLASSIC` makes each of
+    its waits a new vertex (the group's sub-planner is asked again at every step, each time from a
+    new start), while here the collision with the committed agent is back-propagated to the nodes
+    before it committed, which branch (a search from further back, but over fewer vertices):
+    each model is fast on instances where the other is slow (see ``primal2.planners.odrmstar``);
   - :data:`VANISH` (the paper's one-shot variant, and the part of a lifelong plan executed before
     the first arrival triggers a replan): stepping onto the goal (``HW + goal``, cost 1) finishes
     the agent, which holds its goal cell for that timestep only and then leaves the world (``-1``,
@@ -28,7 +36,10 @@ array rows and no Python object:
   found in the shared node hash table; sub-planner searches cache their solutions as forward
   pointers, so a later query from any node of a solved path is answered at once.
 
-A node whose agents all stand on their goals (parked, finished or gone) ends a search.
+A node whose agents all stand on their goals (parked, committed, finished or gone) ends a search. A
+sub-search that exhausts its graph proves that no node it expanded has a solution (each was
+reachable from its start): they are all marked :data:`DEAD`, so that later queries from any of
+them (a committed agent in another's way, over and over along a path) are answered at once.
 
 Two choices keep numba fast and its disk cache sound:
 
@@ -71,6 +82,7 @@ INF = 1 << 30
 CLASSIC = 0
 VANISH = 1
 FREE_WAIT = 2
+COMMIT = 3
 
 # ------------------------------------------------------------------ state slots
 # T[2 * slot] is the array's address, T[2 * slot + 1] its number of rows.
@@ -126,7 +138,7 @@ L_HASH = 5  # key hash
 # flags
 OPEN = 1
 CLOSED = 2
-DEAD = 4  # a sub-planner search from this node proved it has no solution
+DEAD = 4  # no solution from this node: a sub-planner's search from it (or through it) ran dry
 # planner fields
 Q_GROUP = 0
 Q_K = 1
@@ -192,7 +204,8 @@ def allocate(
         fparams: ``(2,)`` float64: the inflation ε >= 1 of the open-list key ``g + ε·h``, and the
             time budget in seconds (may be ``inf``).
         iparams: ``(6,)`` int64: recursive, operator decomposition, collision-set memory, M, the
-            cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`) and ``pmax``.
+            cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`, :data:`COMMIT`) and
+            ``pmax`` (:data:`CLASSIC`'s longest wait on a goal).
         caps: ``(5,)`` int64 capacities of the pools (see ``POOL_*``).
 
     Returns:
@@ -399,6 +412,8 @@ def _cost(u, v, g, hw, model):
         return 1 if 0 <= u < hw else 0
     if model == FREE_WAIT:
         return 0 if u == g and v == g else 1
+    if model == COMMIT:
+        return 0 if v >= hw else 1  # committing to the goal, and staying committed, are free
     if (u == g or u >= hw) and v >= hw:
         return 0  # parking on the goal: its cost is due only if the agent leaves
     return 1 + (u // hw if u >= hw else 0)
@@ -411,7 +426,7 @@ def _hv(dist, i, v, hw):
 
 @numba.njit(cache=True, inline="always")
 def _at_goal(v, g, hw, model):
-    if model == CLASSIC:
+    if model == CLASSIC or model == COMMIT:
         return v == g or v >= hw
     if model == VANISH:
         return v < 0 or v >= hw
@@ -421,7 +436,8 @@ def _at_goal(v, g, hw, model):
 @numba.njit(cache=True, inline="always")
 def _policy(nbr, dist, goal, i, v, model, pmax):
     """Agent ``i``'s individually optimal step from vertex ``v``: down its distance field (first
-    action in the order up, down, left, right among the ties), then it rests on its goal."""
+    action in the order up, down, left, right among the ties), then it rests on its goal (parks,
+    or commits)."""
     hw = nbr.shape[0]
     g = goal[i]
     if v < 0:
@@ -429,6 +445,8 @@ def _policy(nbr, dist, goal, i, v, model, pmax):
     if v >= hw:
         if model == VANISH:
             return -1
+        if model == COMMIT:
+            return v
         return v + hw if v // hw <= pmax else v
     if v == g:
         if model == FREE_WAIT:
@@ -446,7 +464,7 @@ def _policy(nbr, dist, goal, i, v, model, pmax):
 
 @numba.njit(cache=True, inline="always")
 def _options(nbr, goal, i, u, out, model, pmax):
-    """Every vertex agent ``i`` can reach from ``u`` in one step; returns how many (<= 5)."""
+    """Every vertex agent ``i`` can reach from ``u`` in one step; returns how many (<= 6)."""
     hw = nbr.shape[0]
     g = goal[i]
     if u < 0:
@@ -456,7 +474,7 @@ def _options(nbr, goal, i, u, out, model, pmax):
         if model == VANISH:
             out[0] = -1
             return 1
-        if u // hw > pmax:
+        if model == COMMIT or u // hw > pmax:
             out[0] = u
             return 1
         out[0] = u + hw
@@ -472,11 +490,14 @@ def _options(nbr, goal, i, u, out, model, pmax):
         m = nbr[u, a]
         if m < 0:
             continue
-        if a == 0 and m == g and model != FREE_WAIT:
+        if a == 0 and m == g and model == CLASSIC:
             m = hw + m
         elif model == VANISH and m == g:
             m = hw + m
         out[n] = m
+        n += 1
+    if model == COMMIT and u == g:
+        out[n] = hw + g  # commit: stay for good
         n += 1
     return n
 
@@ -1421,6 +1442,10 @@ def _run(T, d):
         fl = n32[x, F_FLAGS]
         if not fl & OPEN:
             continue
+        if fl & DEAD:
+            # An earlier sub-search proved that no solution goes on from here.
+            n32[x, F_FLAGS] = (fl & ~OPEN) | CLOSED
+            continue
         again = (fl & CLOSED) != 0
         n32[x, F_FLAGS] = (fl & ~OPEN) | CLOSED
         if n64[x, L_FWD] < 0 and n32[x, F_R] == 0:
@@ -1511,7 +1536,11 @@ def _frames(T):
             return status
         fr = _fr(T)
         if status == NO_SOLUTION:
+            # Every node this search expanded was reachable from its start: none has a solution.
             n32[fr[d, R_INIT], F_FLAGS] |= DEAD
+            exp = _i64(T, A_EXP)
+            for t in range(fr[d, R_EXP], cnt[K_EXP]):
+                n32[exp[t], F_FLAGS] |= DEAD
         elif _f64(T, A_PF)[0] == 1.0:
             _raise_heuristics(T, d)
         # Back-propagation lists live for one search (they are cleared when a node is reset), and

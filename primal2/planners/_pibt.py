@@ -25,35 +25,43 @@ def _sorted_candidates(
     preference: np.ndarray,
     cand: np.ndarray,
     keys: np.ndarray,
+    weight: float = 0.0,
 ) -> int:
     """Write agent ``i``'s candidate cells (own cell and free neighbours whose action is
-    ``allowed``) into ``cand[i]``, best first: lowest ``preference`` (all zeros for plain PIBT;
-    a learned policy's ranking for the shield); then shortest distance to its goal; then, for an
-    agent pushed by a parent (``parent_slot`` >= 0, the table row of the parent's goal), the cell
-    farthest from the parent's goal, which steps out of the parent's way (into a side pocket rather
-    than ahead of it along a corridor); then a cell nobody stands on now; then ``noise``. ``keys``
-    is ``(5, 5)`` float64 scratch. Returns the number of candidates."""
+    ``allowed``) into ``cand[i]``, best first: lowest ``distance to its goal + weight *
+    preference`` (``preference`` is all zeros for plain PIBT, a learned policy's ``-log pi`` for
+    the shield); then, for an agent pushed by a parent (``parent_slot`` >= 0, the table row of the
+    parent's goal), the cell farthest from the parent's goal, which steps out of the parent's way
+    (into a side pocket rather than ahead of it along a corridor); then a cell nobody stands on
+    now; then the lowest ``preference``; then ``noise``. With ``weight = inf``: lowest
+    ``preference`` first, then the shortest distance, then the same. ``keys`` is ``(5, 5)``
+    float64 scratch. Returns the number of candidates."""
     m = 0
     for a in range(5):
         u = neighbors[cell, a]
         if u < 0 or not allowed[i, a]:
             continue
-        f = preference[i, a]
         d = np.float64(table[slot, u])
         q = -np.float64(table[parent_slot, u]) if parent_slot >= 0 else 0.0
         o = 1.0 if occ_now[u] >= 0 else 0.0
         r = noise[i, a]
+        # The sort keys (f, k1, k2, k3, r). All-zero preferences rank as plain PIBT, by
+        # (distance, q, o, noise), whatever the weight.
+        if weight == np.inf:
+            f, k1, k2, k3 = preference[i, a], d, q, o
+        else:
+            f, k1, k2, k3 = d + weight * preference[i, a], q, o, preference[i, a]
         # Insertion into the sorted prefix (at most five entries).
         j = m
         while j > 0:
-            pf, pd, pq = keys[0, j - 1], keys[1, j - 1], keys[2, j - 1]
-            po, pr = keys[3, j - 1], keys[4, j - 1]
-            if (pf, pd, pq, po, pr) <= (f, d, q, o, r):
+            pf, p1, p2 = keys[0, j - 1], keys[1, j - 1], keys[2, j - 1]
+            p3, pr = keys[3, j - 1], keys[4, j - 1]
+            if (pf, p1, p2, p3, pr) <= (f, k1, k2, k3, r):
                 break
-            keys[0, j], keys[1, j], keys[2, j], keys[3, j], keys[4, j] = pf, pd, pq, po, pr
+            keys[0, j], keys[1, j], keys[2, j], keys[3, j], keys[4, j] = pf, p1, p2, p3, pr
             cand[i, j] = cand[i, j - 1]
             j -= 1
-        keys[0, j], keys[1, j], keys[2, j], keys[3, j], keys[4, j] = f, d, q, o, r
+        keys[0, j], keys[1, j], keys[2, j], keys[3, j], keys[4, j] = f, k1, k2, k3, r
         cand[i, j] = u
         m += 1
     return m
@@ -73,6 +81,7 @@ def pibt_step(
     next_cells: np.ndarray,
     allowed: np.ndarray,
     preference: np.ndarray,
+    weight: float = 0.0,
 ) -> None:
     """Plan one joint move with PIBT.
 
@@ -90,8 +99,11 @@ def pibt_step(
         allowed: ``(N, 5)`` bool, the actions an agent may take (all True for plain PIBT; the
             valid-action masks for convention-abiding PIBT). An agent left with no allowed cell
             stays.
-        preference: ``(N, 5)`` float64, the first sort key of the candidates (all zeros for
-            plain PIBT; e.g. ``-log pi`` of a learned policy for the shield).
+        preference: ``(N, 5)`` float64, the candidates' cost beside the distance to the goal
+            (all zeros for plain PIBT; e.g. ``-log pi`` of a learned policy for the shield).
+        weight: candidates are ranked by ``distance + weight * preference``, ties by PIBT's
+            own rules, then by ``preference`` (0: PIBT, the preference in place of the noise);
+            ``inf``: by ``preference`` first, ties by distance, then PIBT's rules.
 
     Every active agent gets a distinct next cell, no two agents swap cells, and every move goes
     to a free neighbour. An agent that wants the cell of a lower-priority agent makes that agent
@@ -129,6 +141,7 @@ def pibt_step(
             preference,
             cand,
             keys,
+            weight,
         )
         pos[root] = 0
         depth = 1
@@ -170,6 +183,7 @@ def pibt_step(
                         preference,
                         cand,
                         keys,
+                        weight,
                     )
                     pos[k] = 0
                     depth += 1

@@ -12,7 +12,7 @@ from omegaconf import MISSING
 
 from primal2.env.config import member
 from primal2.errors import ConfigError
-from primal2.policy.config import Precision
+from primal2.policy.config import Precision, check_device
 
 
 @dataclass
@@ -27,6 +27,12 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.time_limit) and self.time_limit > 0):
             raise ConfigError(f"planner.time_limit={self.time_limit} must be > 0 seconds")
+
+    def unused(self) -> set[str]:
+        """Keys that do not decide this planner's actions: where and how fast it runs, or an
+        option of a part that is off. Left out of the identity of its results (an evaluation
+        resumes across machines and threads)."""
+        return set()
 
 
 @dataclass
@@ -108,13 +114,37 @@ class PBSConfig(PlannerConfig):
     """w: conflicts are resolved within this many steps; beyond it agents follow shortest paths"""
     horizon: int = 5
     """h: replan every this many steps (and at every goal arrival)"""
+    search_share: float = 0.5
+    """share of planner.time_limit the priority tree search may take in one call; past it, or when
+    the tree is exhausted, the window falls back (RHCR): random restarts, then waiting"""
+    expansions_per_agent: float = 4.0
+    """the tree search also stops after expanding this many nodes per agent of the call (a hard
+    window; the window then falls back as when its share of time is used; inf: no limit)"""
+    fallback_window: int = 0
+    """a failed window is first searched again over this many steps (fewer conflicts, and the
+    executed steps stay collision-free); 0 (default) or >= planner.window: not at all"""
+    restarts: int = 8
+    """random restarts after a failed search: prioritized planning in a random total order of
+    priorities, the first collision-free one is executed"""
+    seed: int = 0
+    """seed of the restarts' random priority orders"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not self.expansions_per_agent > 0:  # also refuses nan
+            raise ConfigError(
+                f"planner.expansions_per_agent={self.expansions_per_agent} must be > 0"
+            )
         if self.window < 1 or self.horizon < 1:
             raise ConfigError(
                 f"planner.window={self.window} and planner.horizon={self.horizon} must be >= 1"
             )
+        if not 0.0 < self.search_share < 1.0:
+            raise ConfigError(f"planner.search_share={self.search_share} must be in (0, 1)")
+        if self.restarts < 0:
+            raise ConfigError(f"planner.restarts={self.restarts} must be >= 0")
+        if self.fallback_window < 0:
+            raise ConfigError(f"planner.fallback_window={self.fallback_window} must be >= 0")
 
 
 @dataclass
@@ -167,22 +197,38 @@ class PolicyPlannerConfig(PlannerConfig):
     trained, lower is closer to greedy, higher closer to uniform"""
     threads: int = 2
     """torch.set_num_threads for the forward passes"""
+    device: str = "auto"
+    """where the batched forward pass runs: auto (the first CUDA device where torch sees one,
+    else the CPU; a Ray worker without a GPU sees none), cpu, cuda or cuda:N"""
     precision: Precision = Precision.float32
     """float32, or bfloat16: the convolutions in bfloat16 (2.5-4.5x faster on a CPU with
     AVX512-BF16 or AMX; without them it runs, slower, with one warning; logits within about 1 %
     of float32's; see primal2.policy.precision)"""
     shield: Optional[Shield] = None
-    """pibt: the policy's preferences rank PIBT's candidates, which resolves collisions and
-    deadlocks (beyond the paper); null: the policy alone"""
+    """pibt: PIBT ranks each agent's candidates by its distance to the goal and the policy's
+    preference, which resolves collisions and deadlocks (beyond the paper); null: the policy alone"""
+    shield_weight: float = 0.0
+    """with shield=pibt: candidates rank by distance-to-goal + shield_weight * (-log pi), ties by
+    PIBT's own rules, then by the policy (0: PIBT, the policy in place of its random tie-break;
+    inf: the policy first, ties by distance, as the shield was before this key; the default was
+    chosen on suite=unseen, docs/rules.md#the-pibt-shield)"""
     seed: int = 0
     """seed of the action sampler (with greedy=false)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         self.precision = member("planner.precision", Precision, self.precision)
+        check_device("planner.device", self.device)
         if self.shield is not None:
             self.shield = member("planner.shield", Shield, self.shield)
         if not self.temperature > 0:
             raise ConfigError(f"planner.temperature={self.temperature} must be > 0")
+        if not self.shield_weight >= 0:  # also refuses nan
+            raise ConfigError(f"planner.shield_weight={self.shield_weight} must be >= 0 (or inf)")
         if self.threads < 1:
             raise ConfigError(f"planner.threads={self.threads} must be >= 1")
+
+    def unused(self) -> set[str]:
+        # The device is where the forward pass runs; the thread count stays in (results keyed
+        # with it before the device existed keep resuming).
+        return {"device"} | ({"shield_weight"} if self.shield is None else set())

@@ -14,15 +14,21 @@ Per step, for the active agents:
    ``env.valid_actions()``; then a sample (default, as the original) or, with
    ``planner.greedy=true``, the argmax.
 
+``planner.device`` (``auto``, ``cpu``, ``cuda``, ``cuda:N``) is where the forward pass runs; on
+a GPU the LSTM states stay there and only the logits come back each step.
 ``planner.precision=bfloat16`` runs the convolutions in bfloat16, several times faster on a CPU
 with bfloat16 units (AVX512-BF16, AMX) and slower, with one warning, on one without; see
 :mod:`primal2.policy.precision`.
 
-With ``planner.shield=pibt`` (beyond the paper) the policy's action preferences rank PIBT's
-candidates (with ``greedy=false``, a Gumbel-max draw of the ranking, so that the first candidate
-is a sample of the policy): every agent takes its first candidate unless that collides, in which case
-priority inheritance with backtracking (:mod:`primal2.planners.pibt`) finds the joint move that
-departs least from the preferences of the agents in priority order. This breaks the looping and
+With ``planner.shield=pibt`` (beyond the paper) PIBT (:mod:`primal2.planners.pibt`) plans the
+joint move, ranking each agent's candidate cells by ``distance to its goal +
+planner.shield_weight * (-log pi(action))``, ties by PIBT's own rules (a pushed agent steps out
+of its pusher's way, a free cell before an occupied one) and then by the policy's preference (with
+``greedy=false``, ``log pi`` carries Gumbel noise, a draw of the ranking from the policy). So the
+policy adds to PIBT's sense of distance instead of replacing it: at weight 0 it only takes the
+place of PIBT's random tie-break; at ``inf`` its ranking comes first and the distance breaks its
+ties, where every agent takes its favourite action unless that collides. Priority inheritance with backtracking then finds the
+joint move that departs least from those rankings in priority order. This breaks the looping and
 the deadlocks the paper names as future work, at the cost of a centralized conflict check (the
 policy stays decentralized; the shield only resolves collisions).
 
@@ -46,6 +52,7 @@ from primal2.models import resolve_checkpoint
 from primal2.planners.base import Planner, register_planner
 from primal2.planners.config import PIBTConfig, PolicyPlannerConfig, Shield
 from primal2.policy.checkpoint import load_checkpoint
+from primal2.policy.device import resolve_device
 from primal2.policy.losses import sample_actions
 from primal2.policy.net import InferenceNet
 
@@ -59,7 +66,7 @@ class LearnedPlanner(Planner):
 
     Config keys: :class:`primal2.planners.config.PolicyPlannerConfig` (``checkpoint``,
     ``greedy``, ``mask_invalid``, ``temperature``, ``threads``, ``precision``, ``shield``,
-    ``seed``).
+    ``shield_weight``, ``seed``).
     """
 
     cfg: PolicyPlannerConfig
@@ -72,7 +79,10 @@ class LearnedPlanner(Planner):
                 f"planner={self.name} needs a trained policy: pass planner.checkpoint=PATH.pt"
             )
         self.checkpoint = load_checkpoint(resolve_checkpoint(cfg.checkpoint))
-        self.net = InferenceNet(self.checkpoint.build_net(), precision=cfg.precision)
+        self.device = resolve_device(cfg.device, "planner.device")
+        self.net = InferenceNet(
+            self.checkpoint.build_net(), precision=cfg.precision, device=self.device
+        )
         self.state: tuple[torch.Tensor, torch.Tensor] | None = None
         self._pibt = None
         if cfg.shield == Shield.pibt:
@@ -111,7 +121,9 @@ class LearnedPlanner(Planner):
                     scores = scores - torch.log(-torch.log(u))
                 preference = np.zeros((n, 5))
                 preference[idx] = -scores.numpy()
-                return self._pibt.act(env, budget, preference=preference)
+                return self._pibt.act(
+                    env, budget, preference=preference, weight=self.cfg.shield_weight
+                )
             chosen = self._choose(env, obs, idx)
         actions[idx] = chosen.numpy()
         return actions
@@ -122,13 +134,14 @@ class LearnedPlanner(Planner):
         maps = torch.from_numpy(obs.maps if everyone else obs.maps[idx])
         goal = torch.from_numpy(obs.goal_vector if everyone else obs.goal_vector[idx])
         h, c = self.state
-        sel = torch.from_numpy(idx)
+        sel = torch.from_numpy(idx).to(self.device)
         out = self.net(maps, goal, (h, c) if everyone else (h[sel], c[sel]))
         if everyone:
             self.state = out.state
         else:
             h[sel], c[sel] = out.state
-        return out.logits
+        # Sampling runs on the host (its generator is seeded there): N x 5 logits come back.
+        return out.logits.cpu()
 
     def _choose(self, env: Environment, obs, idx: np.ndarray) -> torch.Tensor:
         """Forward the agents ``idx`` and pick their actions (masked, greedy or sampled)."""

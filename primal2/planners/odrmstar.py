@@ -20,9 +20,9 @@ lifelong tests, ε = 10 one-shot, 60 s per call). Subdimensional expansion (Wagn
   allowed.
 
 Costs (see :mod:`primal2.planners._mstar`): in ``classic`` mode the true sum of costs, 1 per move
-or wait until an agent's last arrival. An agent resting on its goal is *parked*: its waits there
-are free unless it leaves the goal again, and then they are charged, so a parked agent can still
-step aside for another one (the original od_mstar3 counted every wait on the goal as free;
+or wait until an agent's last arrival. An agent on its goal may commit to it, and then stays for
+good and waits for free; until it commits its waits there are charged, so an agent can still
+step aside for another one and come back (the original od_mstar3 counted every wait on the goal as free;
 ``costs="free_wait"`` of :func:`solve` reproduces that, for comparisons). In ``lifelong`` and
 ``oneshot`` modes an agent finishes on arrival and then leaves the world, which is exactly what
 the executed part of a lifelong plan needs (the driver replans at the first arrival) and is the
@@ -55,8 +55,22 @@ if TYPE_CHECKING:
 
 #: Nodes of the first attempt; a search that fills them grows its arrays 4x and carries on.
 INITIAL_NODES = 1 << 14
-#: The cost models of :func:`solve`.
-COST_MODELS = {"classic": _mstar.CLASSIC, "vanish": _mstar.VANISH, "free_wait": _mstar.FREE_WAIT}
+#: The cost models of :func:`solve`: ``classic`` races ``parked`` and ``commit``, the two state
+#: spaces of the true sum of costs (see :mod:`primal2.planners._mstar`).
+COST_MODELS = {
+    "classic": (_mstar.CLASSIC, _mstar.COMMIT),
+    "parked": (_mstar.CLASSIC,),
+    "commit": (_mstar.COMMIT,),
+    "vanish": (_mstar.VANISH,),
+    "free_wait": (_mstar.FREE_WAIT,),
+}
+#: Node budget of the first round of a race; each round gives every model 4x more.
+RACE_NODES = 1 << 12
+_MODEL_NAMES = {_mstar.CLASSIC: "parked", _mstar.COMMIT: "commit"}
+
+
+class _OutOfBudget(Exception):
+    """A raced search filled its round's node budget."""
 
 
 def _check_inflation(inflation: float) -> None:
@@ -94,14 +108,17 @@ def solve(
             it makes a node's successor depend on the path that reached it, which can cost
             optimality).
         costs: the cost model (:mod:`primal2.planners._mstar`): ``classic`` (agents stay on their
-            goals; the true sum of costs), ``vanish`` (an agent leaves the world once it reaches
-            its goal: one-shot and lifelong) or ``free_wait`` (classic, but every wait on the goal
-            is free, as in the original od_mstar3: a lower bound of the sum of costs).
+            goals; the true sum of costs: ``parked`` and ``commit``, its two state spaces, raced
+            with growing node budgets), ``parked`` or ``commit`` alone, ``vanish`` (an agent
+            leaves the world once it reaches its goal: one-shot and lifelong) or ``free_wait``
+            (classic, but every wait on the goal is free, as in the original od_mstar3: a lower
+            bound of the sum of costs).
         max_nodes: search nodes (all planners together) before giving up as out of time.
         initial_nodes: the capacity of the first attempt.
-        stats: if given, filled with search statistics (``expanded``, ``nodes``, ``planners``,
-            ``searches``, ``per_planner``: agents, searches and expansions of each planner) and
-            ``cost``, the solution's cost.
+        stats: if given, filled with search statistics of the search that answered
+            (``expanded``, ``nodes``, ``planners``, ``searches``, ``per_planner``: agents,
+            searches and expansions of each planner), ``tries`` (searches started by the race),
+            ``model`` (the state space that answered) and ``cost``, the solution's cost.
 
     Returns:
         ``(T + 1, M, 2)`` int64 joint paths; ``paths[0]`` are the starts and every agent stands on
@@ -115,8 +132,7 @@ def solve(
     _check_inflation(inflation)
     if costs not in COST_MODELS:
         raise ValueError(f"costs={costs!r}: expected one of {', '.join(COST_MODELS)}")
-    model = COST_MODELS[costs]
-    vanish = model == _mstar.VANISH
+    vanish = costs == "vanish"
     starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     m = starts.shape[0]
@@ -144,46 +160,68 @@ def solve(
         raise NoSolution(f"agent {a}'s goal {tuple(goals[a])} is unreachable from its start")
     dist = table.astype(np.int32)
     dist[table == fields.unreachable] = _mstar.INF
-    start_codes = s_flat.astype(np.int32)
-    if vanish:
-        start_codes = np.where(s_flat == g_flat, hw + s_flat, s_flat).astype(np.int32)
     nbr = np.ascontiguousarray(grid.neighbors, dtype=np.int32)
     # Waits a parked agent may make before it stays for good: this keeps the search space
     # finite, so that an unsolvable instance ends in NoSolution.
     pmax = min(grid.num_free, (1 << 31) // hw - 3)
     t_end = math.inf if deadline is None else float(deadline)
-    fparams = np.array([inflation, 0.0], dtype=np.float64)
     # The memory makes a node's successor depend on the path that reached it, which can cost
     # optimality: it serves inflated searches only.
     memory = col_set_memory and inflation > 1
-    iparams = np.array([recursive, operator_decomposition, memory, m, model, pmax], dtype=np.int64)
-    nodes = max(16, min(int(initial_nodes), int(max_nodes)))
-    caps = np.array([nodes, nodes * (m + 4), 2 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
-    attempts = grown = 0
-    while True:
-        attempts += 1
-        fparams[1] = t_end - time.perf_counter()
-        state, arrays = _mstar.allocate(nbr, dist, g_flat.astype(np.int32), fparams, iparams, caps)
-        status, init = _mstar.search(state, start_codes)
-        while status == _mstar.GROW:
-            # Larger node pools, same search: it carries on where it stopped.
-            if time.perf_counter() > t_end:
-                raise SolverTimeout("ODrM* ran past its deadline")
-            _grow_node_pools(caps, max_nodes)
-            grown += 1
-            state, arrays = _mstar.grow(arrays, caps)
-            status, init = _mstar.resume(state)
-        cnt = arrays[_mstar.A_CNT]
-        if status != _mstar.OVERFLOW:
-            break
-        # A pool ran out in the middle of an expansion: start again with it larger.
-        pool = int(cnt[_mstar.K_OVERFLOW])
-        if pool in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):
-            _grow_node_pools(caps, max_nodes)
-        else:
-            caps[pool] *= 4
-        if time.perf_counter() > t_end:
-            raise SolverTimeout("ODrM* ran past its deadline")
+    goal32 = g_flat.astype(np.int32)
+    models = COST_MODELS[costs]
+    # A race: each model in turn with a node budget, 4x larger every round, so that the call
+    # costs a few times what the faster model needs (each is slow where the other is fast).
+    rounds: list[tuple[int, int]] = []
+    if len(models) == 1:
+        rounds.append((models[0], int(max_nodes)))
+    else:
+        budget = min(RACE_NODES, int(max_nodes))
+        while True:
+            rounds += [(mdl, budget) for mdl in models]
+            if budget >= max_nodes:
+                break
+            budget = min(4 * budget, int(max_nodes))
+    attempts = grown = tries = 0
+    for mdl, budget in rounds:
+        tries += 1
+        start_codes = s_flat.astype(np.int32)
+        if mdl == _mstar.VANISH:
+            start_codes = np.where(s_flat == g_flat, hw + s_flat, s_flat).astype(np.int32)
+        iparams = np.array([recursive, operator_decomposition, memory, m, mdl, pmax], np.int64)
+        fparams = np.array([inflation, 0.0], dtype=np.float64)
+        nodes = max(16, min(int(initial_nodes), budget))
+        caps = np.array([nodes, nodes * (m + 4), 2 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
+        try:
+            while True:
+                attempts += 1
+                fparams[1] = t_end - time.perf_counter()
+                state, arrays = _mstar.allocate(nbr, dist, goal32, fparams, iparams, caps)
+                status, init = _mstar.search(state, start_codes)
+                while status == _mstar.GROW:
+                    # Larger node pools, same search: it carries on where it stopped.
+                    if time.perf_counter() > t_end:
+                        raise SolverTimeout("ODrM* ran past its deadline")
+                    _grow_node_pools(caps, budget, budget < max_nodes)
+                    grown += 1
+                    state, arrays = _mstar.grow(arrays, caps)
+                    status, init = _mstar.resume(state)
+                cnt = arrays[_mstar.A_CNT]
+                if status != _mstar.OVERFLOW:
+                    break
+                # A pool ran out in the middle of an expansion: start again with it larger.
+                pool = int(cnt[_mstar.K_OVERFLOW])
+                if pool in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):
+                    _grow_node_pools(caps, budget, budget < max_nodes)
+                else:
+                    caps[pool] *= 4
+                if time.perf_counter() > t_end:
+                    raise SolverTimeout("ODrM* ran past its deadline")
+        except _OutOfBudget:
+            continue
+        break
+    else:
+        raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
     if stats is not None:
         stats.update(
             expanded=int(cnt[_mstar.K_EXPANDED]),
@@ -195,6 +233,9 @@ def solve(
             attempts=attempts,
             grown=grown,
             capacity=int(caps[_mstar.POOL_NODES]),
+            # The race: searches started, and the state space of the one that answered.
+            tries=tries,
+            model=_MODEL_NAMES.get(mdl, costs),
             # Per planner: (agents, searches, expansions), the top planner first.
             per_planner=arrays[_mstar.A_P32][: cnt[_mstar.K_PLANNERS], [1, 4, 5]].tolist(),
         )
@@ -215,10 +256,13 @@ def solve(
     return grid.unflat(cells[:keep])
 
 
-def _grow_node_pools(caps: np.ndarray, max_nodes: int) -> None:
-    """Grow the node pools of ``caps`` 4x (keys and edges with the nodes), up to ``max_nodes``."""
+def _grow_node_pools(caps: np.ndarray, max_nodes: int, raced: bool = False) -> None:
+    """Grow the node pools of ``caps`` 4x (keys and edges with the nodes), up to ``max_nodes``
+    (past it: :class:`SolverTimeout`, or the end of a raced search's round)."""
     nodes = int(caps[_mstar.POOL_NODES])
     if nodes >= max_nodes:
+        if raced:
+            raise _OutOfBudget
         raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
     factor = min(4.0, max_nodes / nodes)
     for q in (_mstar.POOL_NODES, _mstar.POOL_KEYS, _mstar.POOL_EDGES):

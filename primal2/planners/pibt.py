@@ -26,6 +26,7 @@ milliseconds (``benchmarks/bench_pibt.py``).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -78,6 +79,7 @@ class PIBTPlanner(Planner):
             none,
             np.zeros((0, 5), dtype=bool),
             np.zeros((0, 5)),
+            0.0,  # a float weight, as act passes: the same compiled signature
         )
 
     def priorities(self, env: Environment) -> np.ndarray:
@@ -89,10 +91,16 @@ class PIBTPlanner(Planner):
         return self.elapsed + self.tie
 
     def act(
-        self, env: Environment, budget: float, preference: np.ndarray | None = None
+        self,
+        env: Environment,
+        budget: float,
+        preference: np.ndarray | None = None,
+        weight: float = math.inf,
     ) -> np.ndarray:
-        """The joint move; ``preference (N, 5)`` (lower first) ranks each agent's candidates
-        before the distance to its goal (the learned policy's shield uses it)."""
+        """The joint move; ``preference (N, 5)`` (lower first, e.g. a learned policy's
+        ``-log pi`` for its shield) joins the distance to the goal in ranking each agent's
+        candidates: by ``distance + weight * preference``, ties by PIBT's own rules and then by
+        ``preference`` (``weight = inf``, the default: by ``preference``, ties by distance)."""
         grid, s = env.grid, env.state
         n = env.num_agents
         cells = grid.flat(s.positions)
@@ -115,6 +123,7 @@ class PIBTPlanner(Planner):
             self._next,
             env.valid_actions() if self.cfg.conventions else self._all,
             np.zeros((n, 5)) if preference is None else np.asarray(preference, dtype=np.float64),
+            float(weight),
         )
         # The action is the column of Grid.neighbors that leads to the planned cell (0 = stay).
         return (grid.neighbors[cells] == self._next[:, None]).argmax(axis=1).astype(np.int64)

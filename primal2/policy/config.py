@@ -4,10 +4,23 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from enum import Enum
 
 from primal2.errors import ConfigError
+
+#: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (learner.device, planner.device).
+_DEVICE = re.compile(r"auto|cpu|cuda(:[0-9]+)?")
+
+
+def check_device(key: str, value: str) -> str:
+    """``value`` if it is a device of the form ``auto | cpu | cuda | cuda:N``, else a
+    :class:`ConfigError` naming ``key``. Whether that device exists is checked where it is used
+    (:func:`primal2.policy.device.resolve_device`), so that a config loads without torch."""
+    if not isinstance(value, str) or _DEVICE.fullmatch(value) is None:
+        raise ConfigError(f"{key}={value!r}: expected auto, cpu, cuda or cuda:N")
+    return value
 
 
 class Precision(str, Enum):

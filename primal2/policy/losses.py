@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -75,7 +76,11 @@ def discounted_returns(
     """
     rewards = torch.as_tensor(rewards)
     out = torch.empty_like(rewards)
-    running = torch.as_tensor(bootstrap, dtype=rewards.dtype).expand_as(rewards[0]).clone()
+    running = (
+        torch.as_tensor(bootstrap, dtype=rewards.dtype, device=rewards.device)
+        .expand_as(rewards[0])
+        .clone()
+    )
     for t in range(rewards.shape[0] - 1, -1, -1):
         running = rewards[t] + gamma * running
         out[t] = running
@@ -97,7 +102,7 @@ def advantages(
         ``(T, ...)`` advantages, without gradient.
     """
     v = values.detach()
-    boot = torch.as_tensor(bootstrap, dtype=v.dtype).expand_as(v[:1])
+    boot = torch.as_tensor(bootstrap, dtype=v.dtype, device=v.device).expand_as(v[:1])
     nxt = torch.cat([v[1:], boot], dim=0)
     return rewards + gamma * nxt - v
 
@@ -218,6 +223,84 @@ def a3c_loss(
         cfg.value_coef * lv + cfg.policy_coef * lp + cfg.valid_coef * lvalid - cfg.entropy_coef * h
     )
     return LossTerms(total, lv, lp, lvalid, h, mask.mean())
+
+
+def padded_returns(
+    rewards: np.ndarray, lengths: np.ndarray, bootstrap: np.ndarray, gamma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Discounted returns and last-step bootstrap values of ``B`` padded segments, on the host.
+
+    Args:
+        rewards: ``(L, B)`` float32 rewards, column ``j`` real for its first ``lengths[j]`` steps.
+        lengths: ``(B,)`` int steps of each segment (>= 1).
+        bootstrap: ``(B,)`` the value after each segment's last step (0 if terminal).
+        gamma: discount factor.
+
+    Returns:
+        ``returns (L, B)`` float32 (``R_t = r_t + gamma R_{t+1}``, ``R_n = bootstrap``; 0 in
+        the padding) and ``last (L, B)`` float32: the bootstrap at each segment's last step, 0
+        elsewhere (the ``V_{t+1}`` that the values of the segment itself cannot give).
+    """
+    big_l, b = rewards.shape
+    t = np.arange(big_l)[:, None]
+    inside = t < lengths[None, :]
+    at_last = t == lengths[None, :] - 1
+    boot = np.asarray(bootstrap, np.float32)[None, :]
+    last = np.where(at_last, boot, 0.0).astype(np.float32)
+    returns = np.zeros((big_l, b), np.float32)
+    running = np.zeros(b, np.float32)
+    # One pass backwards over time for all columns at once: a column starts at its last step
+    # from its bootstrap; its padding stays 0.
+    for k in range(big_l - 1, -1, -1):
+        nxt = np.where(at_last[k], boot[0], running)
+        running = np.where(inside[k], rewards[k] + gamma * nxt, 0.0).astype(np.float32)
+        returns[k] = running
+    return returns, last
+
+
+def a3c_loss_padded(
+    logits: torch.Tensor,
+    values: torch.Tensor,
+    actions: torch.Tensor,
+    rewards: torch.Tensor,
+    returns: torch.Tensor,
+    last: torch.Tensor,
+    valid: torch.Tensor,
+    mask: torch.Tensor,
+    total: int,
+    cfg: LossConfig,
+) -> LossTerms:
+    """:func:`a3c_loss` of ``B`` padded segments at once: each term summed over the real steps
+    (``mask``) and divided by ``total``, the agent-steps of the whole update, so that adding the
+    chunks of an update gives the mean loss over its agent-steps (each segment weighted by its
+    length, as :func:`a3c_loss` per segment times ``length / total``).
+
+    Args:
+        logits: ``(L, B, 5)``; values: ``(L, B)``; actions: ``(L, B)`` int;
+        rewards, returns, last: ``(L, B)`` (:func:`padded_returns`);
+        valid: ``(L, B, 5)`` bool; mask: ``(L, B)`` bool, the real steps;
+        total: agent-steps of the update (>= the real steps here).
+    """
+    m = mask.to(values.dtype)
+    v = values.detach()
+    # V_{t+1}: the next step's value inside a segment, the bootstrap at its last step.
+    nxt = torch.cat([v[1:], torch.zeros_like(v[:1])], dim=0)
+    is_last = mask & ~torch.cat([mask[1:], torch.zeros_like(mask[:1])], dim=0)
+    nxt = torch.where(is_last, last, nxt)
+    adv = rewards + cfg.gamma * nxt - v
+    vmask = value_mask(logits, valid)
+    scale = 1.0 / float(total)
+    lv = (((returns - values) ** 2) * vmask * m).sum() * scale
+    logp_all = F.log_softmax(logits, dim=-1)
+    logp = logp_all.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+    lp = -(logp * adv * m).sum() * scale
+    bce = F.binary_cross_entropy_with_logits(logits, valid.to(logits.dtype), reduction="none")
+    lvalid = (bce.sum(dim=-1) * m).sum() * scale
+    h = (-(logp_all.exp() * logp_all).sum(dim=-1) * m).sum() * scale
+    total_loss = (
+        cfg.value_coef * lv + cfg.policy_coef * lp + cfg.valid_coef * lvalid - cfg.entropy_coef * h
+    )
+    return LossTerms(total_loss, lv, lp, lvalid, h, (vmask * m).sum() * scale)
 
 
 # ------------------------------------------------------------------------------ acting

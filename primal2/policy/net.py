@@ -173,6 +173,9 @@ class Primal2Net(nn.Module):
         #: The convolutions' arithmetic: float32, or bfloat16 under autocast (weights, gradients
         #: and everything after the torso stay float32); see :func:`make_training_net`.
         self.torso_dtype = torch.float32
+        #: Run the convolutions in channels_last layout (training nets: faster backward passes
+        #: on oneDNN and cuDNN); the weights keep their shapes, only their strides change.
+        self.channels_last = False
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -212,6 +215,8 @@ class Primal2Net(nn.Module):
                 f"maps of shape {tuple(maps.shape)}: the network takes (B, {s.in_channels}, "
                 f"{s.fov}, {s.fov})"
             )
+        if self.channels_last:
+            maps = maps.contiguous(memory_format=torch.channels_last)
         if self.torso_dtype == torch.float32:
             return self.combine(self.torso(maps), goal_vector)
         with torch.autocast(maps.device.type, dtype=self.torso_dtype):
@@ -306,15 +311,21 @@ class InferenceNet:
     warning, never an error. The FC layers, the LSTM (and its state) and the heads stay
     float32. The logits then differ from the float32 network's by about 1 % of their scale.
 
+    On a CUDA ``device`` the whole snapshot lives on the GPU (the torso in channels_last layout,
+    in bfloat16 where asked, which CUDA GPUs since Ampere run natively): inputs may come from the
+    host, outputs and the LSTM state stay on the device.
+
     Args:
         net: the network (copied; later changes to it do not reach the snapshot).
-        mkldnn: use oneDNN where available.
+        mkldnn: use oneDNN where available (CPU only).
         precision: the torso's arithmetic (``planner.precision``).
         features: the CPU's bfloat16 features; this machine's if None.
+        device: where the snapshot runs (``planner.device``, resolved).
 
     Attributes:
         precision: the torso's arithmetic.
         mkldnn: whether the torso runs on oneDNN tensors.
+        device: where it runs.
     """
 
     def __init__(
@@ -323,13 +334,17 @@ class InferenceNet:
         mkldnn: bool = True,
         precision: Precision = Precision.float32,
         features: CpuFeatures | None = None,
+        device: torch.device | str = "cpu",
     ):
-        self.net = copy.deepcopy(net).eval().requires_grad_(False)
+        self.device = torch.device(device)
+        on_cpu = self.device.type == "cpu"
+        self.net = copy.deepcopy(net).eval().requires_grad_(False).to(self.device)
+        self.net.to(memory_format=torch.contiguous_format)
         self.spec = net.spec
         self.precision = precision
         self.dtype = PRECISIONS[precision]
-        path = (features or cpu_features()).bfloat16_path
-        self.mkldnn = bool(mkldnn) and torch.backends.mkldnn.is_available()
+        path = (features or cpu_features()).bfloat16_path if on_cpu else Bfloat16Path.native
+        self.mkldnn = bool(mkldnn) and on_cpu and torch.backends.mkldnn.is_available()
         if precision == Precision.bfloat16 and path is Bfloat16Path.eager:
             self.mkldnn = False
         # The torso without its Flatten and ReLU, which run on dense tensors.
@@ -367,7 +382,8 @@ class InferenceNet:
             )
         if state is None:
             state = self.initial_state(maps.shape[0])
-        maps = maps.float()
+        maps = maps.to(self.device, non_blocking=True).float()
+        goal_vector = goal_vector.to(self.device, non_blocking=True)
         if self.mkldnn:
             z = self._torso(maps.to_mkldnn(self.dtype)).to_dense(torch.float32)
         else:
@@ -407,7 +423,11 @@ def make_training_net(
 ) -> Primal2Net:
     """:func:`make_net`, its convolutions in ``precision`` (``learner.precision``: float32, or
     bfloat16 under autocast: 1.5x faster for the default net and 2.2x for the paper's on a CPU
-    with AMX, slower on one without bfloat16 units)."""
+    with AMX, slower on one without bfloat16 units) and in channels_last layout (a forward and
+    backward pass about 1.3x faster than NCHW on a 2-core AVX2 CPU,
+    ``benchmarks/bench_training.py --what step``)."""
     net = make_net(policy, observation)
     net.torso_dtype = torso_dtype(precision, "learner.precision")
+    net.to(memory_format=torch.channels_last)
+    net.channels_last = True
     return net

@@ -26,6 +26,9 @@ class RolloutTaskConfig(TaskConfig):
     name: str = "rollout"
     quiet: bool = False
     """print only the summary JSON line"""
+    progress: bool = True
+    """show the steps, goals and goals per step on stderr (a bar on a terminal, a plain line
+    every 10 s in a log)"""
 
 
 @dataclass
@@ -79,6 +82,8 @@ class ReportTaskConfig(TaskConfig):
     """team-size bins of the Table I layout, as "lo-hi" (inclusive)"""
     plots: bool = True
     """draw the PNG figures beside the tables"""
+    progress: bool = True
+    """show the results files read and the figures drawn on stderr"""
 
 
 @dataclass

@@ -91,7 +91,7 @@ def run(cfg: Config) -> dict:
     summary["scenario_file"] = str(scenario_file)
     summary["report"] = None
     if task.report and done.records:
-        written = write_report(out_dir, records=done.records, plots=True)
+        written = write_report(out_dir, records=done.records, plots=True, progress=task.progress)
         summary["report"] = written["report"]
         print(written["markdown"])
     elif done.records:

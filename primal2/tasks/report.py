@@ -20,8 +20,10 @@ def run(cfg: Config) -> dict:
     task = task_keys(cfg.task, ReportTaskConfig)
     if not cfg.path:
         raise ConfigError("task=report needs path=DIR (a run or multirun dir of task=evaluate)")
-    records = load_results(cfg.path)
-    written = write_report(cfg.path, records=records, bins=task.bins, plots=task.plots)
+    records = load_results(cfg.path, progress=task.progress)
+    written = write_report(
+        cfg.path, records=records, bins=task.bins, plots=task.plots, progress=task.progress
+    )
     print(written.pop("markdown"))
     summary = {
         "path": str(cfg.path),

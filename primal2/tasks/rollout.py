@@ -2,8 +2,11 @@
 
 The LAST stdout line is one JSON object with at least: ``planner``, ``mode``, ``map``,
 ``num_agents``, ``steps``, ``goals_reached``, ``throughput``, ``success``, ``makespan``,
-``sum_of_costs``, ``mean_step_seconds``, ``max_step_seconds``, ``episode`` (the MCAP path), and
-``rrd`` (the rerun recording written beside it unless ``record.rerun=false``).
+``sum_of_costs``, ``mean_step_seconds``, ``max_step_seconds`` (planning time, without the time
+a first run spends compiling numba kernels: ``compile_seconds``, 0 once they are cached),
+``episode`` (the MCAP path), and ``rrd`` (the rerun recording written beside it unless
+``record.rerun=false``). Progress (steps, goals, goals per step) goes to stderr unless
+``task.progress=false``.
 
 ``goals_reached`` counts arrivals in lifelong and one-shot mode; in classic mode it is the number
 of agents on their goals at the end (at most ``num_agents``, all of them when ``success``), and
@@ -21,8 +24,10 @@ from primal2.data.episode_file import read_episode, write_rollout
 from primal2.env.environment import Environment
 from primal2.env.factory import make_env, world_meta
 from primal2.errors import ConfigError
+from primal2.kernels import compile_seconds
 from primal2.planners.base import make_planner
 from primal2.planners.episode import EpisodeResult, run_episode
+from primal2.progress import Progress
 from primal2.tasks.common import run_dir, task_keys
 from primal2.tasks.config import RolloutTaskConfig
 
@@ -45,6 +50,7 @@ def summarize(
         "sum_of_costs": m["sum_of_costs"],
         "mean_step_seconds": result.mean_step_seconds,
         "max_step_seconds": result.max_step_seconds,
+        "compile_seconds": round(compile_seconds(), 3),
         "timed_out": result.timed_out,
         "failed": result.failed,
         "collisions": m["collisions"],
@@ -104,6 +110,21 @@ def check_outputs(out_dir: Path, mcap: bool, rerun: bool, overwrite: bool) -> No
         )
 
 
+#: Seconds before a rollout shows its progress: a quick one prints only its summary.
+PROGRESS_DELAY = 2.0
+
+
+def rollout_progress(task: RolloutTaskConfig, planner: str, env: Environment) -> Progress:
+    """The rollout's progress on stderr: steps out of ``env.max_steps``, goals and goals/step."""
+    return Progress(
+        total=env.max_steps,
+        desc=f"rollout {planner}",
+        unit="step",
+        enabled=task.progress,
+        delay=PROGRESS_DELAY,
+    )
+
+
 def run(cfg: Config) -> dict:
     task = task_keys(cfg.task, RolloutTaskConfig)
     out_dir = Path(cfg.record.out_dir) if cfg.record.out_dir else run_dir()
@@ -123,9 +144,13 @@ def run(cfg: Config) -> dict:
             **world_meta(env, cfg.env),
             "new_goal_distance": env.goal_sequences.new_goal_distance,
         }
-        result = write_rollout(mcap_path, env, planner, meta, track_valid=True)
+        with rollout_progress(task, cfg.planner.name, env) as progress:
+            result = write_rollout(
+                mcap_path, env, planner, meta, track_valid=True, progress=progress
+            )
     else:
-        result = run_episode(env, planner, track_valid=True)
+        with rollout_progress(task, cfg.planner.name, env) as progress:
+            result = run_episode(env, planner, track_valid=True, progress=progress)
     rrd_path = None
     if cfg.record.rerun:
         from primal2.viz.rerun_log import log_episode

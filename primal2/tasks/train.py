@@ -16,6 +16,7 @@ from primal2.config import Config
 from primal2.errors import ConfigError
 from primal2.learn.config import A3CConfig, BCConfig, DaggerConfig
 from primal2.learn.session import TrainingSession
+from primal2.progress import Progress
 from primal2.tasks.common import run_dir
 from primal2.tasks.config import TrainTaskConfig
 
@@ -47,23 +48,22 @@ def run(cfg: Config) -> dict:
     else:
         raise ConfigError(f"learner={learner.name}: expected a3c, bc or dagger")
     start = session.episode
-    progress = None
-    if task.progress:
-        from tqdm import tqdm
-
-        progress = tqdm(
-            total=max(learner.max_episodes - start, 0),
-            desc=f"train ({learner.name})",
-            unit="ep",
-            dynamic_ncols=True,
-        )
+    # On stderr: a bar on a terminal, a plain line every few seconds in a log; stdout keeps
+    # the summary alone.
+    # One bc "episode" of the budget is one optimizer step.
+    plain_bc = isinstance(learner, BCConfig) and not isinstance(learner, DaggerConfig)
+    progress = Progress(
+        total=max(learner.max_episodes - start, 0),
+        desc=f"train ({learner.name})",
+        unit="step" if plain_bc else "ep",
+        enabled=task.progress,
+    )
     finished = False
     try:
         train(cfg, session, progress=progress)
         finished = True
     finally:
-        if progress is not None:
-            progress.close()
+        progress.close()
         if finished:
             final = session.finish(plot=task.plot)
         else:
