@@ -81,6 +81,26 @@ def test_ray_session_refuses_an_unreachable_address_before_ray_init():
     assert not ray.is_initialized()
 
 
+def test_a_local_session_starts_its_own_cluster_beside_a_recorded_one(monkeypatch):
+    """Another cluster recorded on this machine (``ray start``, another user's job) is not
+    joined: a local session starts its own, with its own CPUs."""
+    import tempfile
+
+    import ray
+
+    # A short folder: Ray's socket paths under it must fit in 107 bytes.
+    tmp = tempfile.TemporaryDirectory(prefix="p2r", dir="/tmp")
+    tmp_path = Path(tmp.name)
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    (tmp_path / "ray").mkdir()
+    (tmp_path / "ray" / "ray_current_cluster").write_text(f"127.0.0.1:{_closed_port()}\n")
+    with ray_session(RayConfig(num_cpus=1)) as cpus:
+        assert cpus == 1 and ray.get(ray.put(3)) == 3
+    assert not ray.is_initialized()
+    tmp.cleanup()
+
+
 # ----------------------------------------------------------------------------------- the CLI
 def _unreachable(tmp_path: Path, *args: str, address: str | None = None) -> None:
     """Run ``python -m primal2 ARGS ray.address=...`` against a closed port; it must fail as a

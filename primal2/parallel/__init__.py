@@ -96,8 +96,12 @@ def ray_session(cfg: RayConfig) -> Iterator[int]:
             kwargs["address"] = address
             timeouts = short_join_timeouts()
         else:
+            # "local": a cluster of its own, even where another one on this machine is
+            # recorded (ray start, another user's job), which Ray would otherwise join.
             kwargs.update(
-                num_cpus=int(cfg.num_cpus), object_store_memory=int(cfg.object_store_memory)
+                address="local",
+                num_cpus=int(cfg.num_cpus),
+                object_store_memory=int(cfg.object_store_memory),
             )
             timeouts = contextlib.nullcontext()
             # The reaper reads /proc to find the session's processes.
