@@ -146,6 +146,25 @@ def test_experience_and_gradients_give_the_same_update(tmp_path, monkeypatch, rl
     assert rl and {"value_loss", "policy_loss", "valid_loss", "entropy_loss"} <= set(rl[0])
 
 
+def test_auto_update_is_experience_on_a_gpu_and_gradients_on_a_cpu():
+    from primal2.learn.a3c import resolve_update
+    from primal2.learn.config import A3CConfig, A3CUpdate
+
+    auto = A3CConfig()
+    assert auto.update == A3CUpdate.auto
+    assert resolve_update(auto, torch.device("cpu")) == A3CUpdate.gradients
+    assert resolve_update(auto, torch.device("cuda", 0)) == A3CUpdate.experience
+    for chosen in (A3CUpdate.experience, A3CUpdate.gradients):
+        for device in (torch.device("cpu"), torch.device("cuda", 0)):
+            assert resolve_update(A3CConfig(update=chosen), device) == chosen
+    # Batched steps need the experience, wherever the learner runs.
+    assert resolve_update(A3CConfig(batch_episodes=2), torch.device("cpu")) == (
+        A3CUpdate.experience
+    )
+    with pytest.raises(ConfigError, match=r"learner\.batch_episodes=2 needs learner\.update"):
+        A3CConfig(update=A3CUpdate.gradients, batch_episodes=2)
+
+
 def test_batch_episodes_takes_one_step_per_batch(tmp_path):
     s = _train(
         tmp_path,

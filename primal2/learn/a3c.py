@@ -4,7 +4,9 @@ The learner holds the global network on ``learner.device``. ``learner.rl_workers
 ``learner.il_workers`` imitation workers (Ray actors, one CPU each, spread over the cluster's
 nodes) each play episodes with the latest weights, which reach the object store once per update.
 
-- ``learner.update=experience`` (default): workers act with inference-only networks and send
+- ``learner.update=auto`` (default): ``experience`` with a CUDA learner, ``gradients`` with a
+  CPU one (:func:`resolve_update`).
+- ``learner.update=experience``: workers act with inference-only networks and send
   their episodes; the learner computes the A3C, valid and imitation losses on its device, in
   batches of whole episodes (``learner.rl_update=episode``, ``learner.batch_episodes`` episodes
   per step) or per segment (``rl_update=segment``), clips and takes the NAdam step.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -30,7 +33,7 @@ import torch
 
 from primal2.config import Config
 from primal2.errors import ConfigError
-from primal2.learn.config import A3CConfig, RLUpdate
+from primal2.learn.config import A3CConfig, A3CUpdate, RLUpdate
 from primal2.learn.gradients import (
     apply_gradient,
     episode_backward,
@@ -217,6 +220,20 @@ class _Learner:
             self.session.metrics.log(self.session.episode, k, self.stats.flush(k))
 
 
+def resolve_update(learner: A3CConfig, device: torch.device) -> A3CUpdate:
+    """``learner.update``, with ``auto`` made concrete for the learner's ``device``: a GPU
+    learner takes the workers' experience and computes the losses in large batches; a CPU
+    learner lets the workers compute their own gradients, which spreads the loss work over
+    every core instead of one process (on 2 cores, 1,838 against 1,501 agent-steps/s with two
+    workers: docs/scaling.md). Batched steps (``learner.batch_episodes`` > 1) need the
+    experience."""
+    if learner.update != A3CUpdate.auto:
+        return learner.update
+    if device.type == "cuda" or learner.batch_episodes > 1:
+        return A3CUpdate.experience
+    return A3CUpdate.gradients
+
+
 def train_a3c(cfg: Config, session: TrainingSession, progress=None) -> TrainingSession:
     """Run A3C + imitation until the budget is spent (see the module docstring).
 
@@ -227,6 +244,9 @@ def train_a3c(cfg: Config, session: TrainingSession, progress=None) -> TrainingS
     learner = cfg.learner
     if not isinstance(learner, A3CConfig):
         raise ConfigError(f"learner={learner.name}: train_a3c needs learner=a3c")
+    if learner.update == A3CUpdate.auto:
+        learner = replace(learner, update=resolve_update(learner, session.device))
+        cfg = replace(cfg, learner=learner)
     # The learner's own threads: left at torch's default (every core) it would spin against
     # the workers for the same cores.
     torch.set_num_threads(learner.threads)

@@ -25,6 +25,7 @@ class RLUpdate(str, Enum):
 class A3CUpdate(str, Enum):
     """What A3C's workers send the learner (learner.update)."""
 
+    auto = "auto"
     experience = "experience"
     gradients = "gradients"
 
@@ -130,11 +131,13 @@ class A3CConfig(LearnerConfig):
     """RL episodes before this episode index update the value head only (the layers below it run
     without autograd), so that a policy trained by imitation (bc and DAgger train no value head)
     gets a critic before its advantages steer it"""
-    update: A3CUpdate = A3CUpdate.experience
+    update: A3CUpdate = A3CUpdate.auto
     """experience: workers play with inference-only networks and send their episodes (float16
     observations), the learner computes every loss on its device (learner.device); gradients:
     workers compute the gradients and the learner applies them (the paper's A3C). Both give the
-    same update for the same episodes (docs/scaling.md has the measurement behind the default)"""
+    same update for the same episodes. auto: experience with a CUDA learner, gradients with a CPU
+    one, where the learner's loss computation would be one process's serial work (the
+    measurement behind it: docs/scaling.md)"""
     worlds_per_worker: int = 1
     """RL worlds each RL worker plays at once, one batched forward pass for all their agents
     (each world is its own episode of the budget)"""
@@ -163,6 +166,11 @@ class A3CConfig(LearnerConfig):
             _at_least(key, getattr(self, key), 1)
         for key in ("rl_workers", "il_workers", "critic_warmup"):
             _at_least(key, getattr(self, key), 0)
+        if self.update == A3CUpdate.gradients and self.batch_episodes > 1:
+            raise ConfigError(
+                f"learner.batch_episodes={self.batch_episodes} needs learner.update=experience "
+                "(or auto): with gradients each worker's episode is its own step"
+            )
         if self.rl_workers + self.il_workers < 1:
             raise ConfigError(
                 f"learner.rl_workers={self.rl_workers} + learner.il_workers="
