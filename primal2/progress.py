@@ -103,7 +103,10 @@ class Progress:
         now = time.monotonic()
         if now - self.start < self.delay:
             return
-        if now - self._last_line >= self.interval or self._done():
+        # Nothing counted yet: no line until the job has run for an interval (a job that fails
+        # at its start, e.g. on a config error, leaves its one-line error alone).
+        started = self.n > 0 or now - self.start >= self.interval
+        if (started and now - self._last_line >= self.interval) or self._done():
             self._last_line = now
             self._printed_n = self.n
             self._write(self.line())

@@ -71,3 +71,12 @@ def test_an_error_leaves_no_final_count_after_it():
     except RuntimeError:
         pass
     assert [line.split(" [")[0] for line in out.getvalue().splitlines()] == ["rollout: 1 it"]
+
+
+def test_a_plain_log_gets_no_line_before_anything_is_counted():
+    out = io.StringIO()
+    bar = Progress(total=4, desc="evaluate", unit="scenario", stream=out, interval=3600)
+    bar.set(cells="0/2")
+    assert out.getvalue() == ""
+    bar.update(1, cells="1/2")
+    assert out.getvalue().startswith("evaluate: 1/4 scenario [")

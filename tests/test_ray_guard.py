@@ -300,6 +300,10 @@ def test_the_reaper_ends_a_session_when_its_driver_is_killed(tmp_path):
             p.wait()
 
 
+#: Process titles of a Ray session that run no task.
+AGENTS_AND_IDLE = {"ray::DashboardAgent", "ray::RuntimeEnvAgent", "ray::IDLE"}
+
+
 @pytest.mark.slow
 def test_sigkilled_recording_driver_leaves_no_ray_process(tmp_path):
     driver = subprocess.Popen(
@@ -329,7 +333,12 @@ def test_sigkilled_recording_driver_leaves_no_ray_process(tmp_path):
                 session = found[-1]
                 members = _members(session)
                 titles = " ".join(members.values())
-                if all(t in titles for t in ("DashboardAgent", "RuntimeEnvAgent", "_record_on")):
+                # The agents, and a worker running a recording task (a ray:: title of its own).
+                working = any(
+                    t.startswith("ray::") and t.split()[0] not in AGENTS_AND_IDLE
+                    for t in members.values()
+                )
+                if working and all(t in titles for t in ("DashboardAgent", "RuntimeEnvAgent")):
                     break
             time.sleep(0.5)
         else:
