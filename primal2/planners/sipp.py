@@ -31,7 +31,15 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from primal2.planners.low_level import FOUND, NO_PATH, SearchResult, SpaceTimeAStar
+from primal2.planners.low_level import (
+    FOUND,
+    NO_PATH,
+    SearchResult,
+    SpaceTimeAStar,
+    _grow,
+    _heap_pop,
+    _heap_push,
+)
 
 _KEY_F = 1 << 40
 _KEY_C = 1 << 20
@@ -143,52 +151,6 @@ def _obeys(head, nxt, paths, above, agent):
     return True
 
 
-# ------------------------------------------------------------------------------------ heap
-@numba.njit(cache=True, nogil=True)
-def _push(keys, vals, size, key, val):
-    i = size
-    keys[i] = key
-    vals[i] = val
-    while i > 0:
-        p = (i - 1) >> 1
-        if keys[p] <= keys[i]:
-            break
-        keys[p], keys[i] = keys[i], keys[p]
-        vals[p], vals[i] = vals[i], vals[p]
-        i = p
-    return size + 1
-
-
-@numba.njit(cache=True, nogil=True)
-def _pop(keys, vals, size):
-    val = vals[0]
-    size -= 1
-    if size > 0:
-        keys[0] = keys[size]
-        vals[0] = vals[size]
-        i = 0
-        while True:
-            lft = 2 * i + 1
-            if lft >= size:
-                break
-            m = lft
-            if lft + 1 < size and keys[lft + 1] < keys[lft]:
-                m = lft + 1
-            if keys[i] <= keys[m]:
-                break
-            keys[m], keys[i] = keys[i], keys[m]
-            vals[m], vals[i] = vals[i], vals[m]
-            i = m
-    return val, size
-
-
-@numba.njit(cache=True, nogil=True)
-def _grow(a, n):
-    out = np.empty(n, dtype=a.dtype)
-    out[: a.shape[0]] = a
-    return out
-
-
 # ------------------------------------------------------------------------------------ SIPP
 @numba.njit(cache=True, nogil=True)
 def _sipp(
@@ -247,7 +209,7 @@ def _sipp(
     n_par[0] = -1
     n_term[0] = False
     nn = 1
-    hs = _push(hk, hv, 0, h[start] * _KEY_F + min(s0, _MASK20) * _KEY_C + _MASK20, 0)
+    hs = _heap_push(hk, hv, 0, h[start] * _KEY_F + min(s0, _MASK20) * _KEY_C + _MASK20, 0)
     stamp[start] = gen  # the interval of the start begins at t = 0
     best_g[start] = 0
     best_c[start] = s0
@@ -256,7 +218,7 @@ def _sipp(
 
     expanded = 0
     while hs > 0:
-        nid, hs = _pop(hk, hv, hs)
+        _, nid, hs = _heap_pop(hk, hv, hs)
         cell = n_cell[nid]
         g = n_g[nid]
         c = n_c[nid]
@@ -353,7 +315,7 @@ def _sipp(
             n_par[nn] = nid
             n_term[nn] = term
             key = f * _KEY_F + min(nc, _MASK20) * _KEY_C + (_MASK20 - min(ta, _MASK20))
-            hs = _push(hk, hv, hs, key, nn)
+            hs = _heap_push(hk, hv, hs, key, nn)
             nn += 1
     return NO_PATH, empty, 0, expanded
 
