@@ -14,10 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers.config import TINY_TRAINING, compose_config
+from helpers.config import (
+    TINY_A3C,
+    TINY_TRAINING,
+    compose_a3c,
+    compose_config,
+    training_episode,
+)
 
 from primal2.config import Config
-from primal2.env.randomization import training_env
 from primal2.learn.a3c import train_a3c
 from primal2.learn.bc import train_bc
 from primal2.learn.rollouts import collect_rl_episode, sample_valid
@@ -28,32 +33,11 @@ from primal2.policy.checkpoint import load_checkpoint
 from primal2.policy.net import make_net
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    *TINY_TRAINING,
-    "learner.worlds.size_range=[10,14]",
-    "learner.worlds.team_range=[4,4]",
-    "learner.rl_steps=16",
-    "learner.il_steps=12",
-    "expert=greedy",
-]
+TINY = TINY_A3C
 
 
-def compose_cfg(*overrides: str) -> Config:
-    return compose_config("task=train", *TINY, *overrides)
-
-
-def env_of(cfg: Config, index: int, steps: int):
-    """Training episode ``index`` of ``cfg.learner.worlds``."""
-    env, _ = training_env(
-        cfg.learner.worlds,
-        cfg.learner.seed,
-        index,
-        steps,
-        cfg.observation,
-        cfg.conventions,
-        cfg.rewards,
-    )
-    return env
+compose_cfg = compose_a3c
+env_of = training_episode
 
 
 def worker(cfg: Config, kind: Kind) -> TrainingWorker:

@@ -12,10 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers.config import TINY_TRAINING, compose_config
+from helpers.config import (
+    TINY_A3C,
+    TINY_TRAINING,
+    compose_a3c,
+    compose_config,
+    training_episode,
+)
 
-from primal2.config import Config
-from primal2.env.randomization import training_env
 from primal2.errors import ConfigError
 from primal2.learn.a3c import train_a3c
 from primal2.learn.meter import Meter
@@ -28,33 +32,13 @@ from primal2.progress import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_DATA = ROOT / "datasets" / "fixtures" / "tiny"
-TINY = [
-    *TINY_TRAINING,
-    "learner.worlds.size_range=[10,14]",
-    "learner.worlds.team_range=[4,4]",
-    "learner.rl_steps=16",
-    "learner.il_steps=12",
-    "expert=greedy",
-]
+TINY = TINY_A3C
 cuda = pytest.mark.cuda
 needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 
 
-def compose_cfg(*overrides: str) -> Config:
-    return compose_config("task=train", *TINY, *overrides)
-
-
-def env_of(cfg: Config, index: int, steps: int):
-    env, _ = training_env(
-        cfg.learner.worlds,
-        cfg.learner.seed,
-        index,
-        steps,
-        cfg.observation,
-        cfg.conventions,
-        cfg.rewards,
-    )
-    return env
+compose_cfg = compose_a3c
+env_of = training_episode
 
 
 # ------------------------------------------------------------------------------ devices
