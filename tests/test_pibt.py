@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.moves import joint_move_violations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -48,26 +49,6 @@ def kernel(grid: Grid, positions, goals, order, active=None, noise=None) -> np.n
     # The scratch arrays come back clean, ready for the next step.
     assert (occ_now == -1).all() and (occ_next == -1).all()
     return grid.unflat(nxt)
-
-
-def joint_move_violations(grid: Grid, cells: np.ndarray, new: np.ndarray, active: np.ndarray):
-    """What is wrong with a joint move ``cells -> new`` (flat, ``(N,)``), as messages."""
-    out = []
-    a = np.flatnonzero(active)
-    step_ok = (grid.neighbors[cells[a]] == new[a, None]).any(axis=1)
-    if not step_ok.all():
-        out.append(f"agent {a[~step_ok][0]} makes no legal move")
-    if np.unique(new[a]).size != a.size:
-        out.append("vertex conflict")
-    if (new[~active] != cells[~active]).any():
-        out.append("an inactive agent moves")
-    who = np.full(grid.num_cells, -1, dtype=np.int64)
-    who[cells[a]] = a
-    j = who[new[a]]  # the agent that stood where each agent goes
-    other = (j >= 0) & (j != a)
-    if (new[j[other]] == cells[a[other]]).any():
-        out.append("swap conflict")
-    return out
 
 
 # ------------------------------------------------------------------------------ kernel, exact

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers.moves import joint_move_violations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -137,13 +138,8 @@ def test_every_weighted_joint_move_is_valid(seed, shape, density, fill, weight):
     goals = rng.choice(free, n)
     pref = rng.exponential(2.0, (n, 5))  # like -log pi with Gumbel noise: any non-negative cost
     new = step(grid, cells, goals, pref, weight, noise=rng.random((n, 5)))
-    assert (grid.neighbors[cells] == new[:, None]).any(axis=1).all()  # a legal move each
-    assert np.unique(new).size == n  # no vertex conflict
-    who = np.full(grid.num_cells, -1, dtype=np.int64)
-    who[cells] = np.arange(n)
-    j = who[new]
-    moved_into = (j >= 0) & (j != np.arange(n))
-    assert not (new[j[moved_into]] == cells[moved_into]).any()  # no swap
+    # A legal move each, no vertex conflict, no swap.
+    assert joint_move_violations(grid, cells, new, np.ones(n, dtype=bool)) == []
     # The env's collision rules accept the whole move: nobody is stopped.
     actions = (grid.neighbors[cells] == new[:, None]).argmax(axis=1)
     res, collided = resolve_moves(
