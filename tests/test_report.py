@@ -11,9 +11,11 @@ import pytest
 from helpers.config import compose_config
 
 from primal2.errors import ConfigError
+from primal2.eval.metrics import CellStats
 from primal2.eval.report import (
     cell_rows,
     load_results,
+    mean_over_worlds,
     parse_bins,
     table1_rows,
     write_report,
@@ -91,11 +93,29 @@ def test_write_report_files(tmp_path):
     assert names == [
         "movingai_lifelong_planning_time.png",
         "movingai_lifelong_throughput.png",
+        "movingai_lifelong_throughput_mean.png",
+        "paper_oneshot_oneshot_path_length.png",
         "paper_oneshot_oneshot_planning_time.png",
         "paper_oneshot_oneshot_success.png",
+        "paper_oneshot_oneshot_success_mean.png",
     ]
     for p in out["plots"]:
         assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _stats(throughput, timeouts=0, episodes=1):
+    return CellStats(episodes, timeouts, throughput, None, None, None, None, None, None)
+
+
+def test_mean_over_worlds_skips_cells_without_a_value():
+    worlds = {
+        "maze-a": {"p": {4: _stats(0.2), 8: _stats(0.4)}, "q": {4: _stats(0.1)}},
+        "maze-b": {"p": {4: _stats(0.6), 8: _stats(None, timeouts=1)}, "q": {4: _stats(0.3)}},
+        "maze-c": {"p": {8: _stats(1.0, timeouts=1, episodes=2)}},
+    }
+    means = mean_over_worlds(worlds, "throughput")
+    # p at 8: maze-b timed out everywhere (no value), maze-c only partly (it counts)
+    assert means == {"p": {4: pytest.approx(0.4), 8: pytest.approx(0.7)}, "q": {4: 0.2}}
 
 
 def test_last_record_of_a_scenario_wins(tmp_path):

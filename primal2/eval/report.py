@@ -11,9 +11,14 @@ the last one wins where a scenario was run twice). Written into the dir:
 - ``cells.csv``: one row per suite, mode, world, team size and planner, with every aggregate of
   :class:`primal2.eval.metrics.CellStats`;
 - PNG plots like the paper's figures, per suite and mode, one panel per world:
-  ``SUITE_MODE_throughput.png`` (lifelong), ``SUITE_MODE_success.png`` (one-shot; solid 100 %,
-  dashed 95 %) and ``SUITE_MODE_planning_time.png`` (mean planning time per step, log scale).
-  A team size where every episode timed out leaves a gap in the line, as in the paper.
+  ``SUITE_MODE_throughput.png`` (lifelong; the paper's Fig. 6), ``SUITE_MODE_success.png`` and
+  ``SUITE_MODE_path_length.png`` (one-shot: success with solid 100 % and dashed 95 % lines, and
+  the mean path length per agent of the successful episodes, sum of costs over team size; the
+  paper's Fig. 5) and ``SUITE_MODE_planning_time.png`` (mean planning time per step, log scale).
+  A team size where every episode timed out leaves a gap in the line, as in the paper;
+- ``SUITE_MODE_throughput_mean.png`` (lifelong) or ``SUITE_MODE_success_mean.png`` (one-shot): one
+  panel, each planner's mean over the worlds where it has a value at that team size (the
+  paper's Fig. 7, "averaged over all worlds"), with the number of worlds in the title.
 """
 
 from __future__ import annotations
@@ -253,6 +258,56 @@ def _series(records: list[dict]) -> dict[tuple, dict[str, dict[int, CellStats]]]
     return out
 
 
+def mean_over_worlds(
+    worlds: dict[str, dict[str, dict[int, CellStats]]], attr: str
+) -> dict[str, dict[int, float]]:
+    """``{label: {num_agents: mean}}``: each planner's mean of ``attr`` over the worlds where it has
+    a value at that team size (a cell where every episode timed out has none)."""
+    values: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for by_label in worlds.values():
+        for label, by_n in by_label.items():
+            for n, st in by_n.items():
+                v = getattr(st, attr)
+                if v is not None and not st.all_timed_out:
+                    values[label][n].append(float(v))
+    return {
+        label: {n: sum(vs) / len(vs) for n, vs in sorted(by_n.items())}
+        for label, by_n in sorted(values.items())
+    }
+
+
+def _team_axis(ax, sizes: list[int]) -> None:
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(sizes, [str(n) for n in sizes], minor=False)
+    ax.minorticks_off()
+    ax.tick_params(axis="x", labelsize=8, labelrotation=45 if len(sizes) > 7 else 0)
+    ax.set_xlabel("team size")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def _plot_mean(fig, worlds: dict, mode: str) -> None:
+    """One panel: each planner's mean over the worlds (throughput, or success at 100 % / 95 %)."""
+    ax = fig.subplots()
+    attrs = (
+        [("throughput", "o-", "")]
+        if mode == "lifelong"
+        else [("success", "o-", ""), ("success_95", "s--", " 95 %")]
+    )
+    for attr, style, suffix in attrs:
+        for i, (label, by_n) in enumerate(mean_over_worlds(worlds, attr).items()):
+            ns = sorted(by_n)
+            ax.plot(ns, [by_n[n] for n in ns], style, color=f"C{i % 10}", label=label + suffix)
+    if mode == "lifelong":
+        ax.set_ylabel("mean throughput (goals / step)")
+    else:
+        ax.set_ylabel("mean success rate")
+        ax.set_ylim(-0.05, 1.05)
+    ax.set_title(f"mean over {len(worlds)} worlds", fontsize=9)
+    sizes = sorted({n for w in worlds.values() for by_n in w.values() for n in by_n})
+    _team_axis(ax, sizes)
+
+
 def plot_figures(records: list[dict], out_dir: str | Path, progress: bool = False) -> list[Path]:
     """Draw the PNG figures (see the module docstring) into ``out_dir``; returns their paths.
     ``progress`` shows the figures drawn on stderr."""
@@ -264,11 +319,25 @@ def plot_figures(records: list[dict], out_dir: str | Path, progress: bool = Fals
     jobs = [
         (suite, mode, worlds, kind)
         for (suite, mode), worlds in sorted(_series(records).items())
-        for kind in ("throughput" if mode == "lifelong" else "success", "planning_time")
+        for kind in (
+            ("throughput", "throughput_mean", "planning_time")
+            if mode == "lifelong"
+            else ("success", "success_mean", "path_length", "planning_time")
+        )
     ]
     bar = Progress(len(jobs), "report: plotting", "figure", enabled=progress, delay=PROGRESS_DELAY)
     with bar:
         for suite, mode, worlds, kind in jobs:
+            if kind.endswith("_mean"):
+                fig = Figure(figsize=(5.0, 3.6), layout="constrained")
+                FigureCanvasAgg(fig)
+                _plot_mean(fig, worlds, mode)
+                fig.suptitle(f"{suite} ({mode})")
+                path = out_dir / f"{_safe(suite)}_{mode}_{kind}.png"
+                fig.savefig(path, dpi=100)
+                written.append(path)
+                bar.update(1)
+                continue
             names = sorted(worlds)
             ncols = min(3, len(names))
             nrows = -(-len(names) // ncols)
@@ -296,6 +365,15 @@ def plot_figures(records: list[dict], out_dir: str | Path, progress: bool = Fals
                             ax.plot(ns, ys, style, color=color, label=label + suffix)
                         ax.set_ylabel("success rate")
                         ax.set_ylim(-0.05, 1.05)
+                    elif kind == "path_length":
+                        ys = [
+                            float("nan")
+                            if by_n[n].sum_of_costs is None
+                            else by_n[n].sum_of_costs / n
+                            for n in ns
+                        ]
+                        ax.plot(ns, ys, "o-", color=color, label=label)
+                        ax.set_ylabel("path length per agent (steps)")
                     else:
                         ys = [
                             float("nan")
@@ -306,15 +384,8 @@ def plot_figures(records: list[dict], out_dir: str | Path, progress: bool = Fals
                         ax.plot(ns, ys, "o-", color=color, label=label)
                         ax.set_yscale("log")
                         ax.set_ylabel("planning time per step (s)")
-                ax.set_xscale("log", base=2)
-                sizes = sorted({n for by_n in worlds[world].values() for n in by_n})
-                ax.set_xticks(sizes, [str(n) for n in sizes], minor=False)
-                ax.minorticks_off()
-                ax.tick_params(axis="x", labelsize=8, labelrotation=45 if len(sizes) > 7 else 0)
-                ax.set_xlabel("team size")
                 ax.set_title(world, fontsize=9)
-                ax.grid(True, alpha=0.3)
-                ax.legend(fontsize=7)
+                _team_axis(ax, sorted({n for by_n in worlds[world].values() for n in by_n}))
             for ax in axes[len(names) :]:
                 ax.set_visible(False)
             fig.suptitle(f"{suite} ({mode})")
