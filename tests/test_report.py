@@ -141,6 +141,33 @@ def test_report_task(tmp_path, capsys):
     assert last["plots"] == [] and Path(out["table1"]).is_file()
 
 
+def test_report_task_keeps_the_planners_asked_for_and_writes_where_told(tmp_path, capsys):
+    from primal2.tasks.report import run
+
+    shutil.copytree(FIXTURE, tmp_path / "sweep")
+    out = tmp_path / "figures" / "beta"
+    run(
+        compose_config(
+            "task=report",
+            f"path={tmp_path / 'sweep'}",
+            "task.plots=false",
+            "task.planners=[beta]",
+            f"task.out_dir={out}",
+        )
+    )
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["planners"] == ["beta"] and last["records"] == 5
+    assert Path(last["table1"]).parent == out and not (tmp_path / "sweep" / "table1.csv").exists()
+    with open(last["table1"]) as f:
+        assert {r["planner"] for r in csv.DictReader(f)} == {"beta"}
+    with pytest.raises(ConfigError, match=r"task\.planners: no results for \['gamma'\].*'alpha'"):
+        run(
+            compose_config(
+                "task=report", f"path={tmp_path / 'sweep'}", "task.planners=[beta,gamma]"
+            )
+        )
+
+
 def test_a_task_run_without_its_option_names_the_key(tmp_path):
     """``task.name=report`` on the rollout's keys is refused in one line, not with a missing
     attribute."""

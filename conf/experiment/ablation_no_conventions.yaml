@@ -9,6 +9,4 @@
 # others stay invalid (no_following).
 defaults:
   - primal2
-conventions:
-  corridor_blocking: false
-  no_reversing: false
+  - /conventions: none

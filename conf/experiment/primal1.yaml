@@ -3,10 +3,8 @@
 # (move -0.3, idle -0.5, collision -2, finish +20).
 defaults:
   - primal2
+  - /conventions: none
   - override /observation: primal1
-conventions:
-  corridor_blocking: false
-  no_reversing: false
 rewards:
   step: -0.3
   idle: -0.5

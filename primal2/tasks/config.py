@@ -84,6 +84,11 @@ class ReportTaskConfig(TaskConfig):
     """draw the PNG figures beside the tables"""
     progress: bool = True
     """show the results files read and the figures drawn on stderr"""
+    planners: list[str] = field(default_factory=list)
+    """report only these planners' results (their labels, task.label of task=evaluate, else the
+    planner's name); empty: every planner under path="""
+    out_dir: Optional[str] = None
+    """write the report's files here (created if missing) instead of into path="""
 
 
 @dataclass
