@@ -23,6 +23,12 @@ solves 15/20 and 18/20 (sizes 20 / 40), the Python 12/20 and 16/20.
     python benchmarks/bench_odrmstar.py                  # ε = 2 and 1, 60 s limit, ablation
     python benchmarks/bench_odrmstar.py --time-limit 5   # shorter limit
     python benchmarks/bench_odrmstar.py --quick          # 5 instances, 2 s limits
+    python benchmarks/bench_odrmstar.py --grid --time-limit 1   # sizes 10-40 x densities 0.2-0.7
+
+``--grid`` solves 8-agent mazes (corridor length 10) of every size and density at ε = 2 with the
+true sum of costs, twice in the same process: without pair tables (``pair_tables=False``, the
+former search) and with them, and prints the median and max CPU time per size and density, the
+instances over 100 ms and the timeouts (named by size, density and seed).
 """
 
 from __future__ import annotations
@@ -54,10 +60,10 @@ VARIANTS = {
 }
 
 
-def instances(size: int, count: int, agents: int = 8) -> list:
+def instances(size: int, count: int, agents: int = 8, density: float = 0.3) -> list:
     out = []
     for seed in range(count):
-        grid = generate_maze(size, 0.3, 10, seed=seed)
+        grid = generate_maze(size, density, 10, seed=seed)
         starts, goals = place_agents(grid, agents, seed)
         out.append((grid, starts, goals))
     return out
@@ -159,6 +165,43 @@ def ablation(cases: dict, eps: float, limit: float, costs: str) -> None:
             )
 
 
+def grid_table(args: argparse.Namespace) -> None:
+    """Before (no pair tables) and after, per size and density, in the same process."""
+    print(
+        f"\n8 agents, eps={args.ablation_eps:g}, costs=classic, {args.instances} seeds per cell, "
+        f"time limit {args.time_limit:g} s wall; CPU ms (the limit where unsolved)"
+    )
+    print(
+        f"{'size':>4} {'dens':>4} | {'median':>7} {'max':>7} {'>100ms':>6} {'t/o':>4} | "
+        f"{'median':>7} {'max':>7} {'>100ms':>6} {'t/o':>4}   (before | after)"
+    )
+    slow: dict[bool, list] = {False: [], True: []}
+    totals = {False: [0, 0], True: [0, 0]}
+    for size in args.grid_sizes:
+        for dens in args.grid_densities:
+            cs = instances(size, args.instances, density=dens)
+            cells = []
+            for pairs in (False, True):
+                r = run(cs, args.ablation_eps, args.time_limit, costs="classic", pair_tables=pairs)
+                cpu = r["cpu"]
+                timeouts = [i for i, c in enumerate(r["costs"]) if c is None]
+                over = [i for i in range(len(cpu)) if cpu[i] > 0.1 and i not in timeouts]
+                slow[pairs] += [(size, dens, i, "timeout") for i in timeouts]
+                slow[pairs] += [(size, dens, i, f"{cpu[i] * 1e3:.0f} ms") for i in over]
+                totals[pairs][0] += len(over) + len(timeouts)
+                totals[pairs][1] += len(timeouts)
+                cells.append(
+                    f"{float(np.median(cpu)) * 1e3:7.1f} {float(cpu.max()) * 1e3:7.1f} "
+                    f"{len(over) + len(timeouts):6d} {len(timeouts):4d}"
+                )
+            print(f"{size:4d} {dens:4.1f} | {cells[0]} | {cells[1]}", flush=True)
+    for pairs, name in ((False, "before"), (True, "after")):
+        print(
+            f"{name}: {totals[pairs][0]} over 100 ms, {totals[pairs][1]} timeouts: "
+            + ", ".join(f"{s}/{d:g}/seed {i}: {what}" for s, d, i, what in slow[pairs])
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per instance")
@@ -171,12 +214,20 @@ def main() -> None:
     ap.add_argument("--ablation-costs", default="free_wait")
     ap.add_argument("--no-ablation", action="store_true")
     ap.add_argument("--quick", action="store_true", help="5 instances, 2 s limits")
+    ap.add_argument("--grid", action="store_true", help="sizes x densities, before and after")
+    ap.add_argument("--grid-sizes", type=int, nargs="+", default=[10, 13, 17, 20, 30, 40])
+    ap.add_argument(
+        "--grid-densities", type=float, nargs="+", default=[0.2, 0.3, 0.4, 0.5, 0.6, 0.7]
+    )
     args = ap.parse_args()
     if args.quick:
         args.instances = 5
         args.time_limit = min(args.time_limit, 2.0)
         args.ablation_time_limit = min(args.ablation_time_limit, 2.0)
     warm_up()
+    if args.grid:
+        grid_table(args)
+        return
     cases = {size: instances(size, args.instances) for size in args.sizes}
     print("8 agents, maze density 0.3, corridor length 10, classic one-shot MAPF")
     for costs in args.costs:

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from primal2.env.environment import Environment
 from primal2.env.goals import place_agents
 from primal2.errors import ConfigError
-from primal2.planners import low_level
+from primal2.planners import low_level, odrmstar
 from primal2.planners.base import make_planner
 from primal2.planners.cbsh import CBSSearch
 from primal2.planners.config import CBSHConfig, ODrMStarConfig, PIBTConfig
@@ -237,6 +237,46 @@ def test_a_goal_in_the_way_is_raced_in_the_commit_space(size, seed):
     assert stats["model"] == "commit" and stats["nodes"] < 4000 and stats["tries"] == 2
     assert plan_violations(grid, paths, starts, goals) == []
     assert true_soc(paths, goals) == stats["cost"]
+
+
+def test_pair_tables_solve_a_dense_maze_where_agents_must_make_way():
+    # 8 agents in a 13x13 maze (density 0.2, seed 2): two goals lie in one dead-end corridor, so
+    # one agent must wait for the other to pass; the sum of distances leaves a deep depression
+    # there, and without pair tables neither state space solves it in 2^18 nodes (several s).
+    grid = generate_maze(10, 0.2, 10, seed=2)
+    starts, goals = place_agents(grid, 8, 2)
+    paths = solve(grid, starts, goals, 2.0, max_nodes=1 << 18, stats=(stats := {}))
+    assert stats["pair_tables"] > 0
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == stats["cost"]
+
+
+@pytest.mark.slow
+def test_without_pair_tables_the_dense_maze_runs_out_of_nodes():
+    grid = generate_maze(10, 0.2, 10, seed=2)
+    starts, goals = place_agents(grid, 8, 2)
+    with pytest.raises(SolverTimeout):
+        solve(grid, starts, goals, 2.0, max_nodes=1 << 18, pair_tables=False)
+
+
+@pytest.mark.parametrize("costs", ["classic", "vanish"])
+def test_plans_with_pair_tables_from_the_first_search_stay_within_eps(costs, monkeypatch):
+    # Tables built at once (no expansion threshold) on every small instance: the heuristic with
+    # the pairs' excess stays a lower bound, so the plans stay within ε of the optimum.
+    monkeypatch.setattr(odrmstar, "PAIR_TRIGGER", 0.0)
+    built = 0
+    for grid, starts, goals, opt in solvable_instances(40, seed=2):
+        paths = solve(grid, starts, goals, 2.0, costs=costs, stats=(stats := {}))
+        built += stats["pair_tables"]
+        if costs == "classic":
+            assert plan_violations(grid, paths, starts, goals) == []
+            assert opt <= true_soc(paths, goals) <= 2 * opt
+        else:
+            # ε = 1 does without the tables: its cost is the vanish optimum.
+            solve(grid, starts, goals, 1.0, costs=costs, stats=(best := {}))
+            assert (paths[-1] == goals).all()
+            assert best["cost"] <= stats["cost"] <= 2 * best["cost"]
+    assert built > 0
 
 
 def test_free_wait_costs_count_no_wait_on_the_goal():

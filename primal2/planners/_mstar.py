@@ -90,7 +90,7 @@ A_NBR = 0  # (HW, 5) int32: the cell each action leads to, -1 if blocked (column
 A_DIST = 1  # (M, HW) int32: each agent's BFS distance to its goal, INF if unreachable
 A_GOAL = 2  # (M,) int32: goal cells
 A_PF = 3  # (2,) float64: inflation, time budget in seconds (then the deadline on _clock)
-A_PI = 4  # (6,) int64: recursive, operator decomposition, collision-set memory, M, model, pmax
+A_PI = 4  # (8,) int64: recursive, OD, collision-set memory, M, model, pmax, pair-table V, trigger
 A_N32 = 5  # (NC, 8) int32 node fields, see F_*
 A_N64 = 6  # (NC, 6) int64 node fields, see L_*
 A_CPOOL = 7  # (KC,) int32 node keys (vertices, then the movers' origins)
@@ -117,7 +117,12 @@ A_HVAL = 26  # (HK, 3) int64 open-list entries: (h, -sequence, node)
 A_BPS = 27  # (BC, 2) int64 back-propagation stack
 A_FR = 28  # (M + 2, 8) int64 search frames, see R_*
 A_EXP = 29  # (XC,) int64 the nodes each search frame expanded, a stack (for the h update)
-NUM_SLOTS = 30
+A_FIDX = 30  # (HW,) int32 each cell's index among the free cells, -1 for an obstacle
+A_FREE = 31  # (F,) int32 the free cells
+A_PTAB = 32  # (S * V * V,) int32 pair tables, see _build_pair (V = F + 2)
+A_PSLOT = 33  # (M * M + 1,) int32 the pair table of agents (a, b), a < b, at a * M + b (-1 none),
+# then the number of tables built
+NUM_SLOTS = 34
 
 # node int32 fields
 F_PLANNER = 0
@@ -128,6 +133,7 @@ F_COL = 4  # collision set
 F_PREV = 5  # collision set that the predecessor used when it reached this node (memory)
 F_UPD = 6  # search counter of the planner when the node was last reset
 F_FLAGS = 7
+F_HEP = 8  # the number of pair tables built when F_H was computed
 # node int64 fields
 L_OFF = 0  # key offset in CPOOL
 L_BACK = 1  # back pointer (itself at the start)
@@ -146,6 +152,7 @@ Q_FULL = 2  # the collision set {all agents of the planner}
 Q_UPD = 3
 Q_SEARCHES = 4  # searches run (statistics)
 Q_EXPANDED = 5  # expansions (statistics)
+Q_PAIRS = 6  # whether the pair tables of the planner's agents were built
 # search frame fields
 R_PLANNER = 0
 R_INIT = 1
@@ -172,6 +179,9 @@ K_EXPANDED = 12
 K_SEARCHES = 13
 K_OVERFLOW = 14  # the pool that ran out, see POOL_*
 K_BACKPROP = 15  # nodes visited by back-propagation
+K_FAILS = 21  # sub-searches that exhausted their graph
+K_FAIL_EXP = 22  # expansions of those sub-searches
+K_DEADPAIR = 24  # nodes found dead by a pair table (statistics)
 K_EXP = 29  # entries in EXP
 K_DEPTH = 30  # the search frame in progress
 K_INIT = 31  # the top search's start node
@@ -194,6 +204,8 @@ def allocate(
     fparams: np.ndarray,
     iparams: np.ndarray,
     caps: np.ndarray,
+    free: np.ndarray | None = None,
+    tables: int | tuple[np.ndarray, np.ndarray] = 0,
 ) -> tuple[tuple[int, ...], list[np.ndarray]]:
     """The arrays of a fresh search, and the state tuple that addresses them.
 
@@ -203,10 +215,15 @@ def allocate(
         goal: ``(M,)`` int32 goal cells.
         fparams: ``(2,)`` float64: the inflation ε >= 1 of the open-list key ``g + ε·h``, and the
             time budget in seconds (may be ``inf``).
-        iparams: ``(6,)`` int64: recursive, operator decomposition, collision-set memory, M, the
-            cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`, :data:`COMMIT`) and
-            ``pmax`` (:data:`CLASSIC`'s longest wait on a goal).
+        iparams: ``(8,)`` int64: recursive, operator decomposition, collision-set memory, M, the
+            cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`, :data:`COMMIT`),
+            ``pmax`` (:data:`CLASSIC`'s longest wait on a goal), ``V`` (the vertices of one agent
+            in a pair table, ``F + 2``; 0: no pair tables) and the expansions of a planner
+            after which it builds the pair tables of its agents.
         caps: ``(5,)`` int64 capacities of the pools (see ``POOL_*``).
+        free: ``(F,)`` the free cells (flat), for the pair tables.
+        tables: the room for pair tables (of ``V * V`` entries each), or the ``(ptab, pslot)``
+            arrays of an earlier search of the same instance, to reuse the tables it built.
 
     Returns:
         ``(T, arrays)``: keep ``arrays`` alive while ``T`` is in use.
@@ -224,13 +241,13 @@ def allocate(
     arrays[A_GOAL] = np.ascontiguousarray(goal, dtype=np.int32)
     arrays[A_PF] = np.ascontiguousarray(fparams, dtype=np.float64)
     arrays[A_PI] = np.ascontiguousarray(iparams, dtype=np.int64)
-    arrays[A_N32] = np.empty((nc, 8), dtype=np.int32)
+    arrays[A_N32] = np.empty((nc, 9), dtype=np.int32)
     arrays[A_N64] = np.empty((nc, 6), dtype=np.int64)
     arrays[A_CPOOL] = np.empty(kc, dtype=np.int32)
     arrays[A_HTAB] = np.full(pow2(2 * nc), -1, dtype=np.int64)
     arrays[A_EDGE] = np.empty((ec, 2), dtype=np.int64)
     arrays[A_CNT] = np.zeros(32, dtype=np.int64)
-    arrays[A_P32] = np.empty((gc, 6), dtype=np.int32)
+    arrays[A_P32] = np.empty((gc, 7), dtype=np.int32)
     arrays[A_SPOOL] = np.empty(gc * min(m, 8) + m, dtype=np.int32)
     arrays[A_S64] = np.empty((gc, 4), dtype=np.int64)
     arrays[A_GPOOL] = np.empty(4 * cc, dtype=np.int32)
@@ -249,6 +266,18 @@ def allocate(
     arrays[A_BPS] = np.empty((ec, 2), dtype=np.int64)
     arrays[A_FR] = np.zeros((m + 2, 8), dtype=np.int64)
     arrays[A_EXP] = np.empty(2 * nc, dtype=np.int64)
+    free = np.zeros(0, dtype=np.int32) if free is None else np.asarray(free, dtype=np.int32)
+    fidx = np.full(hw, -1, dtype=np.int32)
+    fidx[free] = np.arange(free.size, dtype=np.int32)
+    arrays[A_FIDX] = fidx
+    arrays[A_FREE] = np.ascontiguousarray(free)
+    v = free.size + 2
+    if isinstance(tables, tuple):
+        arrays[A_PTAB], arrays[A_PSLOT] = tables
+    else:
+        arrays[A_PTAB] = np.empty(max(1, tables * v * v), dtype=np.int32)
+        arrays[A_PSLOT] = np.full(m * m + 1 if tables else 1, -1, dtype=np.int32)
+        arrays[A_PSLOT][-1] = 0
     state: list[int] = []
     for a in arrays:
         state += [a.ctypes.data, a.shape[0]]
@@ -341,7 +370,7 @@ def _dist(T):
 
 @numba.njit(cache=True, inline="always")
 def _n32(T):
-    return _i32x(T, A_N32, 8)
+    return _i32x(T, A_N32, 9)
 
 
 @numba.njit(cache=True, inline="always")
@@ -356,7 +385,7 @@ def _edge(T):
 
 @numba.njit(cache=True, inline="always")
 def _p32(T):
-    return _i32x(T, A_P32, 6)
+    return _i32x(T, A_P32, 7)
 
 
 @numba.njit(cache=True, inline="always")
@@ -843,6 +872,7 @@ def _make_planner(T, s):
     p32[p, Q_UPD] = 0
     p32[p, Q_SEARCHES] = 0
     p32[p, Q_EXPANDED] = 0
+    p32[p, Q_PAIRS] = 0
     s64[s, 2] = p
     return p
 
@@ -866,6 +896,257 @@ def _reset(n32, n64, x, upd):
     n64[x, L_BP] = -1
 
 
+# ------------------------------------------------------------------ pair tables
+# A pair table holds the exact cost to go of two agents alone (vertex and swap conflicts, the cost
+# model's costs), for every joint vertex: a backward Dijkstra over the V * V joint vertices. Over
+# disjoint pairs these costs add up to a lower bound of the group's cost to go (a plan of the group
+# restricted to two agents is a plan of the pair), which is where the sum of single-agent
+# distances is weakest: an agent that must step aside in a dead end, or wait for another to pass.
+# A joint vertex the pair cannot solve proves its node dead at once.
+@numba.njit(cache=True, inline="always")
+def _ntables(T):
+    """The number of pair tables built."""
+    return _i32(T, A_PSLOT)[T[2 * A_PSLOT + 1] - 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _table_model(model):
+    """The cost model of the pair tables: the true sum of costs of CLASSIC is bounded by COMMIT's
+    (a parked agent's counted waits only add to the cost), with no wait counters."""
+    return COMMIT if model == CLASSIC else model
+
+
+@numba.njit(cache=True, inline="always")
+def _vidx(T, v, model):
+    """The index in a pair table (``0 <= i < V``) of an agent's vertex ``v``: its free cell, or
+    ``F`` (committed, or finished on its goal this step; a CLASSIC agent parked on its goal maps
+    to the goal cell, a lower bound), ``F + 1`` once it has left the world."""
+    hw = _hw(T)
+    f = T[2 * A_FREE + 1]
+    if v < 0:
+        return f + 1
+    if v < hw:
+        return _i32(T, A_FIDX)[v]
+    if model == CLASSIC:
+        return _i32(T, A_FIDX)[v % hw]
+    return f
+
+
+@numba.njit(cache=True)
+def _build_pair(T, a, b):
+    """Build the pair table of agents ``a < b`` in the next free slot; False if there is none.
+
+    Entry ``ia * V + ib`` is the least cost, under the table model, for the two agents to stand
+    on their goals from vertices ``ia`` and ``ib`` (see :func:`_vidx`), :data:`INF` if they
+    cannot (or if the joint vertex is itself a collision).
+    """
+    pi = _i64(T, A_PI)
+    m = pi[3]
+    model = _table_model(pi[4])
+    v = pi[6]
+    vv = v * v
+    tab_all = _i32(T, A_PTAB)
+    pslot = _i32(T, A_PSLOT)
+    slot = pslot[m * m]
+    if (slot + 1) * vv > tab_all.shape[0]:
+        return False
+    nbr, goal, free = _nbr(T), _i32(T, A_GOAL), _i32(T, A_FREE)
+    hw = nbr.shape[0]
+    f = free.shape[0]
+    ga, gb = goal[a], goal[b]
+    # The vertex code of each table index, per agent.
+    code = np.empty((2, v), dtype=np.int32)
+    for i in range(f):
+        code[0, i] = free[i]
+        code[1, i] = free[i]
+    code[0, f] = hw + ga
+    code[1, f] = hw + gb
+    code[0, f + 1] = -1
+    code[1, f + 1] = -1
+    # Which indices are vertices of the model: committed / finished and gone are not FREE_WAIT's.
+    nv = f if model == FREE_WAIT else (f + 1 if model == COMMIT else f + 2)
+    oa = np.empty(8, dtype=np.int32)
+    ob = np.empty(8, dtype=np.int32)
+    # Reverse edges in compressed rows: a count pass, then a fill pass.
+    start = np.zeros(vv + 1, dtype=np.int64)
+    for sweep in range(2):
+        if sweep == 1:
+            for t in range(vv):
+                start[t + 1] += start[t]
+            src = np.empty(start[vv], dtype=np.int32)
+            wgt = np.empty(start[vv], dtype=np.int8)
+            fill = start[:vv].copy()
+        for ia in range(nv):
+            ua = code[0, ia]
+            ca = _cell(ua, hw, ga)
+            na = _options(nbr, goal, a, ua, oa, model, 0)
+            for ib in range(nv):
+                ub = code[1, ib]
+                cb = _cell(ub, hw, gb)
+                if ca >= 0 and ca == cb:
+                    continue
+                if _at_goal(ua, ga, hw, model) and _at_goal(ub, gb, hw, model):
+                    continue  # a goal vertex: the search ends there
+                nb = _options(nbr, goal, b, ub, ob, model, 0)
+                s_idx = ia * v + ib
+                for x in range(na):
+                    va = oa[x]
+                    ja = _vidx(T, va, model)
+                    for y in range(nb):
+                        vb = ob[y]
+                        if _collide(ua, va, ga, ub, vb, gb, hw):
+                            continue
+                        t_idx = ja * v + _vidx(T, vb, model)
+                        if sweep == 0:
+                            start[t_idx + 1] += 1
+                        else:
+                            e = fill[t_idx]
+                            src[e] = s_idx
+                            wgt[e] = _cost(ua, va, ga, hw, model) + _cost(ub, vb, gb, hw, model)
+                            fill[t_idx] = e + 1
+    tab = tab_all[slot * vv : (slot + 1) * vv]
+    tab[:] = INF
+    # Dijkstra from the goal vertices; heap entries are (cost << 32) | index.
+    heap = np.empty(start[vv] + vv + 1, dtype=np.int64)
+    hs = 0
+    for ia in range(nv):
+        for ib in range(nv):
+            ua = code[0, ia]
+            ub = code[1, ib]
+            ca = _cell(ua, hw, ga)
+            if ca >= 0 and ca == _cell(ub, hw, gb):
+                continue
+            if _at_goal(ua, ga, hw, model) and _at_goal(ub, gb, hw, model):
+                tab[ia * v + ib] = 0
+                heap[hs] = ia * v + ib
+                hs += 1
+    # (the entries so far are sorted: a heap)
+    while hs > 0:
+        top = heap[0]
+        hs -= 1
+        last = heap[hs]
+        i = 0
+        while True:
+            c = 2 * i + 1
+            if c >= hs:
+                break
+            if c + 1 < hs and heap[c + 1] < heap[c]:
+                c += 1
+            if heap[c] >= last:
+                break
+            heap[i] = heap[c]
+            i = c
+        if hs > 0:
+            heap[i] = last
+        dcur = np.int64(top >> 32)
+        t_idx = top & 0xFFFFFFFF
+        if dcur > tab[t_idx]:
+            continue
+        for e in range(start[t_idx], start[t_idx + 1]):
+            sidx = src[e]
+            nd = dcur + wgt[e]
+            if nd < tab[sidx]:
+                tab[sidx] = nd
+                key = (nd << 32) | sidx
+                i = hs
+                hs += 1
+                while i > 0:
+                    par = (i - 1) // 2
+                    if heap[par] <= key:
+                        break
+                    heap[i] = heap[par]
+                    i = par
+                heap[i] = key
+    pslot[a * m + b] = slot
+    pslot[m * m] = slot + 1
+    return True
+
+
+@numba.njit(cache=True)
+def _build_pairs(T, p):
+    """Build the missing pair tables of planner ``p``'s agents (as long as there is room)."""
+    p32 = _p32(T)
+    p32[p, Q_PAIRS] = 1
+    ag = _agents(T, p)
+    m = _i64(T, A_PI)[3]
+    pslot = _i32(T, A_PSLOT)
+    for i in range(ag.shape[0]):
+        for j in range(i + 1, ag.shape[0]):
+            if pslot[ag[i] * m + ag[j]] < 0 and not _build_pair(T, ag[i], ag[j]):
+                return
+
+
+@numba.njit(cache=True, inline="always")
+def _maybe_build_pairs(T, p):
+    """Build planner ``p``'s pair tables once it has expanded more nodes than a table costs."""
+    p32, pi = _p32(T), _i64(T, A_PI)
+    if pi[6] > 0 and p32[p, Q_PAIRS] == 0 and p32[p, Q_K] >= 2 and p32[p, Q_EXPANDED] >= pi[7]:
+        _build_pairs(T, p)
+
+
+@numba.njit(cache=True)
+def _node_h(T, p, r, key):
+    """The heuristic of planner ``p``'s node with OD index ``r`` and vertices ``key[:k]``: the sum
+    of the agents' distances, plus the excess of the pair tables' costs over the two distances
+    for a greedy set of disjoint pairs (both agents moved in this joint step, or neither).
+    Returns ``(h, dead)``: ``dead`` is 0, or the collision set of a pair that cannot reach its
+    goals from there. Such a node is dead, and the pair is in its collision set: a collision
+    below it, which the predecessors must resolve by moving the two jointly."""
+    ag = _agents(T, p)
+    dist = _dist(T)
+    hw = _hw(T)
+    k = ag.shape[0]
+    hsum = np.int64(0)
+    for j in range(k):
+        hsum += _hv(dist, ag[j], key[j], hw)
+    cnt = _i64(T, A_CNT)
+    if _ntables(T) == 0 or k < 2 or k > 64:
+        return hsum, np.int64(0)
+    pi = _i64(T, A_PI)
+    m = pi[3]
+    model = pi[4]
+    v = pi[6]
+    vv = v * v
+    pslot, ptab = _i32(T, A_PSLOT), _i32(T, A_PTAB)
+    # Candidate pairs (excess, i, j); the list is short (only pairs with a table).
+    ex = np.empty(min(k * (k - 1) // 2, 256), dtype=np.int64)
+    pa = np.empty(ex.shape[0], dtype=np.int64)
+    pb = np.empty(ex.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(k):
+        for j in range(i + 1, k):
+            sl = pslot[ag[i] * m + ag[j]]
+            if sl < 0 or (i < r) != (j < r) or n >= ex.shape[0]:
+                continue
+            c = ptab[sl * vv + _vidx(T, key[i], model) * v + _vidx(T, key[j], model)]
+            if c >= INF:
+                cnt[K_DEADPAIR] += 1
+                return hsum, _pair(T, ag[i], ag[j])
+            e = c - _hv(dist, ag[i], key[i], hw) - _hv(dist, ag[j], key[j], hw)
+            if e > 0:
+                ex[n] = e
+                pa[n] = i
+                pb[n] = j
+                n += 1
+    used = np.int64(0)
+    while n > 0:
+        best = 0
+        for t in range(1, n):
+            if ex[t] > ex[best]:
+                best = t
+        hsum += ex[best]
+        used |= (np.int64(1) << pa[best]) | (np.int64(1) << pb[best])
+        w = 0
+        for t in range(n):
+            if not (used >> pa[t]) & 1 and not (used >> pb[t]) & 1:
+                ex[w] = ex[t]
+                pa[w] = pa[t]
+                pb[w] = pb[t]
+                w += 1
+        n = w
+    return hsum, np.int64(0)
+
+
 @numba.njit(cache=True)
 def _get_node(T, p, r, key, n):
     """The node of planner ``p`` with OD index ``r`` and key ``key[:n]`` (``n = k + r``), reset
@@ -886,6 +1167,15 @@ def _get_node(T, p, r, key, n):
             if same:
                 if n32[x, F_UPD] != upd:
                     _reset(n32, n64, x, upd)
+                    if n32[x, F_HEP] != _ntables(T):
+                        # Pair tables were built since: the node's heuristic can only rise.
+                        hv, dead = _node_h(T, p, r, key)
+                        if hv > n32[x, F_H]:
+                            n32[x, F_H] = hv
+                        if dead:
+                            n32[x, F_FLAGS] |= DEAD
+                            n32[x, F_COL] = _merge(T, np.int64(n32[x, F_COL]), dead)
+                        n32[x, F_HEP] = _ntables(T)
                 return x
         x = n64[x, L_HNEXT]
     x = cnt[K_NODES]
@@ -902,17 +1192,13 @@ def _get_node(T, p, r, key, n):
     cnt[K_CPOOL] = off + n
     for t in range(n):
         cpool[off + t] = key[t]
-    ag = _agents(T, p)
-    dist = _dist(T)
-    hw = _hw(T)
-    hsum = 0
-    for j in range(ag.shape[0]):
-        hsum += _hv(dist, ag[j], key[j], hw)
+    hv, dead = _node_h(T, p, r, key)
     n32[x, F_PLANNER] = p
     n32[x, F_R] = r
-    n32[x, F_H] = hsum
-    n32[x, F_COL] = 0
-    n32[x, F_FLAGS] = 0
+    n32[x, F_H] = hv
+    n32[x, F_COL] = dead
+    n32[x, F_FLAGS] = DEAD if dead else 0
+    n32[x, F_HEP] = _ntables(T)
     n64[x, L_OFF] = off
     n64[x, L_FWD] = -1
     n64[x, L_HNEXT] = htab[slot]
@@ -1366,6 +1652,7 @@ def _start(T, d, p, init):
     fr, p32, n32, n64, cnt = _fr(T), _p32(T), _n32(T), _n64(T), _i64(T, A_CNT)
     cnt[K_SEARCHES] += 1
     p32[p, Q_SEARCHES] += 1
+    _maybe_build_pairs(T, p)
     p32[p, Q_UPD] += 1
     fr[d, R_PLANNER] = p
     fr[d, R_INIT] = init
@@ -1432,8 +1719,10 @@ def _run(T, d):
             return cnt[K_STATUS], no, no
     while True:
         cnt[K_POPS] += 1
-        if (cnt[K_POPS] & 255) == 0 and _clock() > deadline:
-            return TIMEOUT, no, no
+        if (cnt[K_POPS] & 255) == 0:
+            if _clock() > deadline:
+                return TIMEOUT, no, no
+            _maybe_build_pairs(T, p)
         if _crowded(T, d, room):
             return GROW, no, no
         x = _pop(T, d)
@@ -1539,6 +1828,8 @@ def _frames(T):
             # Every node this search expanded was reachable from its start: none has a solution.
             n32[fr[d, R_INIT], F_FLAGS] |= DEAD
             exp = _i64(T, A_EXP)
+            cnt[K_FAILS] += 1
+            cnt[K_FAIL_EXP] += cnt[K_EXP] - fr[d, R_EXP]
             for t in range(fr[d, R_EXP], cnt[K_EXP]):
                 n32[exp[t], F_FLAGS] |= DEAD
         elif _f64(T, A_PF)[0] == 1.0:
@@ -1582,7 +1873,16 @@ def grow(arrays: list[np.ndarray], caps: np.ndarray) -> tuple[tuple[int, ...], l
     """Larger node pools (``caps``, the other pools unchanged) holding the search of
     ``arrays``; returns the new ``(T, arrays)`` (resume with :func:`resume`)."""
     old = arrays
-    state, new = allocate(old[A_NBR], old[A_DIST], old[A_GOAL], old[A_PF], old[A_PI], caps)
+    state, new = allocate(
+        old[A_NBR],
+        old[A_DIST],
+        old[A_GOAL],
+        old[A_PF],
+        old[A_PI],
+        caps,
+        old[A_FREE],
+        (old[A_PTAB], old[A_PSLOT]),
+    )
     cnt = old[A_CNT]
     fr = old[A_FR]
     d = int(cnt[K_DEPTH])
@@ -1597,7 +1897,7 @@ def grow(arrays: list[np.ndarray], caps: np.ndarray) -> tuple[tuple[int, ...], l
         A_EXP: int(cnt[K_EXP]),
     }
     for slot in range(NUM_SLOTS):
-        if slot in (A_NBR, A_DIST, A_GOAL, A_PF, A_PI, A_HTAB, A_BPS):
+        if slot in (A_NBR, A_DIST, A_GOAL, A_PF, A_PI, A_HTAB, A_BPS, A_PTAB, A_PSLOT):
             continue
         if slot in used:
             new[slot][: used[slot]] = old[slot][: used[slot]]

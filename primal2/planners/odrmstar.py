@@ -66,6 +66,13 @@ COST_MODELS = {
 }
 #: Node budget of the first round of a race; each round gives every model 4x more.
 RACE_NODES = 1 << 12
+#: Pair tables: the most vertices per agent (free cells + 2) for which they are built (a table
+#: holds V^2 joint vertices, its build takes about 25 V^2 edges), and the memory they may take.
+PAIR_MAX_V = 720
+PAIR_BYTES = 64 << 20
+#: A planner builds the pair tables of its agents once it has expanded this many times V^2
+#: nodes (a table costs about as much as V^2 / 4 expansions).
+PAIR_TRIGGER = 0.5
 _MODEL_NAMES = {_mstar.CLASSIC: "parked", _mstar.COMMIT: "commit"}
 
 
@@ -93,6 +100,7 @@ def solve(
     max_nodes: int = ODrMStarConfig.max_nodes,
     initial_nodes: int = INITIAL_NODES,
     stats: dict | None = None,
+    pair_tables: bool = True,
 ) -> np.ndarray:
     """Joint paths from ``starts`` to ``goals`` by ODrM*.
 
@@ -115,6 +123,9 @@ def solve(
             bound of the sum of costs).
         max_nodes: search nodes (all planners together) before giving up as out of time.
         initial_nodes: the capacity of the first attempt.
+        pair_tables: (ε > 1 only) a planner that has expanded more nodes than a pair table
+            costs builds the exact two-agent costs to go of its agents' pairs, and its heuristic
+            adds their excess over the single-agent distances for disjoint pairs (a lower bound).
         stats: if given, filled with search statistics of the search that answered
             (``expanded``, ``nodes``, ``planners``, ``searches``, ``per_planner``: agents,
             searches and expansions of each planner), ``tries`` (searches started by the race),
@@ -182,13 +193,35 @@ def solve(
             if budget >= max_nodes:
                 break
             budget = min(4 * budget, int(max_nodes))
+    free = grid.free_flat.astype(np.int32)
+    v = free.size + 2
+    ntab = min(m * (m - 1) // 2, PAIR_BYTES // (4 * v * v)) if 2 <= m <= 64 else 0
+    # The pair terms make the heuristic inconsistent (a pair counts only where both agents have
+    # moved in the joint step, or neither), which can cost optimality: inflated searches only.
+    if not pair_tables or v > PAIR_MAX_V or inflation == 1:
+        ntab = 0
+    pair_trigger = int(PAIR_TRIGGER * v * v)
+    # The tables depend on the instance only: every search of the race shares them.
+    tables: int | tuple = ntab
     attempts = grown = tries = 0
     for mdl, budget in rounds:
         tries += 1
         start_codes = s_flat.astype(np.int32)
         if mdl == _mstar.VANISH:
             start_codes = np.where(s_flat == g_flat, hw + s_flat, s_flat).astype(np.int32)
-        iparams = np.array([recursive, operator_decomposition, memory, m, mdl, pmax], np.int64)
+        iparams = np.array(
+            [
+                recursive,
+                operator_decomposition,
+                memory,
+                m,
+                mdl,
+                pmax,
+                v if ntab else 0,
+                pair_trigger,
+            ],
+            np.int64,
+        )
         fparams = np.array([inflation, 0.0], dtype=np.float64)
         nodes = max(16, min(int(initial_nodes), budget))
         caps = np.array([nodes, nodes * (m + 4), 2 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
@@ -196,7 +229,11 @@ def solve(
             while True:
                 attempts += 1
                 fparams[1] = t_end - time.perf_counter()
-                state, arrays = _mstar.allocate(nbr, dist, goal32, fparams, iparams, caps)
+                state, arrays = _mstar.allocate(
+                    nbr, dist, goal32, fparams, iparams, caps, free, tables
+                )
+                if ntab:
+                    tables = (arrays[_mstar.A_PTAB], arrays[_mstar.A_PSLOT])
                 status, init = _mstar.search(state, start_codes)
                 while status == _mstar.GROW:
                     # Larger node pools, same search: it carries on where it stopped.
@@ -228,6 +265,11 @@ def solve(
             nodes=int(cnt[_mstar.K_NODES]),
             edges=int(cnt[_mstar.K_EDGES]),
             back_propagated=int(cnt[_mstar.K_BACKPROP]),
+            # Sub-searches that ran dry (no solution from their start), and their expansions.
+            failed=int(cnt[_mstar.K_FAILS]),
+            failed_expanded=int(cnt[_mstar.K_FAIL_EXP]),
+            pair_tables=max(0, int(arrays[_mstar.A_PSLOT][-1])),
+            dead_by_pairs=int(cnt[_mstar.K_DEADPAIR]),
             planners=int(cnt[_mstar.K_PLANNERS]),
             searches=int(cnt[_mstar.K_SEARCHES]),
             attempts=attempts,
@@ -275,7 +317,7 @@ class ODrMStarPlanner(OneShotPlanner):
 
     Config keys (:class:`primal2.planners.config.ODrMStarConfig`): ``inflation`` (ε),
     ``time_limit`` (seconds per call), ``recursive``, ``operator_decomposition``,
-    ``col_set_memory``, ``max_nodes``.
+    ``col_set_memory``, ``max_nodes``, ``pair_tables``.
 
     Attributes:
         stats: the search statistics of the latest call (see :func:`solve`).
@@ -309,6 +351,7 @@ class ODrMStarPlanner(OneShotPlanner):
             costs=self._costs,
             max_nodes=self.cfg.max_nodes,
             initial_nodes=self._capacity,
+            pair_tables=self.cfg.pair_tables,
             stats=self.stats,
         )
         # Start the next call at the size this one needed.
