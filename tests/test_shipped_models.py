@@ -16,39 +16,72 @@ from primal2.planners.config import PolicyPlannerConfig
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.world.maze import generate_maze
 
+#: Each shipped model's observation (the option of observation=) and its planner option.
+OBSERVATION = {"lifelong": "primal2", "oneshot": "primal2", "primal": "primal1"}
+MODE = {"lifelong": "lifelong", "oneshot": "oneshot", "primal": "lifelong"}
+
+
+def observation_of(name: str) -> ObservationConfig:
+    return compose_config(f"observation={OBSERVATION[name]}").observation
+
+
+def test_every_shipped_model_is_listed_here():
+    assert set(models.SHIPPED) == set(OBSERVATION) == set(MODE)
+
 
 @pytest.mark.parametrize("name", sorted(models.SHIPPED))
 def test_shipped_model_loads_small_and_runnable(name):
     path = models.resolve_checkpoint(name)
     assert path.is_file() and path.stat().st_size <= 20 * 2**20
-    ck = load_checkpoint(path, observation=ObservationConfig())
+    obs = observation_of(name)
+    ck = load_checkpoint(path, observation=obs)
     assert ck.optimizer_state is None  # shipped for inference only
-    assert ck.observation_config == ObservationConfig()  # the config it carries, typed
-    # Trained on every agent's predictions (their files predate the key): they refuse the
-    # paper's visible-neighbours variant.
-    assert ck.observation["prediction_agents"] == "all"
-    with pytest.raises(CheckpointError, match=r"observation\.prediction_agents is 'all'"):
-        load_checkpoint(
-            path, observation=ObservationConfig(prediction_agents=PredictionAgents.visible)
-        )
+    assert ck.observation_config == obs  # the config it carries, typed
+    if OBSERVATION[name] == "primal2":
+        # Trained on every agent's predictions (their files predate the key): they refuse the
+        # paper's visible-neighbours variant.
+        assert ck.observation["prediction_agents"] == "all"
+        with pytest.raises(CheckpointError, match=r"observation\.prediction_agents is 'all'"):
+            load_checkpoint(
+                path, observation=ObservationConfig(prediction_agents=PredictionAgents.visible)
+            )
+    else:
+        with pytest.raises(CheckpointError, match=r"observation\.channels"):
+            load_checkpoint(path, observation=ObservationConfig())
     assert ck.extra["model_card"]["name"] == name
-    assert ck.config["learner"]["mode"] == ("lifelong" if name == "lifelong" else "oneshot")
+    learner = ck.config["learner"]
+    # the older files keep the mode at learner.mode, newer ones at learner.worlds.mode
+    assert learner.get("mode", learner.get("worlds", {}).get("mode")) == MODE[name]
 
 
 @pytest.mark.parametrize(
-    ("option", "name"), [("primal2", "lifelong"), ("primal2_oneshot", "oneshot")]
+    ("option", "name"),
+    [("primal2", "lifelong"), ("primal2_oneshot", "oneshot"), ("primal", "primal")],
 )
 def test_planner_options_select_the_shipped_models(option, name):
     cfg = compose_config(f"planner={option}")
     assert isinstance(cfg.planner, PolicyPlannerConfig)
-    assert cfg.planner.name == "primal2" and cfg.planner.checkpoint == name
+    assert cfg.planner.checkpoint == name
+    assert cfg.planner.name == ("primal" if option == "primal" else "primal2")
+    assert cfg.observation == observation_of(name)
+
+
+def test_planner_primal_runs_without_corridor_conventions():
+    c = compose_config("planner=primal").conventions
+    assert (c.corridor_blocking, c.no_reversing) == (False, False)
+    assert (c.no_return, c.no_following) == (True, True)
+    # a key on the command line still wins over the option's
+    assert compose_config(
+        "planner=primal", "conventions.no_reversing=true"
+    ).conventions.no_reversing
 
 
 @pytest.mark.parametrize("name", sorted(models.SHIPPED))
 def test_shipped_model_plans_valid_moves(name):
     grid = generate_maze(20, 0.3, 5, seed=3)
-    mode = "lifelong" if name == "lifelong" else "oneshot"
-    env = Environment(grid, 12, mode=mode, max_steps=16, seed=0)
+    env = Environment(
+        grid, 12, mode=MODE[name], max_steps=16, seed=0, observation=observation_of(name)
+    )
     planner = make_planner(PolicyPlannerConfig(checkpoint=name, threads=1))
     env.reset()
     planner.reset(env)

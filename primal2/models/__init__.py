@@ -3,7 +3,9 @@
 ``planner.checkpoint`` takes either a path to a ``.pt`` file or the name of a shipped model:
 
 - ``lifelong``: the lifelong model, the default of ``planner=primal2``;
-- ``oneshot``: the one-shot model, the default of ``planner=primal2_oneshot``.
+- ``oneshot``: the one-shot model, the default of ``planner=primal2_oneshot``;
+- ``primal``: PRIMAL (v1) as a configuration (``observation=primal1``, ``+conventions=none``),
+  the default of ``planner=primal``.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ MODELS_DIR = Path(__file__).resolve().parent
 SHIPPED: dict[str, str] = {
     "lifelong": "primal2_lifelong.pt",
     "oneshot": "primal2_oneshot.pt",
+    "primal": "primal_lifelong.pt",
 }
 
 
