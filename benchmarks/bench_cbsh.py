@@ -3,48 +3,109 @@
 One-shot instances on generated mazes (the paper's one-shot setting: sizes 20 and 40, nominal
 density 0.3, corridor length 10; placement of the env, so every solver meets the same seeded
 instance). For each (size, team) cell, each solver prints its success rate within
-``--time-limit`` seconds, the median runtime of its solved instances, and the median number of
-expanded constraint-tree nodes on the instances every solver solved, with the ratio against plain
-CBS (all techniques off) run in this process on the same instances.
+``--time-limit`` seconds, the median runtime of its solved instances, the median number of
+expanded constraint-tree nodes on the instances every solver solved with the ratio against the
+first solver (plain CBS, all techniques off, unless ``--no-plain``), and its expansions per CPU
+second over all the cell's instances, solved or not (how fast it searches where it times out).
 
 The paper's limit is 60 s; the default here is shorter, since the benchmark runs many instances
 on a small shared machine. Costs are classic MAPF (agents stay on their goals) by default, or
-the paper's one-shot MAPF (agents vanish on arrival) with ``--mode oneshot``.
+the paper's one-shot MAPF (agents vanish on arrival) with ``--mode oneshot``. Times are CPU
+seconds of this process (``time.process_time``), so other work on the machine does not inflate
+them; the time limit itself is wall time, as a planning call's.
+
+``--against REV`` also runs the CBSH-RCT variants of git revision ``REV`` (its ``cbsh``,
+``cbs_reasoning``, ``low_level`` and, where it has one, ``_cover`` modules, loaded beside the
+current ones) on the same instances, so a change is measured before and after in one process.
+``--profile N`` then runs the current CBSH-RCT variants once more on the last cell's instances
+under the profiler (outside the timings) and prints the N entries with the most own CPU time.
 
     python benchmarks/bench_cbsh.py [--time-limit 10] [--instances 5] [--sizes 20 40]
                                     [--agents 8 16 32 64] [--heuristics wdg dg] [--quick]
+                                    [--mode oneshot] [--against HEAD] [--profile 15] [--no-plain]
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import importlib
+import io
+import pstats
+import re
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 from primal2.env.goals import place_agents
 from primal2.planners.cbsh import CBSSearch
 from primal2.planners.config import CBSHConfig, Heuristic
 from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
+from primal2.world.distance import distance_fields
 from primal2.world.maze import generate_maze
 
+ROOT = Path(__file__).resolve().parents[1]
+#: The modules of CBSH-RCT that ``--against`` loads from another revision.
+MODULES = ("low_level", "_cover", "cbs_reasoning", "cbsh")
 
-def run(grid, starts, goals, options, stay: bool, limit: float) -> tuple[bool, float, int, int]:
-    """``(solved, seconds, expanded nodes, cost)`` of one search."""
-    search = CBSSearch(
-        SpaceTimeAStar(grid),
+
+def load_revision(rev: str):
+    """``(cbsh module, low_level module)`` of git revision ``rev``, importable beside the current
+    ones (a package in a temporary folder; the planner registration is left out)."""
+    pkg = "cbsh_at_" + re.sub(r"\W", "_", rev)
+    root = Path(tempfile.mkdtemp(prefix="bench_cbsh_"))
+    (root / pkg).mkdir()
+    (root / pkg / "__init__.py").write_text("")
+    for name in MODULES:
+        show = subprocess.run(
+            ["git", "show", f"{rev}:primal2/planners/{name}.py"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
+        if show.returncode != 0:
+            continue  # a module the revision does not have
+        src = show.stdout
+        for other in MODULES:
+            src = src.replace(f"primal2.planners.{other}", f"{pkg}.{other}")
+            src = src.replace(f"from primal2.planners import {other}", f"from {pkg} import {other}")
+        src = re.sub(r"^@register_planner\(.*\)$", "", src, flags=re.M)
+        (root / pkg / f"{name}.py").write_text(src)
+    sys.path.insert(0, str(root))
+    return importlib.import_module(f"{pkg}.cbsh"), importlib.import_module(f"{pkg}.low_level")
+
+
+def run(
+    grid, starts, goals, options, stay: bool, limit: float, impl=None, profile=None
+) -> tuple[bool, float, int, int]:
+    """``(solved, CPU seconds, expanded nodes, cost)`` of one search (``impl``: the
+    ``(cbsh, low_level)`` modules to run, default the current ones)."""
+    search_cls, low_cls = (
+        (CBSSearch, SpaceTimeAStar) if impl is None else (impl[0].CBSSearch, impl[1].SpaceTimeAStar)
+    )
+    search = search_cls(
+        low_cls(grid),
         grid.flat(starts),
         grid.flat(goals),
         stay,
         options,
         deadline=time.perf_counter() + limit,
     )
-    t0 = time.perf_counter()
+    t0 = time.process_time()
+    if profile is not None:
+        profile.enable()
     try:
         res = search.solve()
     except (SolverTimeout, NoSolution):
-        return False, time.perf_counter() - t0, search.stats.expanded, -1
-    return True, time.perf_counter() - t0, res.stats.expanded, res.cost
+        return False, time.process_time() - t0, search.stats.expanded, -1
+    finally:
+        if profile is not None:
+            profile.disable()
+    return True, time.process_time() - t0, res.stats.expanded, res.cost
 
 
 def median(xs) -> float:
@@ -68,35 +129,49 @@ def main() -> None:
     ap.add_argument("--density", type=float, default=0.3)
     ap.add_argument("--corridor-length", type=int, default=10)
     ap.add_argument("--quick", action="store_true", help="2 instances, 2 s, size 20, 8-16 agents")
+    ap.add_argument("--against", metavar="REV", help="also run CBSH-RCT of this git revision")
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="print N profile rows")
+    ap.add_argument("--no-plain", action="store_true", help="leave plain CBS out")
     args = ap.parse_args()
     if args.quick:
         args.instances, args.time_limit, args.sizes, args.agents = 2, 2.0, [20], [8, 16]
     stay = args.mode == "classic"
-    solvers = {"CBS": CBSHConfig.plain()}
+    solvers: dict = {} if args.no_plain else {"CBS": (CBSHConfig.plain(), None)}
+    old = load_revision(args.against) if args.against else None
     for h in args.heuristics:
-        solvers[f"CBSH-RCT/{h}"] = CBSHConfig(heuristic=Heuristic(h))
+        solvers[f"CBSH-RCT/{h}"] = (CBSHConfig(heuristic=Heuristic(h)), None)
+        if old is not None:
+            solvers[f"{h}@{args.against}"] = (CBSHConfig(heuristic=Heuristic(h)), old)
     warm_up()
+    if old is not None:
+        old[1].warm_up()
+    profile = cProfile.Profile(time.process_time) if args.profile else None
     print(
         f"{args.mode} MAPF on mazes (density {args.density}, corridor length "
         f"{args.corridor_length}), {args.instances} instances per cell, "
-        f"{args.time_limit:g} s limit (paper: 60 s)"
+        f"{args.time_limit:g} s limit (paper: 60 s), CPU seconds"
     )
     header = f"{'size':>4} {'agents':>6} {'solver':<14} {'success':>7} {'med s':>7} "
-    print(header + f"{'med nodes':>10} {'nodes vs CBS':>13}")
+    print(header + f"{'med nodes':>10} {'nodes vs ' + next(iter(solvers)):>13} {'nodes/s':>8}")
     for size in args.sizes:
         for n in args.agents:
             if size <= 20 and n >= 64:
                 continue  # as in the paper: no 64+ agents in 20-sized worlds
             rows = {name: [] for name in solvers}
+            last_cell = []
             for seed in range(args.instances):
                 grid = generate_maze(size, args.density, args.corridor_length, seed=seed)
                 starts, goals = place_agents(grid, n, seed)
-                for name, opt in solvers.items():
-                    rows[name].append(run(grid, starts, goals, opt, stay, args.time_limit))
+                # Every solver meets warm distance fields (else the first one pays for them).
+                distance_fields(grid).slots(grid.free_flat)
+                last_cell.append((grid, starts, goals))
+                for name, (opt, impl) in solvers.items():
+                    rows[name].append(run(grid, starts, goals, opt, stay, args.time_limit, impl))
                 costs = {r[-1][3] for r in rows.values() if r[-1][0]}
                 assert len(costs) <= 1, f"solvers disagree on the optimum: {costs}"
             both = [i for i in range(args.instances) if all(rows[s][i][0] for s in solvers)]
-            base_nodes = median([rows["CBS"][i][2] for i in both])
+            first = next(iter(solvers))
+            base_nodes = median([rows[first][i][2] for i in both])
             for name in solvers:
                 r = rows[name]
                 ok = [x for x in r if x[0]]
@@ -104,8 +179,19 @@ def main() -> None:
                 ratio = f"{nodes / base_nodes:.3f}" if both and base_nodes > 0 else "-"
                 print(
                     f"{size:>4} {n:>6} {name:<14} {len(ok):>3}/{len(r):<3} "
-                    f"{median([x[1] for x in ok]):>7.2f} {nodes:>10.0f} {ratio:>13}"
+                    f"{median([x[1] for x in ok]):>7.2f} {nodes:>10.0f} {ratio:>13} "
+                    f"{sum(x[2] for x in r) / max(sum(x[1] for x in r), 1e-9):>8.0f}"
                 )
+    if profile is not None:
+        # A separate pass: the profiler slows Python calls down, so it stays out of the timings.
+        for grid, starts, goals in last_cell:
+            for name, (opt, impl) in solvers.items():
+                if impl is None and name != "CBS":
+                    run(grid, starts, goals, opt, stay, args.time_limit, None, profile)
+        out = io.StringIO()
+        pstats.Stats(profile, stream=out).sort_stats("tottime").print_stats(args.profile)
+        print("\nprofile of the current CBSH-RCT on the last cell's instances (own CPU time):")
+        print(out.getvalue().split("\n\n", 1)[-1].strip())
 
 
 if __name__ == "__main__":

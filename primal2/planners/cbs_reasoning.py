@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from primal2.planners._cover import wvc_component
 from primal2.planners.low_level import INF
 from primal2.world.corridors import corridors
 
@@ -220,6 +221,7 @@ class CorridorGeometry:
         inner: ``(K, 2)`` int64 the corridor cell next to A and next to B.
         length: ``(K,)`` int64 cells per corridor (the ends are ``length - 1`` moves apart).
         index: ``(C,)`` int64 position of each corridor cell counted from end A (-1 outside).
+        exit_action: ``(K, 2)`` int64 the action that moves from ``inner[k, j]`` to ``ends[k, j]``.
     """
 
     corridor: np.ndarray
@@ -227,6 +229,7 @@ class CorridorGeometry:
     inner: np.ndarray
     length: np.ndarray
     index: np.ndarray
+    exit_action: np.ndarray
 
     @classmethod
     def of(cls, grid) -> CorridorGeometry:
@@ -235,6 +238,8 @@ class CorridorGeometry:
         cid = np.full(grid.num_cells, -1, dtype=np.int64)
         ends = np.full((k, 2), -1, dtype=np.int64)
         inner = np.full((k, 2), -1, dtype=np.int64)
+        exit_action = np.full((k, 2), -1, dtype=np.int64)
+        nbr = grid.neighbors
         for i in range(k):
             if cor.num_endpoints[i] != 2 or cor.length[i] < 2:
                 continue
@@ -242,8 +247,10 @@ class CorridorGeometry:
             cid[cells] = i
             ends[i] = (cells[0], cells[-1])
             inner[i] = (cells[1], cells[-2])
+            for j in range(2):
+                exit_action[i, j] = int(np.flatnonzero(nbr[inner[i, j]] == ends[i, j])[0])
         index = np.where(cid >= 0, cor.index.ravel(), -1).astype(np.int64)
-        return cls(cid, ends, inner, cor.length.astype(np.int64), index)
+        return cls(cid, ends, inner, cor.length.astype(np.int64), index, exit_action)
 
 
 def corridor_of(c: Conflict, geom: CorridorGeometry) -> int:
@@ -388,17 +395,6 @@ def _components(nodes: list[int], adj: dict[int, set[int]]) -> list[list[int]]:
     return comps
 
 
-def _matching_bound(edges: dict[tuple[int, int], int]) -> int:
-    """A lower bound on a weighted vertex cover: the weight of a greedy edge-disjoint matching."""
-    used: set[int] = set()
-    total = 0
-    for (u, v), w in sorted(edges.items(), key=lambda kv: -kv[1]):
-        if u not in used and v not in used:
-            used.update((u, v))
-            total += w
-    return total
-
-
 def min_weighted_vertex_cover(edges: dict[tuple[int, int], int], max_nodes: int = 20_000) -> int:
     """The minimum of ``sum x_v`` over integers ``x_v >= 0`` with ``x_u + x_v >= w_uv``.
 
@@ -422,6 +418,12 @@ def min_weighted_vertex_cover(edges: dict[tuple[int, int], int], max_nodes: int 
 _COVER_CACHE: dict[frozenset, int] = {}
 
 
+def warm_up_cover() -> None:
+    """Load (or compile) the vertex-cover kernel once, so that no planning call pays for it."""
+    triangle = {(0, 1): 1, (1, 2): 1, (0, 2): 1}
+    _wvc_component([0, 1, 2], {0: {1, 2}, 1: {0, 2}, 2: {0, 1}}, triangle, 10)
+
+
 def _min_cover(edges: dict[tuple[int, int], int], max_nodes: int) -> int:
     adj: dict[int, set[int]] = {}
     for u, v in edges:
@@ -429,7 +431,8 @@ def _min_cover(edges: dict[tuple[int, int], int], max_nodes: int) -> int:
         adj.setdefault(v, set()).add(u)
     total = 0
     for comp in _components(list(adj), adj):
-        sub = {(u, v): w for (u, v), w in edges.items() if u in adj and u in comp}
+        members = set(comp)
+        sub = {(u, v): w for (u, v), w in edges.items() if u in members}
         total += _wvc_component(comp, adj, sub, max_nodes)
     return total
 
@@ -437,59 +440,17 @@ def _min_cover(edges: dict[tuple[int, int], int], max_nodes: int) -> int:
 def _wvc_component(comp, adj, edges, max_nodes) -> int:
     if len(edges) == 1:
         return next(iter(edges.values()))
+    # Branch on the best-connected vertices first.
     order = sorted(comp, key=lambda n: -len(adj[n]))
     index = {n: i for i, n in enumerate(order)}
-    weight = {}
-    for (u, v), w in edges.items():
-        weight[(u, v)] = weight[(v, u)] = w
-    best = [_greedy_cover(order, adj, weight)]
-    bound = _matching_bound(edges)
-    if best[0] == bound:
-        return bound
-    x: dict[int, int] = {}
-    nodes = [0]
-
-    def rest_bound(i: int) -> int:
-        rem = {(u, v): w for (u, v), w in edges.items() if index[u] >= i and index[v] >= i}
-        return _matching_bound(rem)
-
-    def dfs(i: int, acc: int) -> None:
-        nodes[0] += 1
-        if nodes[0] > max_nodes:
-            return
-        if i == len(order):
-            best[0] = min(best[0], acc)
-            return
-        if acc + rest_bound(i) >= best[0]:
-            return
-        n = order[i]
-        lo = 0
-        hi = 0
-        for m in adj[n]:
-            w = weight[(n, m)]
-            if m in x:
-                lo = max(lo, w - x[m])
-            else:
-                hi = max(hi, w)
-        for val in range(lo, max(lo, hi) + 1):
-            if acc + val >= best[0]:
-                break
-            x[n] = val
-            dfs(i + 1, acc + val)
-            del x[n]
-
-    dfs(0, 0)
-    if nodes[0] > max_nodes:
-        return bound
-    return best[0]
-
-
-def _greedy_cover(order, adj, weight) -> int:
-    """An upper bound: give each vertex, in order, what its unmet edges still need."""
-    x: dict[int, int] = {}
-    for n in order:
-        need = 0
-        for m in adj[n]:
-            need = max(need, weight[(n, m)] - x.get(m, 0))
-        x[n] = need
-    return sum(x.values())
+    n = len(order)
+    w = np.zeros((n, n), dtype=np.int64)
+    # Heaviest first, ties in the edges' order (a stable sort): the matching bound's order.
+    ranked = sorted(edges.items(), key=lambda kv: -kv[1])
+    eu = np.fromiter((index[u] for (u, _), _ in ranked), dtype=np.int64, count=len(ranked))
+    ev = np.fromiter((index[v] for (_, v), _ in ranked), dtype=np.int64, count=len(ranked))
+    ew = np.fromiter((x for _, x in ranked), dtype=np.int64, count=len(ranked))
+    w[eu, ev] = ew
+    w[ev, eu] = ew
+    value, _exact = wvc_component(w, eu, ev, ew, max_nodes)
+    return int(value)

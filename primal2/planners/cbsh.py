@@ -42,7 +42,14 @@ from primal2.planners.base import register_planner
 from primal2.planners.cbs_reasoning import CARDINAL, NON, SEMI, Conflict
 from primal2.planners.config import CBSHConfig, Heuristic
 from primal2.planners.driver import NoSolution, OneShotPlanner, Plan, SolverTimeout
-from primal2.planners.low_level import INF, MDD, AgentConstraints, SpaceTimeAStar, warm_up
+from primal2.planners.low_level import (
+    INF,
+    MDD,
+    AgentConstraints,
+    SpaceTimeAStar,
+    pack_paths,
+    warm_up,
+)
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
@@ -105,11 +112,11 @@ class CBSNode:
         "paths",
     )
 
-    def __init__(self, parent, constraints, paths, conflicts, nid):
+    def __init__(self, parent, constraints, paths, conflicts, nid, costs=None):
         self.parent = parent
         self.constraints = constraints
         self.paths = paths
-        self.costs = [p.size - 1 for p in paths]
+        self.costs = [p.size - 1 for p in paths] if costs is None else list(costs)
         self.g = int(sum(self.costs))
         self.h = 0
         self.f = self.g
@@ -181,6 +188,8 @@ class CBSSearch:
         base: per-agent constraint keys every node starts from (for two-agent sub-searches).
         caches: shared caches (a new set if None).
         geometry: the corridor geometry of the grid (computed if needed and None).
+        root_paths: shortest paths of the agents under ``base`` to start from (None: plan them;
+            a two-agent sub-search takes them from its node).
     """
 
     def __init__(
@@ -195,6 +204,7 @@ class CBSSearch:
         base: list[frozenset] | None = None,
         caches: SharedCaches | None = None,
         geometry: rs.CorridorGeometry | None = None,
+        root_paths: list[np.ndarray] | None = None,
     ):
         self.low = low
         self.grid = low.grid
@@ -211,7 +221,9 @@ class CBSSearch:
         if self.opt.corridor and geometry is None:
             geometry = rs.CorridorGeometry.of(self.grid)
         self.geom = geometry
+        self.root_paths = root_paths
         self.stats = CBSStats()
+        self._pack_memo: tuple[list, tuple[np.ndarray, np.ndarray]] = ([], pack_paths([]))
         self._ids = itertools.count()
         self._open: list = []
 
@@ -277,7 +289,9 @@ class CBSSearch:
     def _plan(self, agent: int, key: frozenset, paths: list[np.ndarray]) -> np.ndarray | None:
         """The agent's best path under its constraints, fewest conflicts with ``paths`` (the
         current paths, its own at index ``agent`` left out if present)."""
-        cat = self.low.conflict_table(paths, self.stay, exclude=agent) if paths else None
+        cat = None
+        if paths:
+            cat = self.low.conflict_table(paths, self.stay, agent, self._packed(paths))
         res = self.low.search(
             int(self.starts[agent]),
             int(self.goals[agent]),
@@ -287,6 +301,15 @@ class CBSSearch:
         )
         self.stats.low_level_searches += 1
         return res.path if res.found else None
+
+    def _packed(self, paths: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`pack_paths` of ``paths``, reused while they are the same path objects (both
+        children of a node replan against their parent's paths)."""
+        src, packed = self._pack_memo
+        if len(src) != len(paths) or any(p is not q for p, q in zip(paths, src, strict=True)):
+            packed = pack_paths(paths)
+            self._pack_memo = (list(paths), packed)
+        return packed
 
     def mdd(self, node: CBSNode, agent: int) -> MDD:
         key = self.key(node, agent)
@@ -313,6 +336,9 @@ class CBSSearch:
     def _root(self) -> CBSNode:
         paths: list[np.ndarray] = []
         for a in range(self.m):
+            if self.root_paths is not None:
+                paths.append(self.root_paths[a])
+                continue
             self._check_time()
             p = self._plan(a, self.base[a], paths)
             if p is None:
@@ -324,21 +350,24 @@ class CBSSearch:
         return node
 
     def _child(self, parent: CBSNode, cons: tuple) -> CBSNode | None:
-        child = CBSNode(parent, cons, list(parent.paths), [], next(self._ids))
+        child = CBSNode(parent, cons, list(parent.paths), [], next(self._ids), parent.costs)
+        # Only a length bound ("leq") constrains agents other than the one it names.
+        named = {c[1] for c in cons}
+        if any(c[0] == "leq" for c in cons):
+            named = range(self.m)
         replan = sorted(
-            {
-                a
-                for a in range(self.m)
-                for c in cons
-                if rs.violates(parent.paths[a], a, c, self.goals, self.stay, self.nbr)
-            }
+            a
+            for a in named
+            if any(
+                rs.violates(parent.paths[a], a, c, self.goals, self.stay, self.nbr) for c in cons
+            )
         )
         for a in replan:
             p = self._plan(a, self.key(child, a), child.paths)
             if p is None:
                 return None
             child.paths[a] = p
-        child.costs = [p.size - 1 for p in child.paths]
+            child.costs[a] = p.size - 1
         child.g = int(sum(child.costs))
         child.h = max(0, parent.f - child.g)
         child.f = child.g + child.h
@@ -417,7 +446,6 @@ class CBSSearch:
         if k < 0:
             return False
         a1, a2 = c.a1, c.a2
-        inside = g.corridor == k
         ends = (int(g.ends[k, 0]), int(g.ends[k, 1]))
         inner = (int(g.inner[k, 0]), int(g.inner[k, 1]))
         length = int(g.length[k]) - 1
@@ -425,12 +453,17 @@ class CBSSearch:
             e1, e2 = ends[e1i], ends[e2i]
             s1, s2 = int(self.starts[a1]), int(self.starts[a2])
             # Both inside and already past each other: they need not cross (see the proof).
-            if inside[s1] and inside[s2]:
+            if int(g.corridor[s1]) == k and int(g.corridor[s2]) == k:
                 i1, i2 = int(g.index[s1]), int(g.index[s2])
                 if (i1 >= i2) if e1i == 0 else (i1 <= i2):
                     continue
-            ban1 = (inner[e2i], int(np.flatnonzero(self.nbr[inner[e2i]] == e2)[0]))
-            ban2 = (inner[e1i], int(np.flatnonzero(self.nbr[inner[e1i]] == e1)[0]))
+            p1, p2 = node.paths[a1], node.paths[a2]
+            # Both paths must reach the far endpoint at all (cheap, before any search; a path
+            # that holds its last cell visits it, so this is visits() over [0, INF]).
+            if not ((p1 == e2).any() and (p2 == e1).any()):
+                continue
+            ban1 = (inner[e2i], int(g.exit_action[k, e2i]))
+            ban2 = (inner[e1i], int(g.exit_action[k, e1i]))
             t1 = self._arrival(node, a1, e2, (-1, -1))
             t2 = self._arrival(node, a2, e1, (-1, -1))
             if t1 >= INF or t2 >= INF:
@@ -441,7 +474,6 @@ class CBSSearch:
             l2 = min(t2_out - 1, t1 + length)
             if l1 < 0 or l2 < 0:
                 continue
-            p1, p2 = node.paths[a1], node.paths[a2]
             if not (rs.visits(p1, e2, 0, l1, self.stay) and rs.visits(p2, e1, 0, l2, self.stay)):
                 continue
             c.kind = "corridor"
@@ -575,6 +607,8 @@ class CBSSearch:
                 base=[ka, kb],
                 caches=self.caches,
                 geometry=self.geom,
+                # The node's paths are shortest under these very constraint sets.
+                root_paths=[node.paths[a], node.paths[b]],
             )
             try:
                 res = sub.solve()
@@ -703,6 +737,7 @@ def solve_cbsh(
         SolverTimeout, NoSolution.
     """
     warm_up()
+    rs.warm_up_cover()
     low = low or SpaceTimeAStar(grid)
     deadline = None if time_limit is None else time.perf_counter() + time_limit
     search = CBSSearch(low, grid.flat(starts), grid.flat(goals), stay, options, deadline=deadline)
@@ -721,6 +756,7 @@ class CBSHPlanner(OneShotPlanner):
     def reset(self, env: Environment) -> None:
         super().reset(env)
         warm_up()
+        rs.warm_up_cover()
         self._low = SpaceTimeAStar(env.grid)
         self.last_stats: CBSStats | None = None
 

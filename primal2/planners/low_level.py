@@ -250,6 +250,32 @@ def _window_conflict_table(nbr, paths, agents):
     return cat_v, cat_e, cat_from
 
 
+@numba.njit(cache=True, nogil=True)
+def _distances_without_move(nbr, target, banned_cell, banned_action, unreachable):
+    """``(C,)`` int64 BFS distances to ``target`` when ``banned_cell`` never leaves by
+    ``banned_action`` (``unreachable`` where no path exists): the exact heuristic of a search with
+    a banned move, whose target may lie behind it."""
+    num_cells = nbr.shape[0]
+    dist = np.full(num_cells, unreachable, dtype=np.int64)
+    queue = np.empty(num_cells, dtype=np.int64)
+    dist[target] = 0
+    queue[0] = target
+    head, tail = 0, 1
+    while head < tail:
+        v = queue[head]
+        head += 1
+        for a in range(1, 5):
+            u = nbr[v, a]
+            if u < 0 or dist[u] != unreachable:
+                continue
+            if u == banned_cell and nbr[u, banned_action] == v:
+                continue
+            dist[u] = dist[v] + 1
+            queue[tail] = u
+            tail += 1
+    return dist
+
+
 # ------------------------------------------------------------------------------------ heap
 @numba.njit(cache=True, nogil=True)
 def _heap_push(keys, vals, size, key, val):
@@ -607,8 +633,15 @@ def _mdds_dependent(nbr, nodes1, moves1, goal1, nodes2, moves2, goal2, stay):
     stride = num_cells + 1
     level = np.empty(1, dtype=np.int64)
     level[0] = s1 * stride + s2
+    # Each pair of the next level is kept once: a dense table over the two agents' next MDD
+    # levels (indexed by each cell's rank in its level) rather than a sort of the candidates.
+    rank1 = np.zeros(stride, dtype=np.int64)
+    rank2 = np.zeros(stride, dtype=np.int64)
     for t in range(horizon):
-        cand = np.empty(level.shape[0] * 25, dtype=np.int64)
+        w1 = _level_ranks(nodes1, t + 1, goal1, stay, rank1)
+        w2 = _level_ranks(nodes2, t + 1, goal2, stay, rank2)
+        seen = np.zeros(w1 * w2, dtype=np.bool_)
+        cand = np.empty(min(level.shape[0] * 25, w1 * w2), dtype=np.int64)
         k = 0
         for i in range(level.shape[0]):
             u1 = level[i] // stride
@@ -635,12 +668,32 @@ def _mdds_dependent(nbr, nodes1, moves1, goal1, nodes2, moves2, goal2, stay):
                         continue
                     if n1 < num_cells and n2 < num_cells and n1 == u2 and n2 == u1 and n1 != n2:
                         continue
+                    r = rank1[n1] * w2 + rank2[n2]
+                    if seen[r]:
+                        continue
+                    seen[r] = True
                     cand[k] = n1 * stride + n2
                     k += 1
         if k == 0:
             return True
-        level = np.unique(cand[:k])
+        level = cand[:k]
     return level.shape[0] == 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _level_ranks(nodes, t, goal, stay, rank):
+    """Rank each cell of MDD level ``t`` in ``rank`` (past the MDD: its one state, the goal or
+    gone, which is ``rank.shape[0] - 1``) and return the level's width."""
+    cost = nodes.shape[0] - 1
+    if t > cost:
+        rank[goal if stay else rank.shape[0] - 1] = 0
+        return 1
+    w = 0
+    for cell in range(nodes.shape[1]):
+        if nodes[t, cell]:
+            rank[cell] = w
+            w += 1
+    return w
 
 
 # ------------------------------------------------------------------------------------ Python
@@ -780,6 +833,7 @@ class SpaceTimeAStar:
         self._best_c = np.zeros(0, dtype=np.int64)
         self._gen = 0
         self._h: dict[int, np.ndarray] = {}
+        self._h_banned: dict[tuple[int, int, int], np.ndarray] = {}
         self._never = np.full(self.num_cells, INF, dtype=np.int64)
         self.searches = 0
         self.expanded = 0
@@ -795,6 +849,15 @@ class SpaceTimeAStar:
             self._h[goal] = h
         return h
 
+    def heuristic_without(self, goal: int, banned_move: tuple[int, int]) -> np.ndarray:
+        """``(C,)`` distances to ``goal`` with the move ``(cell, action)`` banned, cached."""
+        key = (int(goal), int(banned_move[0]), int(banned_move[1]))
+        h = self._h_banned.get(key)
+        if h is None:
+            h = _distances_without_move(self.nbr, key[0], key[1], key[2], self.unreachable)
+            self._h_banned[key] = h
+        return h
+
     def constraint_table(
         self, cons: AgentConstraints, horizon: int | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -802,11 +865,15 @@ class SpaceTimeAStar:
         return cons.tables(self.num_cells, horizon)
 
     def conflict_table(
-        self, paths: list[np.ndarray], stay: bool, exclude: int = -1
+        self,
+        paths: list[np.ndarray],
+        stay: bool,
+        exclude: int = -1,
+        packed: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> ConflictTable:
         """A conflict avoidance table of agents' paths (each ``(T_k + 1,)`` flat cells), leaving
-        out path ``exclude``."""
-        cells, offsets = pack_paths(paths)
+        out path ``exclude`` (``packed``: the paths' :func:`pack_paths`, if already at hand)."""
+        cells, offsets = pack_paths(paths) if packed is None else packed
         horizon = int(np.diff(offsets).max()) + 1 if len(paths) else 0
         v, e, f = _conflict_avoidance_table(self.nbr, cells, offsets, int(exclude), stay, horizon)
         return ConflictTable(v, e, f)
@@ -879,7 +946,10 @@ class SpaceTimeAStar:
             block_from = self._never
         if cat is None:
             cat = _EMPTY_CAT.get(self.num_cells)
-        h = self.heuristic(goal)
+        if banned_move[0] >= 0:
+            h = self.heuristic_without(goal, banned_move)
+        else:
+            h = self.heuristic(goal)
         if window > 0:
             t_cap = window
         else:
