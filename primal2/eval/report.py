@@ -18,7 +18,8 @@ the last one wins where a scenario was run twice). Written into the dir:
   A team size where every episode timed out leaves a gap in the line, as in the paper;
 - ``SUITE_MODE_throughput_mean.png`` (lifelong) or ``SUITE_MODE_success_mean.png`` (one-shot): one
   panel, each planner's mean over the worlds where it has a value at that team size (the
-  paper's Fig. 7, "averaged over all worlds"), with the number of worlds in the title.
+  paper's Fig. 7, "averaged over all worlds"), with the number of worlds per team size in the
+  title.
 """
 
 from __future__ import annotations
@@ -303,8 +304,12 @@ def _plot_mean(fig, worlds: dict, mode: str) -> None:
     else:
         ax.set_ylabel("mean success rate")
         ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"mean over {len(worlds)} worlds", fontsize=9)
     sizes = sorted({n for w in worlds.values() for by_n in w.values() for n in by_n})
+    # worlds per team size (the suites leave large teams out of small worlds)
+    counts = [sum(any(n in by_n for by_n in w.values()) for w in worlds.values()) for n in sizes]
+    lo, hi = min(counts, default=0), max(counts, default=0)
+    span = f"{lo}" if lo == hi else f"{lo}-{hi}"
+    ax.set_title(f"mean over {span} worlds per team size", fontsize=9)
     _team_axis(ax, sizes)
 
 
