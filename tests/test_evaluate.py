@@ -240,6 +240,20 @@ def test_agent_keys_are_pinned():
     assert shield not in (primal2, "2059682db703ba2c")
 
 
+def test_a_ray_worker_plans_with_one_torch_thread():
+    """A learned planner built for a one-CPU worker takes one torch thread (it sets them at
+    each reset), whatever planner.threads says; in this process it takes planner.threads; a
+    planner without threads is built as configured."""
+    from primal2.eval.runner import WORKER_THREADS, _planner
+
+    job = evaluation_job(cfg_of("planner=primal2", "planner.threads=2"))
+    assert _planner(job, WORKER_THREADS).cfg.threads == 1
+    assert _planner(job).cfg.threads == 2
+    assert _planner(job, threads=4).cfg.threads == 2  # a cap, never more
+    pibt = evaluation_job(cfg_of("planner=pibt"))
+    assert _planner(pibt, WORKER_THREADS).cfg == pibt.planner
+
+
 def test_unknown_suite_key_fails_with_its_name():
     with pytest.raises(Exception, match="densityy"):
         cfg_of("suite.densityy=[0.3]")

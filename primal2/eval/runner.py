@@ -31,6 +31,7 @@ so remote workers need no shared file system.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -113,13 +114,22 @@ def agent_key(job: EvalJob) -> str:
 
 _PLANNERS: dict[str, Planner] = {}
 
+#: Torch threads of a planner on a Ray worker, which holds one CPU: with more, the workers that
+#: plan at once on one machine oversubscribe its cores (on a loaded 2-core machine two workers
+#: of 2 threads each took 2.4 s per 4-agent step, against 13 ms with 1 thread each).
+WORKER_THREADS = 1
 
-def _planner(job: EvalJob) -> Planner:
-    """The job's planner, built once per process (``reset`` prepares it for each episode)."""
-    key = json.dumps(plain(job.planner), sort_keys=True)
+
+def _planner(job: EvalJob, threads: int | None = None) -> Planner:
+    """The job's planner, built once per process (``reset`` prepares it for each episode);
+    ``threads`` caps a learned planner's ``planner.threads``."""
+    cfg = job.planner
+    if threads is not None and getattr(cfg, "threads", threads) > threads:
+        cfg = dataclasses.replace(cfg, threads=threads)
+    key = json.dumps(plain(cfg), sort_keys=True)
     if key not in _PLANNERS:
         _PLANNERS.clear()
-        _PLANNERS[key] = make_planner(job.planner)
+        _PLANNERS[key] = make_planner(cfg)
     return _PLANNERS[key]
 
 
@@ -144,7 +154,7 @@ def _subset_env(env: Environment, agents: np.ndarray) -> Environment:
 
 
 def evaluate_scenario(
-    scenario: Scenario, job: EvalJob, save_episode: bool = False
+    scenario: Scenario, job: EvalJob, save_episode: bool = False, threads: int | None = None
 ) -> tuple[dict, dict[str, bytes]]:
     """Play one scenario (on a worker or in this process).
 
@@ -153,6 +163,8 @@ def evaluate_scenario(
         job: the planner and the rules.
         save_episode: also return the episode file's bytes (MCAP, and the rerun recording
             when ``job.rerun``).
+        threads: at most this many torch threads for a learned planner (a Ray worker's
+            :data:`WORKER_THREADS`); None: ``planner.threads`` as configured.
 
     Returns:
         ``(record, files)``: the results record (``episode`` still None) and, when
@@ -162,7 +174,7 @@ def evaluate_scenario(
         ConfigError: a materialized scenario whose world this package no longer builds alike.
         KeyboardInterrupt: Ctrl-C during the episode (nothing is recorded).
     """
-    planner = _planner(job)
+    planner = _planner(job, threads)
     t0 = time.perf_counter()
     env = build_env(scenario, job.observation, job.conventions, job.rewards, job.distance_cache_mb)
     digest = env_digest(env)
@@ -431,8 +443,8 @@ def run_scenarios(
 
 
 def _evaluate_task(task: tuple[Scenario, bool], job: EvalJob) -> tuple[dict, dict[str, bytes]]:
-    """One :func:`task_map` task: ``(scenario, save_episode)``."""
-    return evaluate_scenario(task[0], job, task[1])
+    """One :func:`task_map` task: ``(scenario, save_episode)``, on a one-CPU worker."""
+    return evaluate_scenario(task[0], job, task[1], threads=WORKER_THREADS)
 
 
 def _run_on_ray(

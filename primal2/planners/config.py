@@ -198,7 +198,8 @@ class PolicyPlannerConfig(PlannerConfig):
     """sample from softmax(logits / temperature) (> 0; with greedy=false): 1 is the policy as
     trained, lower is closer to greedy, higher closer to uniform"""
     threads: int = 2
-    """torch.set_num_threads for the forward passes"""
+    """torch.set_num_threads for the forward passes (on a task=evaluate Ray worker, which holds
+    one CPU, at most 1)"""
     device: str = "auto"
     """where the batched forward pass runs: auto (the first CUDA device where torch sees one,
     else the CPU; a Ray worker without a GPU sees none), cpu, cuda or cuda:N"""
