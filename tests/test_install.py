@@ -69,3 +69,11 @@ def test_the_wheel_runs_the_main_job_from_another_folder(tmp_path):
         f"hydra.run.dir={elsewhere / 'suite'}", cwd=elsewhere,
     )  # fmt: skip
     assert json.loads(listed.stdout.strip().splitlines()[-1])["scenarios"] == 1
+
+    # The PRIMAL model ships too, with the conventions group it selects (conf/conventions).
+    primal = _run(
+        python, "-m", "primal2", "task=rollout", "planner=primal", "env=maze",
+        "env.num_agents=8", "env.max_steps=4", "record.rerun=false",
+        f"hydra.run.dir={elsewhere / 'primal'}", cwd=elsewhere,
+    )  # fmt: skip
+    assert json.loads(primal.stdout.strip().splitlines()[-1])["planner"] == "primal"
