@@ -19,7 +19,7 @@ from primal2.env.environment import Environment
 from primal2.errors import ConfigError
 from primal2.planners import pbs as pbs_module
 from primal2.planners.base import make_planner
-from primal2.planners.config import PBSConfig
+from primal2.planners.config import PBSConfig, WindowFallback
 from primal2.planners.driver import SolverTimeout
 from primal2.planners.episode import run_episode
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
@@ -357,3 +357,21 @@ def test_cli_rollout(tmp_path):
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["planner"] == "pbs" and summary["steps"] == 48
     assert summary["collisions"] == 0 and summary["goals_reached"] > 0
+
+
+def test_pibt_fallback_moves_a_crowd_that_waiting_leaves_stuck():
+    # Every tree search stops after one expansion and no restart is tried, so crowded windows
+    # fail: planner.fallback=pibt then takes one PIBT step (collision-free, checked by the env)
+    # where the default waits with the best node's conflicts resolved.
+    grid = generate_maze(20, 0.3, 5, seed=3)
+    goals = {}
+    for fallback in ("wait", "pibt"):
+        env = Environment(grid, 120, "lifelong", 24, seed=3)
+        planner = make_planner(
+            PBSConfig(expansions_per_agent=1e-6, restarts=0, fallback=WindowFallback(fallback))
+        )
+        res = run_episode(env, planner)
+        assert res.metrics["collisions"] == 0 and not res.timed_out and planner.waited > 0
+        assert planner.pibt_steps == (planner.waited if fallback == "pibt" else 0)
+        goals[fallback] = res.metrics["goals_reached"]
+    assert goals["pibt"] > goals["wait"]

@@ -105,6 +105,13 @@ class CBSHConfig(PlannerConfig):
         return cls(**{**off, "rectangle": False, "corridor": False, "target": False, **keys})
 
 
+class WindowFallback(str, Enum):
+    """What windowed PBS executes when no restart plans a failed window (planner.fallback)."""
+
+    wait = "wait"
+    pibt = "pibt"
+
+
 @dataclass
 class PBSConfig(PlannerConfig):
     """Windowed priority-based search, RHCR (primal2.planners.pbs)."""
@@ -128,6 +135,10 @@ class PBSConfig(PlannerConfig):
     priorities, the first collision-free one is executed"""
     seed: int = 0
     """seed of the restarts' random priority orders"""
+    fallback: WindowFallback = WindowFallback.wait
+    """when no restart plans a failed window: wait (the best node's first step, its conflicts
+    resolved by the env's rules; in a crowd the same window then fails again) or pibt (one
+    PIBT step, collision-free by construction, then a replan)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -28,8 +28,8 @@ random restarts plan the window by prioritized planning in a random total order 
 against the reservations of those before it; the first order in which every agent finds a path
 is executed); and if none succeeds, the paths of the node whose first conflict came latest
 are executed for one step with their conflicts resolved by waiting (the env's own collision
-rules applied to the first step), so the executed move is always collision-free and the next
-step replans. Agent pairs that failed both ways (RHCR's "nogoods") are split first in the rest
+rules applied to the first step), or with ``planner.fallback=pibt`` one PIBT step is taken
+instead, so the executed move is always collision-free and the next step replans. Agent pairs that failed both ways (RHCR's "nogoods") are split first in the rest
 of the search. Only a call that cannot even plan its root (one path per agent) before the time
 limit raises :class:`SolverTimeout`.
 """
@@ -47,9 +47,10 @@ import numpy as np
 from primal2.env.collisions import resolve_moves
 from primal2.env.config import Mode
 from primal2.planners.base import register_planner
-from primal2.planners.config import PBSConfig
+from primal2.planners.config import PBSConfig, PIBTConfig, WindowFallback
 from primal2.planners.driver import OneShotPlanner, Plan, SolverTimeout, path_actions
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
+from primal2.planners.pibt import PIBTPlanner
 from primal2.planners.sipp import WindowPaths, WindowSIPP, warm_up_sipp
 from primal2.world.grid import ACTION_DELTAS
 
@@ -566,8 +567,9 @@ class PBSPlanner(OneShotPlanner):
 
     ``last_stats`` holds the :class:`PBSStats` of the latest search; ``fallbacks`` counts the
     replans whose tree search failed, ``shortened`` those a search over the shorter
-    ``planner.fallback_window`` then solved, ``restarted`` those a random restart planned, and
-    ``waited`` those that fell back to waiting.
+    ``planner.fallback_window`` then solved, ``restarted`` those a random restart planned,
+    ``waited`` those that no restart planned, and ``pibt_steps`` those of them that took a PIBT
+    step (``planner.fallback=pibt``).
     """
 
     cfg: PBSConfig
@@ -584,11 +586,29 @@ class PBSPlanner(OneShotPlanner):
         self._low = SpaceTimeAStar(env.grid)
         self._sipp = WindowSIPP(self._low)
         self._rng = np.random.default_rng([self.cfg.seed, env.seed])
+        self._pibt: PIBTPlanner | None = None
+        if self.cfg.fallback == WindowFallback.pibt:
+            self._pibt = PIBTPlanner(PIBTConfig(seed=self.cfg.seed))
+            self._pibt.reset(env)
         self.last_stats: PBSStats | None = None
         self.fallbacks = 0
         self.shortened = 0
         self.restarted = 0
         self.waited = 0
+        self.pibt_steps = 0
+
+    def _pibt_step(self, env: Environment, starts: np.ndarray) -> np.ndarray | None:
+        """One PIBT step for the whole team as ``(N, 2)`` flat cells (``planner.fallback=pibt``),
+        or None where the planned agents are not the env's team as it stands."""
+        s = env.state
+        if starts.shape != s.positions.shape or not (starts == s.positions).all():
+            return None
+        grid = env.grid
+        actions = self._pibt.act(env, math.inf)
+        cur = grid.flat(s.positions)
+        nxt = np.where(s.active, grid.neighbors[cur, actions], cur)
+        self.pibt_steps += 1
+        return np.stack([cur, nxt], axis=1)
 
     def _short_window(
         self,
@@ -662,7 +682,8 @@ class PBSPlanner(OneShotPlanner):
         if not solved:
             search.stats.waited = True
             self.waited += 1
-            flat = resolve_first_step(grid, flat, stay).T
+            step = self._pibt_step(env, starts) if self._pibt is not None else None
+            flat = resolve_first_step(grid, flat, stay).T if step is None else step
         # Vanished agents hold their goal cell in the plan (the env has removed them).
         flat = np.where(flat >= 0, flat, grid.flat(goals)[:, None])
         plan = Plan(grid.unflat(flat.T))
