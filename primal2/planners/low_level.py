@@ -816,6 +816,31 @@ class MDD:
         return not bool(self.nodes[-1].any())
 
 
+class StampedScratch:
+    """Per-search arrays that no search clears: entry ``i`` of ``best`` and ``cost`` belongs to
+    the current search where ``stamp[i] == gen``. Each search takes the next ``gen``; the stamps
+    are zeroed only when ``gen`` would overflow."""
+
+    def __init__(self) -> None:
+        self.stamp = np.zeros(0, dtype=np.int32)
+        self.best = np.zeros(0, dtype=np.int64)
+        self.cost = np.zeros(0, dtype=np.int64)
+        self.gen = 0
+
+    def next_search(self, need: int) -> None:
+        """Room for ``need`` entries (at least doubling when it grows), and a fresh ``gen``."""
+        if self.stamp.size < need:
+            size = max(need, 2 * self.stamp.size)
+            self.stamp = np.zeros(size, dtype=np.int32)
+            self.best = np.zeros(size, dtype=np.int64)
+            self.cost = np.zeros(size, dtype=np.int64)
+            self.gen = 0
+        self.gen += 1
+        if self.gen >= _MAX_GEN:
+            self.stamp[:] = 0
+            self.gen = 1
+
+
 class SpaceTimeAStar:
     """The single-agent planner of one grid, with a reusable search workspace.
 
@@ -828,10 +853,7 @@ class SpaceTimeAStar:
         self.nbr = np.ascontiguousarray(grid.neighbors)
         self.num_cells = grid.num_cells
         self.unreachable = int(distance_fields(grid).unreachable)
-        self._stamp = np.zeros(0, dtype=np.int32)
-        self._best_t = np.zeros(0, dtype=np.int64)
-        self._best_c = np.zeros(0, dtype=np.int64)
-        self._gen = 0
+        self._scratch = StampedScratch()
         self._h: dict[int, np.ndarray] = {}
         self._h_banned: dict[tuple[int, int, int], np.ndarray] = {}
         self._never = np.full(self.num_cells, INF, dtype=np.int64)
@@ -901,19 +923,6 @@ class SpaceTimeAStar:
             self.nbr, paths, np.asarray(agents, dtype=np.int64), paths.shape[1]
         )
 
-    def _workspace(self, t_cap: int) -> None:
-        need = (t_cap + 1) * self.num_cells
-        if self._stamp.size < need:
-            size = max(need, 2 * self._stamp.size)
-            self._stamp = np.zeros(size, dtype=np.int32)
-            self._best_t = np.zeros(size, dtype=np.int64)
-            self._best_c = np.zeros(size, dtype=np.int64)
-            self._gen = 0
-        self._gen += 1
-        if self._gen >= _MAX_GEN:
-            self._stamp[:] = 0
-            self._gen = 1
-
     # --------------------------------------------------------------------------- searches
     def search(
         self,
@@ -954,7 +963,8 @@ class SpaceTimeAStar:
             t_cap = window
         else:
             t_cap = max(ct.shape[0], cat.horizon, cons.min_finish + 1, 1)
-        self._workspace(t_cap)
+        scratch = self._scratch
+        scratch.next_search((t_cap + 1) * self.num_cells)
         status, path, conflicts, expanded = _space_time_astar(
             self.nbr,
             h,
@@ -973,10 +983,10 @@ class SpaceTimeAStar:
             int(banned_move[0]),
             int(banned_move[1]),
             int(t_cap),
-            self._stamp,
-            self._best_t,
-            self._best_c,
-            self._gen,
+            scratch.stamp,
+            scratch.best,
+            scratch.cost,
+            scratch.gen,
             int(max_nodes),
         )
         self.searches += 1

@@ -36,6 +36,7 @@ from primal2.planners.low_level import (
     NO_PATH,
     SearchResult,
     SpaceTimeAStar,
+    StampedScratch,
     _grow,
     _heap_pop,
     _heap_push,
@@ -44,7 +45,6 @@ from primal2.planners.low_level import (
 _KEY_F = 1 << 40
 _KEY_C = 1 << 20
 _MASK20 = (1 << 20) - 1
-_MAX_GEN = (1 << 31) - 1
 
 
 # ------------------------------------------------------------------------------------ index
@@ -366,23 +366,9 @@ class WindowSIPP:
     def __init__(self, low: SpaceTimeAStar):
         self.low = low
         self.nbr = low.nbr
-        self._stamp = np.zeros(0, dtype=np.int32)
-        self._best_g = np.zeros(0, dtype=np.int64)
-        self._best_c = np.zeros(0, dtype=np.int64)
-        self._gen = 0
+        self._scratch = StampedScratch()
         self.searches = 0
         self.expanded = 0
-
-    def _workspace(self, size: int) -> None:
-        if self._stamp.size < size:
-            self._stamp = np.zeros(size, dtype=np.int32)
-            self._best_g = np.zeros(size, dtype=np.int64)
-            self._best_c = np.zeros(size, dtype=np.int64)
-            self._gen = 0
-        self._gen += 1
-        if self._gen >= _MAX_GEN:
-            self._stamp[:] = 0
-            self._gen = 1
 
     def search(
         self,
@@ -400,12 +386,13 @@ class WindowSIPP:
         Returns:
             a :class:`SearchResult` whose cost is the arrival time, or ``w + h(path[w])``.
         """
-        self._workspace(wp.head.size)
+        scratch = self._scratch
+        scratch.next_search(wp.head.size)
         h = self.low.heuristic(int(goal))
         status, path, conflicts, expanded = _sipp(
             self.nbr, h, self.low.unreachable, int(start), int(goal), bool(stay), wp.head, wp.nxt,
-            wp.paths, above, int(agent), bool(soft), self._stamp, self._best_g, self._best_c,
-            self._gen,
+            wp.paths, above, int(agent), bool(soft), scratch.stamp, scratch.best, scratch.cost,
+            scratch.gen,
         )  # fmt: skip
         self.searches += 1
         self.expanded += int(expanded)
