@@ -313,6 +313,57 @@ def _plot_mean(fig, worlds: dict, mode: str) -> None:
     _team_axis(ax, sizes)
 
 
+def _plot_worlds(fig, worlds: dict, kind: str) -> None:
+    """One panel per world: ``kind`` (throughput, success, path_length or planning_time)
+    against team size, a line per planner."""
+    names = sorted(worlds)
+    ncols = min(3, len(names))
+    nrows = -(-len(names) // ncols)
+    fig.set_size_inches(4.2 * ncols, 3.2 * nrows)
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax, world in zip(axes, names, strict=False):
+        for i, (label, by_n) in enumerate(sorted(worlds[world].items())):
+            ns = sorted(by_n)
+            color = f"C{i % 10}"
+            if kind == "throughput":
+                ys = [
+                    float("nan") if by_n[n].throughput is None else by_n[n].throughput for n in ns
+                ]
+                ax.plot(ns, ys, "o-", color=color, label=label)
+                ax.set_ylabel("throughput (goals / step)")
+            elif kind == "success":
+                for attr, style, suffix in (
+                    ("success", "o-", ""),
+                    ("success_95", "s--", " 95 %"),
+                ):
+                    ys = [getattr(by_n[n], attr) for n in ns]
+                    ys = [float("nan") if y is None else y for y in ys]
+                    ax.plot(ns, ys, style, color=color, label=label + suffix)
+                ax.set_ylabel("success rate")
+                ax.set_ylim(-0.05, 1.05)
+            elif kind == "path_length":
+                ys = [
+                    float("nan") if by_n[n].sum_of_costs is None else by_n[n].sum_of_costs / n
+                    for n in ns
+                ]
+                ax.plot(ns, ys, "o-", color=color, label=label)
+                ax.set_ylabel("path length per agent (steps)")
+            else:
+                ys = [
+                    float("nan")
+                    if by_n[n].mean_step_seconds is None or by_n[n].all_timed_out
+                    else max(by_n[n].mean_step_seconds, 1e-7)
+                    for n in ns
+                ]
+                ax.plot(ns, ys, "o-", color=color, label=label)
+                ax.set_yscale("log")
+                ax.set_ylabel("planning time per step (s)")
+        ax.set_title(world, fontsize=9)
+        _team_axis(ax, sorted({n for by_n in worlds[world].values() for n in by_n}))
+    for ax in axes[len(names) :]:
+        ax.set_visible(False)
+
+
 def plot_figures(records: list[dict], out_dir: str | Path, progress: bool = False) -> list[Path]:
     """Draw the PNG figures (see the module docstring) into ``out_dir``; returns their paths.
     ``progress`` shows the figures drawn on stderr."""
@@ -333,66 +384,12 @@ def plot_figures(records: list[dict], out_dir: str | Path, progress: bool = Fals
     bar = Progress(len(jobs), "report: plotting", "figure", enabled=progress, delay=PROGRESS_DELAY)
     with bar:
         for suite, mode, worlds, kind in jobs:
-            if kind.endswith("_mean"):
-                fig = Figure(figsize=(5.0, 3.6), layout="constrained")
-                FigureCanvasAgg(fig)
-                _plot_mean(fig, worlds, mode)
-                fig.suptitle(f"{suite} ({mode})")
-                path = out_dir / f"{_safe(suite)}_{mode}_{kind}.png"
-                fig.savefig(path, dpi=100)
-                written.append(path)
-                bar.update(1)
-                continue
-            names = sorted(worlds)
-            ncols = min(3, len(names))
-            nrows = -(-len(names) // ncols)
-            fig = Figure(figsize=(4.2 * ncols, 3.2 * nrows), layout="constrained")
+            fig = Figure(figsize=(5.0, 3.6), layout="constrained")
             FigureCanvasAgg(fig)
-            axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-            for ax, world in zip(axes, names, strict=False):
-                for i, (label, by_n) in enumerate(sorted(worlds[world].items())):
-                    ns = sorted(by_n)
-                    color = f"C{i % 10}"
-                    if kind == "throughput":
-                        ys = [
-                            float("nan") if by_n[n].throughput is None else by_n[n].throughput
-                            for n in ns
-                        ]
-                        ax.plot(ns, ys, "o-", color=color, label=label)
-                        ax.set_ylabel("throughput (goals / step)")
-                    elif kind == "success":
-                        for attr, style, suffix in (
-                            ("success", "o-", ""),
-                            ("success_95", "s--", " 95 %"),
-                        ):
-                            ys = [getattr(by_n[n], attr) for n in ns]
-                            ys = [float("nan") if y is None else y for y in ys]
-                            ax.plot(ns, ys, style, color=color, label=label + suffix)
-                        ax.set_ylabel("success rate")
-                        ax.set_ylim(-0.05, 1.05)
-                    elif kind == "path_length":
-                        ys = [
-                            float("nan")
-                            if by_n[n].sum_of_costs is None
-                            else by_n[n].sum_of_costs / n
-                            for n in ns
-                        ]
-                        ax.plot(ns, ys, "o-", color=color, label=label)
-                        ax.set_ylabel("path length per agent (steps)")
-                    else:
-                        ys = [
-                            float("nan")
-                            if by_n[n].mean_step_seconds is None or by_n[n].all_timed_out
-                            else max(by_n[n].mean_step_seconds, 1e-7)
-                            for n in ns
-                        ]
-                        ax.plot(ns, ys, "o-", color=color, label=label)
-                        ax.set_yscale("log")
-                        ax.set_ylabel("planning time per step (s)")
-                ax.set_title(world, fontsize=9)
-                _team_axis(ax, sorted({n for by_n in worlds[world].values() for n in by_n}))
-            for ax in axes[len(names) :]:
-                ax.set_visible(False)
+            if kind.endswith("_mean"):
+                _plot_mean(fig, worlds, mode)
+            else:
+                _plot_worlds(fig, worlds, kind)
             fig.suptitle(f"{suite} ({mode})")
             path = out_dir / f"{_safe(suite)}_{mode}_{kind}.png"
             fig.savefig(path, dpi=100)
