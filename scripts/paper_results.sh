@@ -12,7 +12,7 @@ A=${RUNS:-outputs/ablations}
 F=${FIGURES:-$O/figures}
 # The paper's 60 s per planning call; centralized planners run in one process (ray.enabled=false)
 # so that each call has a core to itself as far as the machine allows.
-CENTRAL=(task.progress=false ray.enabled=false planner.time_limit=60)
+CENTRAL=(ray.enabled=false planner.time_limit=60)
 ev() { python -m primal2 task=evaluate task.progress=false "$@"; }
 # The learned planners: one torch thread per Ray worker (two workers on two cores).
 evl() { ev planner.threads=1 "$@"; }
