@@ -141,7 +141,7 @@ def test_exhausted_tree_falls_back_to_waiting():
     # The two moves would swap: both wait.
     np.testing.assert_array_equal(step[1], step[0])
     env = Environment(grid, 2, "lifelong", 4, starts=grid.unflat(starts), goals=grid.unflat(goals))
-    planner = make_planner(PBSConfig())
+    planner = make_planner(PBSConfig(fallback=WindowFallback.wait))
     res = run_episode(env, planner)
     assert res.metrics["collisions"] == 0 and planner.fallbacks == 4 and not res.timed_out
 
@@ -361,8 +361,9 @@ def test_cli_rollout(tmp_path):
 
 def test_pibt_fallback_moves_a_crowd_that_waiting_leaves_stuck():
     # Every tree search stops after one expansion and no restart is tried, so crowded windows
-    # fail: planner.fallback=pibt then takes one PIBT step (collision-free, checked by the env)
-    # where the default waits with the best node's conflicts resolved.
+    # fail: planner.fallback=pibt (the default) then takes one PIBT step (collision-free,
+    # checked by the env) where planner.fallback=wait waits with the best node's conflicts
+    # resolved.
     grid = generate_maze(20, 0.3, 5, seed=3)
     goals = {}
     for fallback in ("wait", "pibt"):

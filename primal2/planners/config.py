@@ -123,7 +123,7 @@ class PBSConfig(PlannerConfig):
     """h: replan every this many steps (and at every goal arrival)"""
     search_share: float = 0.5
     """share of planner.time_limit the priority tree search may take in one call; past it, or when
-    the tree is exhausted, the window falls back (RHCR): random restarts, then waiting"""
+    the tree is exhausted, the window falls back (RHCR): random restarts, then planner.fallback"""
     expansions_per_agent: float = 4.0
     """the tree search also stops after expanding this many nodes per agent of the call (a hard
     window; the window then falls back as when its share of time is used; inf: no limit)"""
@@ -135,10 +135,10 @@ class PBSConfig(PlannerConfig):
     priorities, the first collision-free one is executed"""
     seed: int = 0
     """seed of the restarts' random priority orders"""
-    fallback: WindowFallback = WindowFallback.wait
-    """when no restart plans a failed window: wait (the best node's first step, its conflicts
-    resolved by the env's rules; in a crowd the same window then fails again) or pibt (one
-    PIBT step, collision-free by construction, then a replan)"""
+    fallback: WindowFallback = WindowFallback.pibt
+    """when no restart plans a failed window: pibt (default: one PIBT step for the team,
+    collision-free by construction, then a replan) or wait (the best node's first step, its
+    conflicts resolved by the env's rules; in a crowd the same window then fails again)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
