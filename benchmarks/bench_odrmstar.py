@@ -28,13 +28,27 @@ solves 15/20 and 18/20 (sizes 20 / 40), the Python 12/20 and 16/20.
 ``--grid`` solves 8-agent mazes (corridor length 10) of every size and density at ε = 2 with the
 true sum of costs, twice in the same process: without pair tables (``pair_tables=False``, the
 former search) and with them, and prints the median and max CPU time per size and density, the
-instances over 100 ms and the timeouts (named by size, density and seed).
+instances over 100 ms and the timeouts (named by size, density and seed). ``--against REV``
+makes the before column ODrM* of git revision ``REV`` (its ``odrmstar`` and ``_mstar``, loaded
+beside the current ones, both with their default settings), so a change is measured before and
+after in one process; ``--seeds`` keeps only some seeds of each cell, and ``--worst N`` lists
+the N slowest instances after, with their search statistics (the state space that answered,
+the race's tries, expansions, pair tables, and the planners with the most expansions).
+
+    python benchmarks/bench_odrmstar.py --grid --time-limit 1 --against HEAD --worst 20
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import importlib
+import re
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -42,6 +56,10 @@ from primal2.env.goals import place_agents
 from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.odrmstar import solve, warm_up
 from primal2.world.maze import generate_maze
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The modules of ODrM* that ``--against`` loads from another revision.
+MODULES = ("_mstar", "odrmstar")
 
 #: The original's figures, per (ε, size): {implementation: (median s, max s, solved of 20)}.
 ANCHORS = {
@@ -69,14 +87,50 @@ def instances(size: int, count: int, agents: int = 8, density: float = 0.3) -> l
     return out
 
 
-def run(cases: list, inflation: float, time_limit: float, **variant) -> dict:
-    """Solve every case: CPU and wall times (the limit where unsolved), solved count, costs."""
-    cpu, wall, costs, solved = [], [], [], 0
+def load_revision(rev: str):
+    """The ``odrmstar`` module of git revision ``rev`` (with its own ``_mstar`` kernels),
+    importable beside the current one; the planner registration is left out. Its folder is named
+    by the sources' hash, so numba's disk cache serves later runs of the same revision."""
+    sources = {}
+    for name in MODULES:
+        show = subprocess.run(
+            ["git", "show", f"{rev}:primal2/planners/{name}.py"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
+        if show.returncode != 0:
+            raise SystemExit(f"--against {rev}: git show failed: {show.stderr.strip()}")
+        sources[name] = show.stdout
+    digest = hashlib.sha1("".join(sources.values()).encode()).hexdigest()[:12]
+    pkg = "odrmstar_at_" + digest
+    root = Path(tempfile.gettempdir()) / "bench_odrmstar"
+    (root / pkg).mkdir(parents=True, exist_ok=True)
+    (root / pkg / "__init__.py").touch()
+    for name, src in sources.items():
+        for other in MODULES:
+            src = src.replace(f"from primal2.planners import {other}", f"from {pkg} import {other}")
+        src = re.sub(r"^@register_planner\(.*\)$", "", src, flags=re.M)
+        path = root / pkg / f"{name}.py"
+        # Rewriting an unchanged file would give it a new mtime, which voids numba's cache.
+        if not path.exists() or path.read_text() != src:
+            path.write_text(src)
+    sys.path.insert(0, str(root))
+    module = importlib.import_module(f"{pkg}.odrmstar")
+    module.warm_up()
+    return module
+
+
+def run(cases: list, inflation: float, time_limit: float, impl=None, **variant) -> dict:
+    """Solve every case (with ``impl.solve``, the current ``solve`` if None): CPU and wall times
+    (the limit where unsolved), solved count, costs."""
+    cpu, wall, costs, solved, all_stats = [], [], [], 0, []
+    fn = solve if impl is None else impl.solve
     for grid, starts, goals in cases:
         stats: dict = {}
         t0, c0 = time.perf_counter(), time.process_time()
         try:
-            solve(grid, starts, goals, inflation, t0 + time_limit, stats=stats, **variant)
+            fn(grid, starts, goals, inflation, t0 + time_limit, stats=stats, **variant)
             solved += 1
             costs.append(stats["cost"])
             cpu.append(time.process_time() - c0)
@@ -85,7 +139,14 @@ def run(cases: list, inflation: float, time_limit: float, **variant) -> dict:
             cpu.append(time_limit)
             wall.append(time_limit)
             costs.append(None)
-    return {"cpu": np.array(cpu), "wall": np.array(wall), "solved": solved, "costs": costs}
+        all_stats.append(stats)
+    return {
+        "cpu": np.array(cpu),
+        "wall": np.array(wall),
+        "solved": solved,
+        "costs": costs,
+        "stats": all_stats,
+    }
 
 
 def ms(s: float | None) -> str:
@@ -166,39 +227,72 @@ def ablation(cases: dict, eps: float, limit: float, costs: str) -> None:
 
 
 def grid_table(args: argparse.Namespace) -> None:
-    """Before (no pair tables) and after, per size and density, in the same process."""
+    """Before and after, per size and density, in the same process: ``--against REV``'s ODrM*
+    against the current one, else the current one without pair tables and with them."""
+    if args.against:
+        old = load_revision(args.against)
+        sides = [("before", old, {}), ("after", None, {})]
+        what = f"{args.against} | working tree"
+    else:
+        sides = [("before", None, {"pair_tables": False}), ("after", None, {})]
+        what = "no pair tables | pair tables"
     print(
         f"\n8 agents, eps={args.ablation_eps:g}, costs=classic, {args.instances} seeds per cell, "
         f"time limit {args.time_limit:g} s wall; CPU ms (the limit where unsolved)"
     )
     print(
         f"{'size':>4} {'dens':>4} | {'median':>7} {'max':>7} {'>100ms':>6} {'t/o':>4} | "
-        f"{'median':>7} {'max':>7} {'>100ms':>6} {'t/o':>4}   (before | after)"
+        f"{'median':>7} {'max':>7} {'>100ms':>6} {'t/o':>4}   ({what})"
     )
-    slow: dict[bool, list] = {False: [], True: []}
-    totals = {False: [0, 0], True: [0, 0]}
+    slow: dict[str, list] = {name: [] for name, _, _ in sides}
+    totals = {name: [0, 0] for name, _, _ in sides}
+    # Per instance, after: (cpu s, solved, size, density, seed, stats).
+    every: list[tuple] = []
     for size in args.grid_sizes:
         for dens in args.grid_densities:
             cs = instances(size, args.instances, density=dens)
+            seeds = range(len(cs)) if args.seeds is None else args.seeds
+            cs = [cs[i] for i in seeds]
             cells = []
-            for pairs in (False, True):
-                r = run(cs, args.ablation_eps, args.time_limit, costs="classic", pair_tables=pairs)
+            for name, impl, kw in sides:
+                r = run(cs, args.ablation_eps, args.time_limit, impl, costs="classic", **kw)
                 cpu = r["cpu"]
                 timeouts = [i for i, c in enumerate(r["costs"]) if c is None]
                 over = [i for i in range(len(cpu)) if cpu[i] > 0.1 and i not in timeouts]
-                slow[pairs] += [(size, dens, i, "timeout") for i in timeouts]
-                slow[pairs] += [(size, dens, i, f"{cpu[i] * 1e3:.0f} ms") for i in over]
-                totals[pairs][0] += len(over) + len(timeouts)
-                totals[pairs][1] += len(timeouts)
+                slow[name] += [(size, dens, seeds[i], "timeout") for i in timeouts]
+                slow[name] += [(size, dens, seeds[i], f"{cpu[i] * 1e3:.0f} ms") for i in over]
+                totals[name][0] += len(over) + len(timeouts)
+                totals[name][1] += len(timeouts)
                 cells.append(
                     f"{float(np.median(cpu)) * 1e3:7.1f} {float(cpu.max()) * 1e3:7.1f} "
                     f"{len(over) + len(timeouts):6d} {len(timeouts):4d}"
                 )
+                if name == "after":
+                    every += [
+                        (cpu[i], r["costs"][i] is not None, size, dens, seeds[i], r["stats"][i])
+                        for i in range(len(cpu))
+                    ]
             print(f"{size:4d} {dens:4.1f} | {cells[0]} | {cells[1]}", flush=True)
-    for pairs, name in ((False, "before"), (True, "after")):
+    for name, _, _ in sides:
         print(
-            f"{name}: {totals[pairs][0]} over 100 ms, {totals[pairs][1]} timeouts: "
-            + ", ".join(f"{s}/{d:g}/seed {i}: {what}" for s, d, i, what in slow[pairs])
+            f"{name}: {totals[name][0]} over 100 ms, {totals[name][1]} timeouts: "
+            + ", ".join(f"{s}/{d:g}/seed {i}: {what}" for s, d, i, what in slow[name])
+        )
+    if args.worst:
+        worst_table(every, args.worst)
+
+
+def worst_table(every: list[tuple], n: int) -> None:
+    """The ``n`` slowest instances (after) with their search statistics: the state space that
+    answered, searches started by the race, expansions and nodes of that search, pair tables
+    built, and its three planners with the most expansions (agents, searches, expansions)."""
+    print(f"\nthe {n} slowest instances (size/density/seed), after:")
+    for cpu, solved, size, dens, seed, st in sorted(every, key=lambda e: -e[0])[:n]:
+        top = sorted(st.get("per_planner", []), key=lambda q: -q[2])[:3]
+        print(
+            f"  {size}/{dens:g}/{seed}: {'' if solved else 'timeout, '}{cpu * 1e3:.0f} ms, "
+            f"model {st.get('model')}, tries {st.get('tries')}, expanded {st.get('expanded')}, "
+            f"nodes {st.get('nodes')}, tables {st.get('pair_tables')}, top planners {top}"
         )
 
 
@@ -218,6 +312,11 @@ def main() -> None:
     ap.add_argument("--grid-sizes", type=int, nargs="+", default=[10, 13, 17, 20, 30, 40])
     ap.add_argument(
         "--grid-densities", type=float, nargs="+", default=[0.2, 0.3, 0.4, 0.5, 0.6, 0.7]
+    )
+    ap.add_argument("--against", metavar="REV", help="--grid: before is ODrM* of this git revision")
+    ap.add_argument("--worst", type=int, default=0, metavar="N", help="--grid: list N slowest")
+    ap.add_argument(
+        "--seeds", type=int, nargs="+", default=None, help="--grid: only these seeds per cell"
     )
     args = ap.parse_args()
     if args.quick:

@@ -279,6 +279,59 @@ def test_plans_with_pair_tables_from_the_first_search_stay_within_eps(costs, mon
     assert built > 0
 
 
+def _classic_search_state(grid, starts, goals):
+    """The compiled state of a classic (parked) ODrM* search of ``grid`` at ε = 2 with room for
+    the pair tables, its top planner made (planner 0), nothing expanded."""
+    from primal2.planners import _mstar
+    from primal2.world.distance import distance_fields
+
+    s_flat, g_flat = grid.flat(np.asarray(starts)), grid.flat(np.asarray(goals))
+    fields = distance_fields(grid)
+    slots = fields.slots(g_flat)
+    dist = fields.table[slots].astype(np.int32)
+    free = grid.free_flat.astype(np.int32)
+    m, v = len(s_flat), free.size + 2
+    pmax = grid.num_free
+    iparams = np.array([1, 1, 1, m, _mstar.CLASSIC, pmax, v, 0], np.int64)
+    caps = np.array([64, 64 * (m + 4), 128, 256, 1024], np.int64)
+    state, arrays = _mstar.allocate(
+        grid.neighbors.astype(np.int32),
+        dist,
+        g_flat.astype(np.int32),
+        np.array([2.0, 0.0]),
+        iparams,
+        caps,
+        free,
+        1,
+    )
+    _mstar._intern_colset(state, np.empty(0, dtype=np.int32), 0)
+    _mstar._planner_of(state, _mstar._intern_group(state, np.arange(m).astype(np.int32), m))
+    return state, arrays, s_flat, g_flat
+
+
+def test_pair_heuristic_counts_the_waits_of_a_parked_agent_that_must_leave():
+    # Agent 0 rests on its goal in a corridor and agent 1 must pass it: 0 has to duck into the
+    # pocket and come back. Parked there after p waits, 0 pays those p waits when it leaves, so
+    # the pair's cost to go is p more than from its goal cell, and the heuristic must see them
+    # (else the waits are free for it: a plateau of parked states, one per p).
+    from primal2.planners import _mstar
+
+    grid = Grid.from_strings(["@@@@@@@@@@", "@........@", "@@@@.@@@@@", "@@@@@@@@@@"])
+    starts, goals = [(1, 4), (1, 1)], [(1, 4), (1, 8)]
+    opt, _ = joint_astar(grid, starts, goals)
+    state, arrays, s_flat, g_flat = _classic_search_state(grid, starts, goals)
+    assert _mstar._build_pair(state, 0, 1)
+    hw = grid.num_cells
+    for p in (1, 3, 7):
+        key = np.array([g_flat[0] + hw * p, s_flat[1]], dtype=np.int32)
+        h, dead = _mstar._node_h(state, 0, 0, key)
+        assert dead == 0 and h == opt + p, p
+    # Past pmax a parked agent stays for good: agent 1 can then never pass.
+    key = np.array([g_flat[0] + hw * (grid.num_free + 1), s_flat[1]], dtype=np.int32)
+    assert _mstar._node_h(state, 0, 0, key)[1] != 0
+    del arrays
+
+
 def test_free_wait_costs_count_no_wait_on_the_goal():
     pocket = Grid.from_strings(WORLDS["pocket"])
     starts, goals = np.array([(1, 3), (1, 1)]), np.array([(1, 3), (1, 5)])

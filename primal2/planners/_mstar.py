@@ -902,7 +902,9 @@ def _reset(n32, n64, x, upd):
 # disjoint pairs these costs add up to a lower bound of the group's cost to go (a plan of the group
 # restricted to two agents is a plan of the pair), which is where the sum of single-agent
 # distances is weakest: an agent that must step aside in a dead end, or wait for another to pass.
-# A joint vertex the pair cannot solve proves its node dead at once.
+# A joint vertex the pair cannot solve proves its node dead at once. The tables of the true sum of
+# costs are COMMIT's, which has no wait counters: a CLASSIC agent parked after p waits is looked
+# up both as committed and as on its goal cell with p due (see _pair_index).
 @numba.njit(cache=True, inline="always")
 def _ntables(T):
     """The number of pair tables built."""
@@ -930,6 +932,46 @@ def _vidx(T, v, model):
     if model == CLASSIC:
         return _i32(T, A_FIDX)[v % hw]
     return f
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_index(T, u, model):
+    """The pair-table indices that bound the cost to go of an agent at vertex ``u``:
+    ``(i0, i1, due)``, where ``i1`` (-1 if none) has ``due`` more to pay. A :data:`CLASSIC`
+    agent parked on its goal after ``p`` waits either stays for good (``i0``, the committed
+    index) or leaves later (``i1``, the goal cell, with its ``p`` counted waits due); the goal
+    cell alone would miss the waits."""
+    hw = _hw(T)
+    if model == CLASSIC and u >= hw:
+        p = u // hw
+        if p > _i64(T, A_PI)[5]:
+            return T[2 * A_FREE + 1], np.int64(-1), np.int64(0)  # past pmax it stays for good
+        return T[2 * A_FREE + 1], np.int64(_i32(T, A_FIDX)[u % hw]), np.int64(p)
+    return np.int64(_vidx(T, u, model)), np.int64(-1), np.int64(0)
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_cost(T, tab, ua, ub, model):
+    """A lower bound, from one pair table ``tab`` (``V * V``), of the cost to go of two agents
+    at vertices ``ua`` and ``ub`` (:data:`INF`: they cannot reach their goals): the least over
+    the choices of :func:`_pair_index` (each parked agent stays or leaves)."""
+    v = _i64(T, A_PI)[6]
+    a0, a1, da = _pair_index(T, ua, model)
+    b0, b1, db = _pair_index(T, ub, model)
+    best = np.int64(tab[a0 * v + b0])
+    if a1 >= 0:
+        c = np.int64(tab[a1 * v + b0])
+        if c < INF and c + da < best:
+            best = c + da
+    if b1 >= 0:
+        c = np.int64(tab[a0 * v + b1])
+        if c < INF and c + db < best:
+            best = c + db
+        if a1 >= 0:
+            c = np.int64(tab[a1 * v + b1])
+            if c < INF and c + da + db < best:
+                best = c + da + db
+    return best
 
 
 @numba.njit(cache=True)
@@ -1118,7 +1160,7 @@ def _node_h(T, p, r, key):
             sl = pslot[ag[i] * m + ag[j]]
             if sl < 0 or (i < r) != (j < r) or n >= ex.shape[0]:
                 continue
-            c = ptab[sl * vv + _vidx(T, key[i], model) * v + _vidx(T, key[j], model)]
+            c = _pair_cost(T, ptab[sl * vv : (sl + 1) * vv], key[i], key[j], model)
             if c >= INF:
                 cnt[K_DEADPAIR] += 1
                 return hsum, _pair(T, ag[i], ag[j])
