@@ -6,7 +6,12 @@ instance). For each (size, team) cell, each solver prints its success rate withi
 ``--time-limit`` seconds, the median runtime of its solved instances, the median number of
 expanded constraint-tree nodes on the instances every solver solved with the ratio against the
 first solver (plain CBS, all techniques off, unless ``--no-plain``), and its expansions per CPU
-second over all the cell's instances, solved or not (how fast it searches where it times out).
+second over all the cell's instances, solved or not (how fast it searches where it times out),
+and its rectangle branchings over the cell's instances (``rect``; ``late``: those that an agent
+enters after t = 0, at an MDD singleton of its path, which only ``rectangle_mdd`` finds).
+``--maps NAME ...`` runs the MovingAI maps shipped in ``primal2/maps`` (e.g. ``maze-32-32-4``)
+instead of generated mazes, with the environment's placement (seed = instance index), so
+instance 0 is the first planning call of an episode of seed 0.
 
 The paper's limit is 60 s; the default here is shorter, since the benchmark runs many instances
 on a small shared machine. Costs are classic MAPF (agents stay on their goals) by default, or
@@ -23,6 +28,7 @@ under the profiler (outside the timings) and prints the N entries with the most 
     python benchmarks/bench_cbsh.py [--time-limit 10] [--instances 5] [--sizes 20 40]
                                     [--agents 8 16 32 64] [--heuristics wdg dg] [--quick]
                                     [--mode oneshot] [--against HEAD] [--profile 15] [--no-plain]
+                                    [--maps maze-32-32-4]
 """
 
 from __future__ import annotations
@@ -41,12 +47,14 @@ import time
 from pathlib import Path
 
 from primal2.env.goals import place_agents
+from primal2.planners.cbs_reasoning import warm_up_cover
 from primal2.planners.cbsh import CBSSearch
 from primal2.planners.config import CBSHConfig, Heuristic
 from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.world.distance import distance_fields
 from primal2.world.maze import generate_maze
+from primal2.world.movingai import read_map
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The modules of CBSH-RCT that ``--against`` loads from another revision.
@@ -81,9 +89,9 @@ def load_revision(rev: str):
 
 def run(
     grid, starts, goals, options, stay: bool, limit: float, impl=None, profile=None
-) -> tuple[bool, float, int, int]:
-    """``(solved, CPU seconds, expanded nodes, cost)`` of one search (``impl``: the
-    ``(cbsh, low_level)`` modules to run, default the current ones)."""
+) -> tuple[bool, float, int, int, int, int]:
+    """``(solved, CPU seconds, expanded nodes, cost, rectangle branchings, late ones)`` of one
+    search (``impl``: the ``(cbsh, low_level)`` modules to run, default the current ones)."""
     search_cls, low_cls = (
         (CBSSearch, SpaceTimeAStar) if impl is None else (impl[0].CBSSearch, impl[1].SpaceTimeAStar)
     )
@@ -101,11 +109,18 @@ def run(
     try:
         res = search.solve()
     except (SolverTimeout, NoSolution):
-        return False, time.process_time() - t0, search.stats.expanded, -1
+        return False, time.process_time() - t0, search.stats.expanded, -1, *rectangles(search)
     finally:
         if profile is not None:
             profile.disable()
-    return True, time.process_time() - t0, res.stats.expanded, res.cost
+    return True, time.process_time() - t0, res.stats.expanded, res.cost, *rectangles(search)
+
+
+def rectangles(search) -> tuple[int, int]:
+    """``(rectangle branchings, those entered after t = 0)`` of a search (0 where a former
+    revision does not count the latter)."""
+    stats = search.stats
+    return stats.kinds.get("rectangle", 0), getattr(stats, "late_rectangles", 0)
 
 
 def median(xs) -> float:
@@ -132,6 +147,9 @@ def main() -> None:
     ap.add_argument("--against", metavar="REV", help="also run CBSH-RCT of this git revision")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="print N profile rows")
     ap.add_argument("--no-plain", action="store_true", help="leave plain CBS out")
+    ap.add_argument(
+        "--maps", nargs="+", metavar="NAME", help="MovingAI maps of primal2/maps (not --sizes)"
+    )
     args = ap.parse_args()
     if args.quick:
         args.instances, args.time_limit, args.sizes, args.agents = 2, 2.0, [20], [8, 16]
@@ -143,8 +161,12 @@ def main() -> None:
         if old is not None:
             solvers[f"{h}@{args.against}"] = (CBSHConfig(heuristic=Heuristic(h)), old)
     warm_up()
+    warm_up_cover()
     if old is not None:
+        # The former revision's kernels compile afresh in their temporary package.
         old[1].warm_up()
+        if hasattr(old[0], "rs") and hasattr(old[0].rs, "warm_up_cover"):
+            old[0].rs.warm_up_cover()
     profile = cProfile.Profile(time.process_time) if args.profile else None
     print(
         f"{args.mode} MAPF on mazes (density {args.density}, corridor length "
@@ -152,15 +174,26 @@ def main() -> None:
         f"{args.time_limit:g} s limit (paper: 60 s), CPU seconds"
     )
     header = f"{'size':>4} {'agents':>6} {'solver':<14} {'success':>7} {'med s':>7} "
-    print(header + f"{'med nodes':>10} {'nodes vs ' + next(iter(solvers)):>13} {'nodes/s':>8}")
-    for size in args.sizes:
+    header += f"{'med nodes':>10} {'nodes vs ' + next(iter(solvers)):>13} {'nodes/s':>8}"
+    print(header + f" {'rect':>5} {'late':>5}")
+    maps = {}
+    for name in args.maps or []:
+        path = ROOT / "primal2" / "maps" / f"{name}.map"
+        if not path.exists():
+            sys.exit(f"--maps: no map {name} in {path.parent}")
+        maps[name] = read_map(path)
+    worlds = list(maps) if maps else args.sizes
+    for size in worlds:
         for n in args.agents:
-            if size <= 20 and n >= 64:
+            if not maps and size <= 20 and n >= 64:
                 continue  # as in the paper: no 64+ agents in 20-sized worlds
             rows = {name: [] for name in solvers}
             last_cell = []
             for seed in range(args.instances):
-                grid = generate_maze(size, args.density, args.corridor_length, seed=seed)
+                if maps:
+                    grid = maps[size]
+                else:
+                    grid = generate_maze(size, args.density, args.corridor_length, seed=seed)
                 starts, goals = place_agents(grid, n, seed)
                 # Every solver meets warm distance fields (else the first one pays for them).
                 distance_fields(grid).slots(grid.free_flat)
@@ -180,7 +213,8 @@ def main() -> None:
                 print(
                     f"{size:>4} {n:>6} {name:<14} {len(ok):>3}/{len(r):<3} "
                     f"{median([x[1] for x in ok]):>7.2f} {nodes:>10.0f} {ratio:>13} "
-                    f"{sum(x[2] for x in r) / max(sum(x[1] for x in r), 1e-9):>8.0f}"
+                    f"{sum(x[2] for x in r) / max(sum(x[1] for x in r), 1e-9):>8.0f} "
+                    f"{sum(x[4] for x in r):>5} {sum(x[5] for x in r):>5}"
                 )
     if profile is not None:
         # A separate pass: the profiler slows Python calls down, so it stays out of the timings.

@@ -182,6 +182,60 @@ def test_rectangle_reasoning_breaks_the_open_room_symmetry():
     assert base.expanded >= 10 * stats.expanded
 
 
+def test_rectangle_reasoning_enters_at_an_mdd_singleton():
+    # The agent at (2, 0) must step up out of its nook first, so it is not on schedule from its
+    # start; from (1, 0) on (a singleton of its MDD) both agents cross the room on schedule.
+    rows = [".......", ".......", ".@.....", "@......", "@......", "@......"]
+    starts, goals = [[0, 0], [2, 0]], [[5, 5], [4, 6]]
+    want, _ = joint_astar(Grid.from_strings(rows), np.array(starts), np.array(goals))
+    at_starts = CBSHConfig.plain(prioritize_conflicts=True, rectangle=True, rectangle_mdd=False)
+    for stay in (True, False):
+        old_cost, old = expansions(rows, starts, goals, at_starts, stay)
+        cost, stats = expansions(rows, starts, goals, VARIANTS["rectangle"], stay)
+        assert old_cost == cost == want == 21  # no agent waits, so both cost models agree
+        assert old.kinds == {"standard": 54} and old.expanded == 54
+        assert stats.kinds == {"rectangle": 1} and stats.expanded == 1
+        assert stats.late_rectangles == 1
+
+
+def seeded_small_instances(count: int, seed: int):
+    """Open grids (15 % walls) and mazes of sizes 6-10 with 4-6 agents, both cost models."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        size = int(rng.integers(6, 11))
+        if len(out) % 4 != 3:
+            free = rng.random((size, size)) > 0.15
+            grid = Grid.from_strings(["".join(".@"[not f] for f in row) for row in free])
+        else:
+            grid = generate_maze(size, 0.3, 3, seed=int(rng.integers(1 << 30)))
+        try:
+            starts, goals = place_agents(grid, int(rng.integers(4, 7)), int(rng.integers(1 << 30)))
+        except ConfigError:
+            continue  # too few free cells for the team
+        out.append((grid, starts, goals, len(out) % 4 < 2))
+    return out
+
+
+def test_rectangle_reasoning_keeps_the_plain_optimum_on_seeded_instances():
+    late = solved = 0
+    for grid, starts, goals, stay in seeded_small_instances(40, seed=3):
+        flat = grid.flat(starts), grid.flat(goals)
+        plain = CBSSearch(SpaceTimeAStar(grid), *flat, stay, VARIANTS["plain"], max_expansions=3000)
+        want = plain.solve()
+        for name in ("full", "rectangle"):
+            search = CBSSearch(SpaceTimeAStar(grid), *flat, stay, VARIANTS[name])
+            res = search.solve()
+            assert not find_conflicts(res.paths, stay)
+            if want.solved:
+                assert res.cost == want.cost, (name, grid.name, starts.tolist(), goals.tolist())
+            else:
+                assert res.cost >= want.lower_bound
+            late += search.stats.late_rectangles
+        solved += want.solved
+    assert solved >= 38 and late > 0
+
+
 def test_corridor_reasoning_resolves_a_head_on_swap():
     rows = [
         "@@@@@@@@@@@@@",

@@ -21,10 +21,11 @@ more), semi-cardinal (one does) or non-cardinal, and may be replaced by a strong
   keeps ``a1`` off ``e2`` during ``[0, min(t1' - 1, t2 + k)]`` and the other keeps ``a2`` off
   ``e1`` during ``[0, min(t2' - 1, t1 + k)]``, where ``t_i`` is the earliest arrival at the far
   endpoint and ``t_i'`` the earliest arrival there from outside the corridor;
-- **rectangle reasoning**: two agents that both move Manhattan-optimally from their starts to a
-  vertex conflict cross a rectangle on the same anti-diagonals at the same times, so every pair
-  of their crossing paths collides; barrier constraints on the rectangle's exit sides branch on
-  which one gives way.
+- **rectangle reasoning** (RM, with MDDs): two agents that both move Manhattan-optimally to a
+  vertex conflict from an entry cell, a singleton of each one's MDD (its start at t = 0, or a
+  later one where it came round an obstacle first), cross a rectangle on the same
+  anti-diagonals at the same times, so every pair of their crossing paths collides; barrier
+  constraints on the rectangle's exit sides branch on which one gives way.
 
 Soundness. Every branching here keeps every pair of conflict-free paths that the parent allows
 in at least one child, so CBS stays optimal:
@@ -36,20 +37,26 @@ in at least one child, so CBS stays optimal:
   ``a1`` reaches ``e2`` no earlier than ``t2 + k + 1`` (and symmetrically). One agent may start
   inside the corridor; if both do, ``a1`` must start nearer ``e1`` than ``a2`` (else they need
   not cross);
-- rectangle: in the frame where both agents move down-right, let ``rank(x) = row + col``. An
-  agent at a barrier cell ``u`` at its synchronised time ``t(u)`` has been on the synchronised
-  anti-diagonal at every earlier step (a lower bound from reaching ``u`` in time, an upper bound
-  from its start being on schedule at t = 0), so it moved down or right at every step. Two such
-  agents are on the same anti-diagonal at every time; the difference of their columns starts
-  positive and ends non-positive, changing by at most one per step, so they meet in one cell.
-  The barrier of the agent that starts up-right is the row ``X``, columns ``<= Y``; the other's
-  is the column ``Y``, rows ``<= X``. This restricts the published RM variant (which enters the
-  rectangle at any MDD singleton) to agents on schedule from their start, the case the proof
-  covers.
+- rectangle: in the frame where both agents move down-right, let ``rank(x) = row + col``. Agent
+  ``i`` enters at cell ``s_i`` at time ``T_i``, ``t - T_i`` Manhattan moves from the conflict
+  ``(v, t)``, so ``rank(s_i) - T_i = rank(v) - t =: r0`` for both. A barrier cell ``u`` is kept
+  for agent ``i`` only if every path at ``u`` at ``t(u) = rank(u) - r0`` passed ``s_i`` at
+  ``T_i``: no other cell within ``T_i`` moves of the start is within ``t(u) - T_i`` moves of
+  ``u`` (at ``T_i = 0`` this always holds). Such a path then moves down or right at every step
+  from ``s_i`` to ``u``, on the anti-diagonal ``r0 + tau`` at each time ``tau``. Let ``V`` be
+  the agent whose entry ``(a, b)`` is no lower and no further left than the other's ``(c, d)``
+  (``a <= c``, ``b >= d``; entries that are not so placed are not a rectangle). The barrier of
+  ``V`` is the row ``X``, columns ``b..Y``; the other's is the column ``Y``, rows ``c..X``. The
+  other agent's staircase runs from ``(c, d)``, the top-left corner of ``[c, X] x [d, Y]``, to
+  its right side; ``V``'s enters that box through its top side (at a column ``>= b >= d``) and
+  leaves through its bottom side (at a column ``<= Y``), so the two share a cell ``w``, and
+  both are there at time ``rank(w) - r0``: they collide. Dropping barrier cells keeps a
+  branching sound, so each barrier keeps only the cells that pass the entry test.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,6 +86,7 @@ class Conflict:
         priority: :data:`CARDINAL`, :data:`SEMI`, :data:`NON` or :data:`UNKNOWN`.
         kind: ``standard``, ``target``, ``corridor`` or ``rectangle``.
         cardinal_pair: the pair provably costs more than ``C1 + C2`` (for the CG heuristic).
+        late_entry: a rectangle branching that an agent enters after t = 0.
         child1, child2: the constraints each child adds.
     """
 
@@ -90,6 +98,7 @@ class Conflict:
     priority: int = UNKNOWN
     kind: str = "standard"
     cardinal_pair: bool = False
+    late_entry: bool = False
     child1: tuple = field(default_factory=tuple)
     child2: tuple = field(default_factory=tuple)
 
@@ -266,72 +275,117 @@ def corridor_of(c: Conflict, geom: CorridorGeometry) -> int:
 # ------------------------------------------------------------------------------ rectangle
 @dataclass(frozen=True)
 class Rectangle:
-    """A rectangle branching: barrier cells ``(cell, t)`` of each agent, and its geometry."""
+    """A rectangle branching: barrier cells ``(cell, t)`` of each agent, and its geometry
+    (``late``: an agent enters it after t = 0, at an MDD singleton of its path)."""
 
     barrier1: tuple
     barrier2: tuple
     area: int
-
-
-def _sign(x: int) -> int:
-    return (x > 0) - (x < 0)
+    late: bool = False
 
 
 def rectangle_branches(
     grid,
     t: int,
     v: int,
-    s1: int,
-    s2: int,
     p1: np.ndarray,
     p2: np.ndarray,
+    entries1: list[int],
+    entries2: list[int],
     exits1: list[int],
     exits2: list[int],
     stay: bool,
+    early1: dict[int, np.ndarray] | None = None,
+    early2: dict[int, np.ndarray] | None = None,
+    dist_to: Callable[[int], np.ndarray] | None = None,
 ) -> list[Rectangle]:
     """Candidate rectangle branchings of a vertex conflict at ``(v, t)`` (see the module proof).
 
     Args:
-        s1, s2: the agents' start cells; both must be ``t`` Manhattan moves from ``v``.
         p1, p2: the current paths (flat cells).
+        entries1, entries2: entry times ``T <= t`` to try, each an MDD singleton of the path whose
+            cell ``p[T]`` is ``t - T`` Manhattan moves from ``v`` (``T = 0``: the start cell).
         exits1, exits2: exit times ``>= t`` to try (e.g. MDD singletons of each path).
+        early1, early2: for each entry time ``T > 0`` of ``entries1`` (``entries2``), the flat
+            cells other than ``p1[T]`` within ``T`` moves of the agent's start (obstacles only),
+            a dict ``T -> (K,) int64``: such entries keep only the barrier cells that no path
+            of the agent reaches on time except through its entry.
+        dist_to: ``cell -> (C,)`` grid distances to ``cell`` (needed with ``early1/early2``).
 
     Returns:
         The branchings whose barriers block both current paths; the barriers are in the agents'
-        order (``barrier1`` for the agent of ``s1``).
+        order (``barrier1`` for the agent of ``p1``).
     """
     w = grid.width
     vr, vc = divmod(int(v), w)
-    r1, c1 = divmod(int(s1), w)
-    r2, c2 = divmod(int(s2), w)
-    if abs(vr - r1) + abs(vc - c1) != t or abs(vr - r2) + abs(vc - c2) != t:
-        return []
     out: list[Rectangle] = []
+    goals1 = []
     for e1 in exits1:
         g1r, g1c = divmod(int(p1[e1]), w)
-        if abs(g1r - vr) + abs(g1c - vc) != e1 - t:
+        if abs(g1r - vr) + abs(g1c - vc) == e1 - t:
+            goals1.append((g1r, g1c))
+    goals2 = []
+    for e2 in exits2:
+        g2r, g2c = divmod(int(p2[e2]), w)
+        if abs(g2r - vr) + abs(g2c - vc) == e2 - t:
+            goals2.append((g2r, g2c))
+    seen: set = set()
+    for t1 in entries1:
+        s1 = divmod(int(p1[t1]), w)
+        if abs(vr - s1[0]) + abs(vc - s1[1]) != t - t1:
             continue
-        for e2 in exits2:
-            g2r, g2c = divmod(int(p2[e2]), w)
-            if abs(g2r - vr) + abs(g2c - vc) != e2 - t:
+        for t2 in entries2:
+            s2 = divmod(int(p2[t2]), w)
+            if abs(vr - s2[0]) + abs(vc - s2[1]) != t - t2:
                 continue
-            rect = _rectangle(
-                grid, t, (vr, vc), (r1, c1), (r2, c2), (g1r, g1c), (g2r, g2c), p1, p2, stay
-            )
-            if rect is not None:
-                out.append(rect)
+            entry1 = (s1, t1, early1[t1] if t1 > 0 else _NONE)
+            entry2 = (s2, t2, early2[t2] if t2 > 0 else _NONE)
+            for g1 in goals1:
+                for g2 in goals2:
+                    rect = _rectangle(
+                        grid, t, (vr, vc), entry1, entry2, g1, g2, p1, p2, stay, dist_to, seen
+                    )
+                    if rect is not None:
+                        out.append(rect)
     return out
 
 
-def _frame_sign(*deltas: int) -> int | None:
-    """The common sign of displacements (None if they disagree; 1 if all are zero)."""
-    signs = {_sign(d) for d in deltas} - {0}
-    if len(signs) > 1:
+_NONE = np.zeros(0, dtype=np.int64)
+
+
+def _frame_sign(a: int, b: int, c: int, d: int) -> int | None:
+    """The common sign of four displacements (None if they disagree; 1 if all are zero)."""
+    neg = a < 0 or b < 0 or c < 0 or d < 0
+    if neg and (a > 0 or b > 0 or c > 0 or d > 0):
         return None
-    return signs.pop() if signs else 1
+    return -1 if neg else 1
 
 
-def _rectangle(grid, t, v, s1, s2, g1, g2, p1, p2, stay) -> Rectangle | None:
+def _through_entry(bar: tuple, entry: tuple, dist_to) -> tuple:
+    """The barrier cells ``(cell, t)`` that the agent can only reach at ``t`` through its entry.
+
+    ``entry = (s, T, early)``: a path at ``u`` at ``t(u) = T + |s - u|`` was, at time ``T``, on
+    a cell at most ``|s - u|`` moves from ``u``, one of ``early`` (the cells no further than
+    ``T`` from the start) or ``s``. Where no cell of ``early`` is that close to ``u``, every such
+    path passed ``s`` at ``T`` (the proof's schedule). Grid distances (obstacles only) bound the
+    moves from below, so the test is conservative.
+    """
+    _, t_entry, early = entry
+    if t_entry == 0 or early.size == 0:
+        return bar  # every path is at its start at t = 0
+    keep = []
+    for cell, t in bar:
+        if int(dist_to(cell)[early].min()) > t - t_entry:
+            keep.append((cell, t))
+    return tuple(keep)
+
+
+def _rectangle(
+    grid, t, v, entry1, entry2, g1, g2, p1, p2, stay, dist_to, seen: set
+) -> Rectangle | None:
+    """The rectangle of two entries and two exits, or None (also where ``seen``, the geometries
+    tried so far, already holds its geometry: exits that give the same corner add nothing)."""
+    s1, s2 = entry1[0], entry2[0]
     sr = _frame_sign(v[0] - s1[0], v[0] - s2[0], g1[0] - v[0], g2[0] - v[0])
     sc = _frame_sign(v[1] - s1[1], v[1] - s2[1], g1[1] - v[1], g2[1] - v[1])
     if sr is None or sc is None:
@@ -343,13 +397,23 @@ def _rectangle(grid, t, v, s1, s2, g1, g2, p1, p2, stay) -> Rectangle | None:
     vf, s1f, s2f, g1f, g2f = map(to_frame, (v, s1, s2, g1, g2))
     if s1f == s2f:
         return None
-    # The agent that starts up-right (smaller row in the frame) crosses the rectangle vertically.
-    first_vertical = s1f[0] < s2f[0]
+    # The agent whose entry is up-right of the other's (no lower, no further left, in the frame)
+    # crosses the rectangle vertically; entries that are not so placed need not cross.
+    if s1f[0] <= s2f[0] and s1f[1] >= s2f[1]:
+        first_vertical = True
+    elif s2f[0] <= s1f[0] and s2f[1] >= s1f[1]:
+        first_vertical = False
+    else:
+        return None
     sv, sh = (s1f, s2f) if first_vertical else (s2f, s1f)
     x = min(g1f[0], g2f[0])
     y = min(g1f[1], g2f[1])
     if y < sv[1] or x < sh[0]:
         return None
+    geometry = (entry1[1], entry2[1], sr, sc, x, y)
+    if geometry in seen:
+        return None
+    seen.add(geometry)
     rank_v = vf[0] + vf[1]
     h, w = grid.shape
     free = grid.free
@@ -365,6 +429,8 @@ def _rectangle(grid, t, v, s1, s2, g1, g2, p1, p2, stay) -> Rectangle | None:
     bar_v = barrier([(x, c) for c in range(sv[1], y + 1)])
     bar_h = barrier([(r, y) for r in range(sh[0], x + 1)])
     bar1, bar2 = (bar_v, bar_h) if first_vertical else (bar_h, bar_v)
+    bar1 = _through_entry(bar1, entry1, dist_to)
+    bar2 = _through_entry(bar2, entry2, dist_to)
 
     def blocks(path, bar):
         return any(position(path, tt, stay) == cell for cell, tt in bar)
@@ -372,7 +438,7 @@ def _rectangle(grid, t, v, s1, s2, g1, g2, p1, p2, stay) -> Rectangle | None:
     if not bar1 or not bar2 or not blocks(p1, bar1) or not blocks(p2, bar2):
         return None
     area = (x - max(s1f[0], s2f[0]) + 1) * (y - max(s1f[1], s2f[1]) + 1)
-    return Rectangle(bar1, bar2, int(area))
+    return Rectangle(bar1, bar2, int(area), entry1[1] > 0 or entry2[1] > 0)
 
 
 # ------------------------------------------------------------------------------ vertex covers

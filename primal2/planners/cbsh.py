@@ -13,7 +13,8 @@ uses the CBSH-RCT variant of Li et al. (ICAPS 2020). Every technique is switchab
   (minimum weighted vertex cover, each dependent pair weighted by the extra cost of its optimal
   two-agent solution, found by a small CBS);
 - ``rectangle``, ``corridor``, ``target``: the symmetry reasoning of
-  :mod:`primal2.planners.cbs_reasoning`.
+  :mod:`primal2.planners.cbs_reasoning` (``rectangle_mdd``: rectangles entered at MDD
+  singletons, RM, rather than only at the starts).
 
 All of them keep the search optimal. Costs depend on the env mode: classic MAPF (agents stay on
 their goals; 1 per move or wait until the last arrival) or, in one-shot and lifelong mode, the
@@ -79,6 +80,9 @@ class CBSStats:
     runtime: float = 0.0
     kinds: dict = field(default_factory=dict)
     """branchings by kind (standard, target, corridor, rectangle)"""
+    late_rectangles: int = 0
+    """rectangle branchings (of ``kinds["rectangle"]``) entered after t = 0 by an agent, at an
+    MDD singleton of its path (``rectangle_mdd``)"""
 
 
 @dataclass
@@ -226,6 +230,8 @@ class CBSSearch:
         self._pack_memo: tuple[list, tuple[np.ndarray, np.ndarray]] = ([], pack_paths([]))
         self._ids = itertools.count()
         self._open: list = []
+        # Cells within T moves of a start, by (start, T) (entries of the rectangle reasoning).
+        self._within: dict[tuple[int, int], np.ndarray] = {}
 
     # ------------------------------------------------------------------------- constraints
     def _normalize(self, con: tuple, agent: int) -> tuple | None:
@@ -429,6 +435,36 @@ class CBSSearch:
             return c.t > cost or int(widths[c.t]) == 1
         return c.t <= cost and int(widths[c.t - 1]) == 1 and int(widths[c.t]) == 1
 
+    def _entries(self, path: np.ndarray, widths: list[int], t: int, v: int) -> list[int]:
+        """Entry times of the rectangle reasoning for a conflict at ``(v, t)``: MDD singletons
+        ``T <= t`` of the path from which it moves Manhattan-optimally to ``v`` (the earliest
+        and the latest before ``t``; only ``T = 0`` without ``rectangle_mdd``)."""
+        w = self.grid.width
+        vr, vc = divmod(int(v), w)
+        r, col = np.divmod(path[: t + 1], w)
+        steps = np.arange(t, -1, -1)
+        onto = (np.abs(r - vr) + np.abs(col - vc) == steps) & (np.asarray(widths[: t + 1]) == 1)
+        if not self.opt.rectangle_mdd:
+            return [0] if onto[0] else []
+        found = np.flatnonzero(onto[:t]) if t > 0 else np.flatnonzero(onto)
+        if found.size == 0:
+            return []
+        return sorted({int(found[0]), int(found[-1])})
+
+    def _early(self, agent: int, path: np.ndarray, entries: list[int]) -> dict[int, np.ndarray]:
+        """For each entry time ``T > 0``: the cells other than ``path[T]`` within ``T`` moves of
+        the agent's start, where a path of the agent may be at ``T``."""
+        start = int(self.starts[agent])
+        out = {}
+        for t in entries:
+            if t > 0:
+                cells = self._within.get((start, t))
+                if cells is None:
+                    cells = np.flatnonzero(self.low.heuristic(start) <= t)
+                    self._within[(start, t)] = cells
+                out[t] = cells[cells != path[t]]
+        return out
+
     def _arrival(self, node: CBSNode, agent: int, target: int, banned: tuple[int, int]) -> int:
         key = self.key(node, agent)
         ck = (int(self.starts[agent]), key, target, banned)
@@ -495,17 +531,24 @@ class CBSSearch:
         w1, w2 = m1.widths, m2.widths
         exits1 = [t for t in range(c.t, p1.size) if w1[t] == 1]
         exits2 = [t for t in range(c.t, p2.size) if w2[t] == 1]
+        entries1 = self._entries(p1, w1, c.t, c.cell)
+        entries2 = self._entries(p2, w2, c.t, c.cell)
+        if not entries1 or not entries2:
+            return False
         rects = rs.rectangle_branches(
             self.grid,
             c.t,
             c.cell,
-            int(self.starts[a1]),
-            int(self.starts[a2]),
             p1,
             p2,
+            entries1,
+            entries2,
             exits1,
             exits2,
             self.stay,
+            self._early(a1, p1, entries1),
+            self._early(a2, p2, entries2),
+            self.low.heuristic,
         )
         best = None
         for r in rects:
@@ -514,7 +557,7 @@ class CBSSearch:
             up1 = self._blocked(node, a1, ch1)
             up2 = self._blocked(node, a2, ch2)
             pr = CARDINAL if (up1 and up2) else SEMI if (up1 or up2) else NON
-            cand = (pr, -r.area, ch1, ch2, up1 and up2)
+            cand = (pr, -r.area, ch1, ch2, up1 and up2, r.late)
             if best is None or cand[:2] < best[:2]:
                 best = cand
             if pr == CARDINAL:
@@ -525,6 +568,7 @@ class CBSSearch:
         c.priority = best[0]
         c.child1, c.child2 = best[2], best[3]
         c.cardinal_pair = c.cardinal_pair or best[4]
+        c.late_entry = best[5]
         return True
 
     # ------------------------------------------------------------------------- heuristic
@@ -669,6 +713,7 @@ class CBSSearch:
         while True:
             conflict = self._choose(node)
             self.stats.kinds[conflict.kind] = self.stats.kinds.get(conflict.kind, 0) + 1
+            self.stats.late_rectangles += conflict.late_entry
             children = []
             bypassed = False
             for cons in (conflict.child1, conflict.child2):

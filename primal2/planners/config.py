@@ -87,6 +87,8 @@ class CBSHConfig(PlannerConfig):
     """admissible high-level heuristic: none, cg (conflict graph), dg (dependency graph) or wdg"""
     rectangle: bool = True
     """rectangle reasoning (barrier constraints for agents crossing an open area)"""
+    rectangle_mdd: bool = True
+    """rectangle reasoning enters at MDD singletons of the paths (RM); false: at the starts only"""
     corridor: bool = True
     """corridor reasoning (range constraints for agents meeting head on in a corridor)"""
     target: bool = True
