@@ -17,8 +17,8 @@ from primal2.policy.checkpoint import load_checkpoint
 from primal2.world.maze import generate_maze
 
 #: Each shipped model's observation (the option of observation=) and its planner option.
-OBSERVATION = {"lifelong": "primal2", "oneshot": "primal2", "primal": "primal1"}
-MODE = {"lifelong": "lifelong", "oneshot": "oneshot", "primal": "lifelong"}
+OBSERVATION = {"lifelong": "primal2", "oneshot": "primal2", "primal": "primal1", "free": "primal2"}
+MODE = {"lifelong": "lifelong", "oneshot": "oneshot", "primal": "lifelong", "free": "lifelong"}
 
 
 def observation_of(name: str) -> ObservationConfig:
@@ -56,7 +56,12 @@ def test_shipped_model_loads_small_and_runnable(name):
 
 @pytest.mark.parametrize(
     ("option", "name"),
-    [("primal2", "lifelong"), ("primal2_oneshot", "oneshot"), ("primal", "primal")],
+    [
+        ("primal2", "lifelong"),
+        ("primal2_oneshot", "oneshot"),
+        ("primal", "primal"),
+        ("primal2_free", "free"),
+    ],
 )
 def test_planner_options_select_the_shipped_models(option, name):
     cfg = compose_config(f"planner={option}")
@@ -74,6 +79,12 @@ def test_planner_primal_runs_without_corridor_conventions():
     assert compose_config(
         "planner=primal", "conventions.no_reversing=true"
     ).conventions.no_reversing
+
+
+def test_planner_primal2_free_runs_without_any_move_rule():
+    c = compose_config("planner=primal2_free").conventions
+    assert (c.corridor_blocking, c.no_reversing, c.no_return, c.no_following) == (False,) * 4
+    assert compose_config("planner=primal2").conventions.no_following
 
 
 @pytest.mark.parametrize("name", sorted(models.SHIPPED))

@@ -5,7 +5,9 @@
 - ``lifelong``: the lifelong model, the default of ``planner=primal2``;
 - ``oneshot``: the one-shot model, the default of ``planner=primal2_oneshot``;
 - ``primal``: PRIMAL (v1) as a configuration (``observation=primal1``, ``+conventions=none``),
-  the default of ``planner=primal``.
+  the default of ``planner=primal``;
+- ``free``: the lifelong model fine-tuned without move rules (``conventions=free``), the
+  default of ``planner=primal2_free``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ SHIPPED: dict[str, str] = {
     "lifelong": "primal2_lifelong.pt",
     "oneshot": "primal2_oneshot.pt",
     "primal": "primal_lifelong.pt",
+    "free": "primal2_free.pt",
 }
 
 

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Reproduces primal2/models/primal2_free.pt (planner=primal2_free; see primal2/models/README.md)
+# from the shipped lifelong model, on a 2-core CPU machine, in about 35 minutes: DAgger on
+# PIBT's labels with every move rule off (conventions=free), over generated warehouses of random
+# layout, rooms and doors, random obstacles, the warehouse and mazes. Run from the repository
+# root, in the project's environment; rerun with learner.resume=true to continue a sitting.
+set -euo pipefail
+export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1
+R=${RUNS:-outputs/free}
+MINUTES=${MINUTES:-32}
+python -m primal2 task=train learner=dagger expert=pibt learner.init=lifelong +conventions=free \
+  'learner.worlds.team_range=[8,256]' learner.worlds.max_fill=0.4 \
+  learner.worlds.warehouse_fraction=0.2 learner.worlds.warehouse_layout_fraction=0.2 \
+  learner.worlds.rooms_fraction=0.2 learner.worlds.obstacles_fraction=0.2 \
+  learner.dagger_buffer=4096 learner.agents_per_episode=16 learner.bc_lr=5e-4 learner.seed=13 \
+  learner.max_minutes="$MINUTES" learner.threads=2 learner.dagger_steps=16 ray.enabled=false \
+  task.progress=false hydra.run.dir="$R/dagger" "$@"
+
+# The model ships without its optimizer state, with its model card. An existing file is kept:
+# delete primal2/models/primal2_free.pt to redo it.
+if [ ! -f primal2/models/primal2_free.pt ]; then
+  python - "$R" <<'PY'
+import sys
+
+from primal2.policy.checkpoint import load_checkpoint, strip_checkpoint
+
+runs = sys.argv[1]
+final = load_checkpoint(f"{runs}/dagger/checkpoints/final.pt")
+card = {
+    "name": "free",
+    "stages": [
+        {"stage": "init", "from": "lifelong"},
+        {"stage": "dagger", "expert": "pibt", "conventions": "free", "agents": [8, 256],
+         "worlds": "20 % each: warehouse, random warehouses, rooms, random obstacles, mazes",
+         "episodes": final.episode, "minutes": round(final.extra.get("elapsed", 0.0) / 60, 1),
+         "hardware": "2 CPU cores"},
+    ],
+    "reproduce": "scripts/train_free_model.sh",
+    "card": "primal2/models/README.md",
+}
+strip_checkpoint(f"{runs}/dagger/checkpoints/final.pt", "primal2/models/primal2_free.pt",
+                 extra={"model_card": card})
+PY
+fi
