@@ -38,13 +38,12 @@ import cProfile
 import importlib
 import io
 import pstats
-import re
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+from revision import planner_modules_at
 
 from primal2.env.goals import place_agents
 from primal2.planners.cbs_reasoning import warm_up_cover
@@ -63,27 +62,8 @@ MODULES = ("low_level", "_cover", "cbs_reasoning", "cbsh")
 
 def load_revision(rev: str):
     """``(cbsh module, low_level module)`` of git revision ``rev``, importable beside the current
-    ones (a package in a temporary folder; the planner registration is left out)."""
-    pkg = "cbsh_at_" + re.sub(r"\W", "_", rev)
-    root = Path(tempfile.mkdtemp(prefix="bench_cbsh_"))
-    (root / pkg).mkdir()
-    (root / pkg / "__init__.py").write_text("")
-    for name in MODULES:
-        show = subprocess.run(
-            ["git", "show", f"{rev}:primal2/planners/{name}.py"],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-        )
-        if show.returncode != 0:
-            continue  # a module the revision does not have
-        src = show.stdout
-        for other in MODULES:
-            src = src.replace(f"primal2.planners.{other}", f"{pkg}.{other}")
-            src = src.replace(f"from primal2.planners import {other}", f"from {pkg} import {other}")
-        src = re.sub(r"^@register_planner\(.*\)$", "", src, flags=re.M)
-        (root / pkg / f"{name}.py").write_text(src)
-    sys.path.insert(0, str(root))
+    ones (benchmarks/revision.py; a module the revision lacks, such as ``_cover``, is left out)."""
+    pkg = planner_modules_at(rev, MODULES, "cbsh", missing_ok=True)
     return importlib.import_module(f"{pkg}.cbsh"), importlib.import_module(f"{pkg}.low_level")
 
 

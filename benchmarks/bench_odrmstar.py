@@ -41,23 +41,17 @@ the race's tries, expansions, pair tables, and the planners with the most expans
 from __future__ import annotations
 
 import argparse
-import hashlib
 import importlib
-import re
-import subprocess
-import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
+from revision import planner_modules_at
 
 from primal2.env.goals import place_agents
 from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.odrmstar import solve, warm_up
 from primal2.world.maze import generate_maze
 
-ROOT = Path(__file__).resolve().parents[1]
 #: The modules of ODrM* that ``--against`` loads from another revision.
 MODULES = ("_mstar", "odrmstar")
 
@@ -89,34 +83,9 @@ def instances(size: int, count: int, agents: int = 8, density: float = 0.3) -> l
 
 def load_revision(rev: str):
     """The ``odrmstar`` module of git revision ``rev`` (with its own ``_mstar`` kernels),
-    importable beside the current one; the planner registration is left out. Its folder is named
-    by the sources' hash, so numba's disk cache serves later runs of the same revision."""
-    sources = {}
-    for name in MODULES:
-        show = subprocess.run(
-            ["git", "show", f"{rev}:primal2/planners/{name}.py"],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-        )
-        if show.returncode != 0:
-            raise SystemExit(f"--against {rev}: git show failed: {show.stderr.strip()}")
-        sources[name] = show.stdout
-    digest = hashlib.sha1("".join(sources.values()).encode()).hexdigest()[:12]
-    pkg = "odrmstar_at_" + digest
-    root = Path(tempfile.gettempdir()) / "bench_odrmstar"
-    (root / pkg).mkdir(parents=True, exist_ok=True)
-    (root / pkg / "__init__.py").touch()
-    for name, src in sources.items():
-        for other in MODULES:
-            src = src.replace(f"from primal2.planners import {other}", f"from {pkg} import {other}")
-        src = re.sub(r"^@register_planner\(.*\)$", "", src, flags=re.M)
-        path = root / pkg / f"{name}.py"
-        # Rewriting an unchanged file would give it a new mtime, which voids numba's cache.
-        if not path.exists() or path.read_text() != src:
-            path.write_text(src)
-    sys.path.insert(0, str(root))
-    module = importlib.import_module(f"{pkg}.odrmstar")
+    importable beside the current one (benchmarks/revision.py, which keeps numba's disk cache
+    valid for later runs of the same revision)."""
+    module = importlib.import_module(f"{planner_modules_at(rev, MODULES, 'odrmstar')}.odrmstar")
     module.warm_up()
     return module
 
