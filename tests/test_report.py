@@ -17,6 +17,8 @@ from primal2.eval.report import (
     load_results,
     mean_over_worlds,
     parse_bins,
+    relative_rows,
+    relative_summary,
     table1_rows,
     write_report,
 )
@@ -139,6 +141,89 @@ def test_report_task(tmp_path, capsys):
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert last["records"] == 14 and last["planners"] == ["alpha", "beta"]
     assert last["plots"] == [] and Path(out["table1"]).is_file()
+
+
+def _record(label, world, n, throughput, timed_out=False, suite="unseen"):
+    metrics = {"mode": "lifelong", "num_agents": n, "steps": 100, "throughput": throughput}
+    metrics |= {"goals_reached": None if throughput is None else round(throughput * 100)}
+    metrics |= {"timed_out": timed_out, "failed": False}
+    metrics |= dict.fromkeys(["arrived", "success", "success_95", "makespan", "sum_of_costs"])
+    metrics |= {"mean_step_seconds": 0.01, "max_step_seconds": 0.01}
+    params = {"suite": suite, "mode": "lifelong", "num_agents": n, "world": "movingai"}
+    return {"label": label, "params": params | {"map": world}, "metrics": metrics}
+
+
+def test_relative_throughput_pairs_the_same_cells():
+    records = [
+        _record("pibt", "room", 64, 1.0),
+        _record("pibt", "room", 64, 3.0),  # the baseline's cell mean is 2.0
+        _record("pol", "room", 64, 1.0),
+        _record("pol", "room", 64, 2.0),  # 1.5 / 2.0
+        _record("pibt", "room", 128, 4.0),
+        _record("pol", "room", 128, 5.0),  # 1.25
+        _record("pibt", "maze", 64, 2.0),
+        _record("pol", "maze", 64, 0.5),  # 0.25
+        _record("pibt", "maze", 128, 1.0, timed_out=True),
+        _record("pol", "maze", 128, 1.0),  # the baseline timed out in every episode: no ratio
+        _record("pol", "maze", 256, 1.0),  # no baseline here: no ratio
+        _record("pibt", "other", 64, 1.0, suite="elsewhere"),
+        _record("pol", "other", 64, 1.1, suite="elsewhere"),
+    ]
+    rows = relative_rows(records, "pibt")
+    got = {(r["suite"], r["world"], r["num_agents"]): r["ratio"] for r in rows}
+    assert got == {
+        ("elsewhere", "other", 64): pytest.approx(1.1),
+        ("unseen", "maze", 64): 0.25,
+        ("unseen", "maze", 128): None,
+        ("unseen", "maze", 256): None,
+        ("unseen", "room", 64): 0.75,
+        ("unseen", "room", 128): 1.25,
+    }
+    assert {r["planner"] for r in rows} == {"pol"}
+    summary = relative_summary(rows)
+    # room: (0.75 + 1.25) / 2; every cell: (0.25 + 0.75 + 1.25) / 3; the lowest: maze at 64
+    assert summary["unseen"] == [
+        {
+            "planner": "pol",
+            "maze": "0.25",
+            "room": "1.00",
+            "mean": "0.75",
+            "min": "0.25",
+            "cells": 3,
+        }
+    ]
+    assert summary["elsewhere"][0]["mean"] == "1.10"
+    with pytest.raises(ConfigError, match=r"task\.baseline=pbs: .*\['pibt', 'pol'\]"):
+        relative_rows(records, "pbs")
+
+
+def test_report_task_with_a_baseline_writes_the_relative_table(tmp_path, capsys):
+    from primal2.tasks.report import run
+
+    shutil.copytree(FIXTURE, tmp_path / "sweep")
+    cfg = compose_config(
+        "task=report", f"path={tmp_path / 'sweep'}", "task.plots=false", "task.baseline=beta"
+    )
+    run(cfg)
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    with open(last["relative"]) as f:
+        rel = list(csv.DictReader(f))
+    # alpha over beta at 4 agents: (26 + 51) / 256 over 13 / 128; alpha timed out at 128, beta
+    # lacks 64 and 1024
+    assert [(r["world"], r["num_agents"], r["ratio"]) for r in rel] == [
+        ("maze-32-32-4", "4", "2.9615"),
+        ("maze-32-32-4", "64", ""),
+        ("maze-32-32-4", "128", ""),
+        ("warehouse-10-20-10-2-1", "1024", ""),
+    ]
+    md = Path(last["report"]).read_text()
+    assert "Throughput over beta's in the same cells" in md
+    assert "| alpha | 2.96 | - | 2.96 | 2.96 | 1 |" in md
+    before = {p.name: p.read_bytes() for p in (tmp_path / "sweep").iterdir() if p.is_file()}
+    with pytest.raises(ConfigError, match=r"task\.baseline=gamma"):
+        run(compose_config("task=report", f"path={tmp_path / 'sweep'}", "task.baseline=gamma"))
+    after = {p.name: p.read_bytes() for p in (tmp_path / "sweep").iterdir() if p.is_file()}
+    assert after == before  # nothing written over
 
 
 def test_report_task_keeps_the_planners_asked_for_and_writes_where_told(tmp_path, capsys):

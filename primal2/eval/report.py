@@ -19,7 +19,12 @@ the last one wins where a scenario was run twice). Written into the dir:
 - ``SUITE_MODE_throughput_mean.png`` (lifelong) or ``SUITE_MODE_success_mean.png`` (one-shot): one
   panel, each planner's mean over the worlds where it has a value at that team size (the
   paper's Fig. 7, "averaged over all worlds"), with the number of worlds per team size in the
-  title.
+  title;
+- with ``baseline=LABEL`` (``task.baseline``), ``relative.csv``: each lifelong cell's throughput
+  over the baseline's in the same suite, world and team size (``ratio``), and in ``report.md`` a
+  table per suite with, per planner, the mean ratio of each world (over its team sizes), the
+  mean over every cell and the lowest cell. A cell that the baseline or the planner lacks, or
+  where either timed out in every episode, has no ratio ("-") and is left out of the means.
 """
 
 from __future__ import annotations
@@ -184,6 +189,84 @@ def table1_rows(records: list[dict], bins: list[tuple[int, int, str]]) -> list[d
     return rows
 
 
+def relative_rows(records: list[dict], baseline: str) -> list[dict]:
+    """Each lifelong cell's throughput over ``baseline``'s (a label) in the same suite, world and
+    team size: one row per (suite, world, team size, planner other than the baseline), sorted,
+    with ``ratio`` a float, or None where either cell has no throughput.
+
+    Raises:
+        ConfigError: ``baseline`` has no lifelong record, naming the labels there are.
+    """
+    stats: dict[tuple, dict[str, CellStats]] = defaultdict(dict)
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        p = r["params"]
+        if p["mode"] != "lifelong":
+            continue
+        groups[(p.get("suite", ""), world_label(p), int(p["num_agents"]), r["label"])].append(
+            r["metrics"]
+        )
+    for (suite, world, n, label), ms in groups.items():
+        stats[(suite, world, n)][label] = aggregate(ms)
+    labels = sorted({label for by_label in stats.values() for label in by_label})
+    if baseline not in labels:
+        raise ConfigError(
+            f"task.baseline={baseline}: no lifelong results of it (the planners there are: "
+            f"{labels})"
+        )
+
+    def value(st: CellStats | None) -> float | None:
+        if st is None or st.all_timed_out or st.throughput is None:
+            return None
+        return float(st.throughput)
+
+    rows = []
+    for (suite, world, n), by_label in sorted(stats.items()):
+        base = value(by_label.get(baseline))
+        for label in labels:
+            if label == baseline or label not in by_label:
+                continue
+            v = value(by_label[label])
+            ratio = v / base if v is not None and base else None
+            rows.append(
+                {"suite": suite, "world": world, "num_agents": n, "planner": label, "ratio": ratio}
+            )
+    return rows
+
+
+def relative_summary(rows: list[dict]) -> dict[str, list[dict]]:
+    """``{suite: rows}`` of :func:`relative_rows`' ratios, one row per planner: the mean ratio of
+    each world over its team sizes, ``mean`` over every cell with a ratio, ``min`` (the lowest
+    cell) and ``cells`` (how many have one); values as printed ("-": no ratio)."""
+    by: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
+    worlds: dict[str, list[str]] = defaultdict(list)
+    for r in rows:
+        if r["world"] not in worlds[r["suite"]]:
+            worlds[r["suite"]].append(r["world"])
+        # A world the planner ran is a column even where it has no ratio ("-").
+        ratios = by[r["suite"]][r["planner"]][r["world"]]
+        if r["ratio"] is not None:
+            ratios.append(r["ratio"])
+    out: dict[str, list[dict]] = {}
+    for suite, by_planner in sorted(by.items()):
+        table = []
+        for label, by_world in sorted(by_planner.items()):
+            row: dict = {"planner": label}
+            every: list[float] = []
+            for w in worlds[suite]:
+                vs = by_world.get(w, [])
+                row[w] = _fmt(sum(vs) / len(vs)) if vs else TIMED_OUT
+                every += vs
+            row["mean"] = _fmt(sum(every) / len(every)) if every else TIMED_OUT
+            row["min"] = _fmt(min(every)) if every else TIMED_OUT
+            row["cells"] = len(every)
+            table.append(row)
+        out[suite] = table
+    return out
+
+
 def markdown_table(rows: list[dict], columns: list[str] | None = None) -> str:
     """A Markdown table of ``rows`` (``columns``: default, the keys of the first row)."""
     if not rows:
@@ -217,8 +300,12 @@ def _by_suite(rows: list[dict]) -> dict[tuple, list[dict]]:
     return out
 
 
-def render_markdown(records: list[dict], bins: list[tuple[int, int, str]]) -> str:
-    """``report.md``: per suite and mode, the Table I layout and the per-cell table."""
+def render_markdown(
+    records: list[dict], bins: list[tuple[int, int, str]], baseline: str | None = None
+) -> str:
+    """``report.md``: per suite and mode, the Table I layout and the per-cell table; with
+    ``baseline``, per lifelong suite the throughput relative to it (:func:`relative_summary`)."""
+    relative = relative_summary(relative_rows(records, baseline)) if baseline else {}
     cells = _by_suite(cell_rows(records))
     t1 = _by_suite(table1_rows(records, bins))
     parts = ["# Evaluation report\n"]
@@ -234,6 +321,13 @@ def render_markdown(records: list[dict], bins: list[tuple[int, int, str]]) -> st
         else:
             parts.append("\nSuccess rate (all agents / 95 % of them) by map type and team size\n\n")
         parts.append(markdown_table(rows))
+        if mode == "lifelong" and suite in relative:
+            parts.append(
+                f"\nThroughput over {baseline}'s in the same cells: per world the mean over its "
+                "team sizes, then the mean over every cell and the lowest cell "
+                '("-": no ratio, a cell missing or timed out)\n\n'
+            )
+            parts.append(markdown_table(relative[suite]))
         keep = ["world", "num_agents", "planner", "episodes", "timeouts"]
         if mode == "lifelong":
             keep += ["throughput"]
@@ -409,6 +503,7 @@ def write_report(
     bins: Iterable[str] = TABLE1_BINS,
     plots: bool = True,
     progress: bool = False,
+    baseline: str | None = None,
 ) -> dict:
     """Write ``report.md``, ``table1.csv``, ``cells.csv`` and the plots into ``path``.
 
@@ -418,16 +513,21 @@ def write_report(
         bins: the team-size bins of the Table I layout.
         plots: also draw the PNG figures.
         progress: show the results files read and the figures drawn on stderr.
+        baseline: a planner's label: also write ``relative.csv`` and the tables of throughput
+            relative to it (:func:`relative_rows`).
 
     Returns:
-        ``{"report", "table1", "cells", "plots"}``: the written paths (as strings), and
-        ``"markdown"``: the report's text.
+        ``{"report", "table1", "cells", "plots"}`` (and ``"relative"`` with a baseline): the
+        written paths (as strings), and ``"markdown"``: the report's text.
+
+    Raises:
+        ConfigError: ``baseline`` has no lifelong results; nothing is written then.
     """
     path = Path(path)
     if records is None:
         records = load_results(path, progress=progress)
     parsed = parse_bins(bins)
-    md = render_markdown(records, parsed)
+    md = render_markdown(records, parsed, baseline)
     out = {
         "report": path / "report.md",
         "table1": path / "table1.csv",
@@ -436,6 +536,13 @@ def write_report(
     out["report"].write_text(md)
     out["table1"].write_text(csv_text(table1_rows(records, parsed)))
     out["cells"].write_text(csv_text(cell_rows(records)))
+    if baseline:
+        out["relative"] = path / "relative.csv"
+        ratios = [
+            {**r, "ratio": NO_DATA if r["ratio"] is None else f"{r['ratio']:.4f}"}
+            for r in relative_rows(records, baseline)
+        ]
+        out["relative"].write_text(csv_text(ratios))
     figures = plot_figures(records, path, progress=progress) if plots else []
     result = {k: str(v) for k, v in out.items()}
     result["plots"] = [str(p) for p in figures]

@@ -89,6 +89,9 @@ class ReportTaskConfig(TaskConfig):
     planner's name); empty: every planner under path="""
     out_dir: Optional[str] = None
     """write the report's files here (created if missing) instead of into path="""
+    baseline: Optional[str] = None
+    """a planner's label (e.g. pibt): also report every lifelong cell's throughput relative to
+    its in the same suite, world and team size (relative.csv, and a table per suite)"""
 
 
 @dataclass

@@ -1,9 +1,11 @@
 """``task=report path=DIR``: tables and plots of every ``results.jsonl`` under a run or multirun
 dir, written into it or into ``task.out_dir`` (:mod:`primal2.eval.report`); ``task.planners``
-keeps only some planners' results, e.g. one figure's.
+keeps only some planners' results, e.g. one figure's; ``task.baseline=pibt`` adds each lifelong
+cell's throughput relative to that planner's (``relative.csv`` and a table per suite).
 
 Prints the Markdown report; the LAST stdout line is one JSON object: ``path``, ``records``,
-``planners``, ``suites``, ``report``, ``table1``, ``cells`` and ``plots`` (the written files).
+``planners``, ``suites``, ``report``, ``table1``, ``cells``, ``plots`` (the written files) and,
+with a baseline, ``relative``.
 """
 
 from __future__ import annotations
@@ -43,7 +45,12 @@ def run(cfg: Config) -> dict:
     out_dir = Path(task.out_dir) if task.out_dir else Path(cfg.path)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = write_report(
-        out_dir, records=records, bins=task.bins, plots=task.plots, progress=task.progress
+        out_dir,
+        records=records,
+        bins=task.bins,
+        plots=task.plots,
+        progress=task.progress,
+        baseline=task.baseline,
     )
     print(written.pop("markdown"))
     summary = {
