@@ -20,8 +20,8 @@ seconds of this process (``time.process_time``), so other work on the machine do
 them; the time limit itself is wall time, as a planning call's.
 
 ``--against REV`` also runs the CBSH-RCT variants of git revision ``REV`` (its ``cbsh``,
-``cbs_reasoning``, ``low_level`` and, where it has one, ``_cover`` modules, loaded beside the
-current ones) on the same instances, so a change is measured before and after in one process.
+``cbs_reasoning``, ``low_level`` and, where it has them, ``_cover`` and ``_cbs_pair`` modules,
+loaded beside the current ones) on the same instances, so a change is measured before and after in one process.
 ``--profile N`` then runs the current CBSH-RCT variants once more on the last cell's instances
 under the profiler (outside the timings) and prints the N entries with the most own CPU time.
 
@@ -46,6 +46,7 @@ from pathlib import Path
 from revision import planner_modules_at
 
 from primal2.env.goals import place_agents
+from primal2.planners._cbs_pair import warm_up_pair
 from primal2.planners.cbs_reasoning import warm_up_cover
 from primal2.planners.cbsh import CBSSearch
 from primal2.planners.config import CBSHConfig, Heuristic
@@ -57,7 +58,7 @@ from primal2.world.movingai import read_map
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The modules of CBSH-RCT that ``--against`` loads from another revision.
-MODULES = ("low_level", "_cover", "cbs_reasoning", "cbsh")
+MODULES = ("low_level", "_cover", "_cbs_pair", "cbs_reasoning", "cbsh")
 
 
 def load_revision(rev: str):
@@ -142,11 +143,14 @@ def main() -> None:
             solvers[f"{h}@{args.against}"] = (CBSHConfig(heuristic=Heuristic(h)), old)
     warm_up()
     warm_up_cover()
+    warm_up_pair()
     if old is not None:
         # The former revision's kernels compile afresh in their temporary package.
         old[1].warm_up()
         if hasattr(old[0], "rs") and hasattr(old[0].rs, "warm_up_cover"):
             old[0].rs.warm_up_cover()
+        if hasattr(old[0], "warm_up_pair"):
+            old[0].warm_up_pair()
     profile = cProfile.Profile(time.process_time) if args.profile else None
     print(
         f"{args.mode} MAPF on mazes (density {args.density}, corridor length "

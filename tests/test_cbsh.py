@@ -55,6 +55,10 @@ VARIANTS = {
     "cg": CBSHConfig.plain(prioritize_conflicts=True, heuristic=Heuristic.cg),
     "dg": CBSHConfig.plain(prioritize_conflicts=True, heuristic=Heuristic.dg),
     "wdg": CBSHConfig.plain(prioritize_conflicts=True, heuristic=Heuristic.wdg),
+    # The WDG edge weights from the two-agent CBSH alone (no joint A*).
+    "wdg_cbs": CBSHConfig.plain(
+        prioritize_conflicts=True, heuristic=Heuristic.wdg, wdg_joint_expansions=0
+    ),
     "rectangle": CBSHConfig.plain(prioritize_conflicts=True, rectangle=True),
     "corridor": CBSHConfig.plain(prioritize_conflicts=True, corridor=True),
     "target": CBSHConfig.plain(prioritize_conflicts=True, target=True),
@@ -156,7 +160,7 @@ def test_every_variant_finds_the_same_optimum_on_mazes(stay):
         grid = generate_maze(10, 0.3, 5, seed=40 + seed)
         starts, goals = place_agents(grid, 5, seed)
         costs = set()
-        for name in ("full", "wdg", "corridor", "target", "rectangle", "bypass"):
+        for name in ("full", "wdg", "wdg_cbs", "corridor", "target", "rectangle", "bypass"):
             res = solve(grid, starts, goals, VARIANTS[name], stay=stay)
             assert not find_conflicts(res.paths, stay), name
             costs.add(res.cost)
@@ -369,6 +373,8 @@ def test_config_errors_and_registration():
     with pytest.raises(ConfigError, match=r"planner\.heuristic='wgd': expected one of none, cg"):
         CBSHConfig(heuristic="wgd")
     assert CBSHConfig(heuristic="dg").heuristic is Heuristic.dg
+    with pytest.raises(ConfigError, match=r"planner\.wdg_joint_expansions=-1 must be >= 0"):
+        CBSHConfig(wdg_joint_expansions=-1)
 
 
 @pytest.mark.slow

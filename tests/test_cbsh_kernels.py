@@ -172,3 +172,122 @@ def test_earliest_arrival_behind_a_banned_move():
         assert low.earliest_arrival(start, target, cons, banned_move=banned) == want
         longer += want > low.earliest_arrival(start, target, cons)
     assert longer > 0
+
+
+def test_corridor_arrival_without_constraints_is_the_distance_field():
+    """The corridor reasoning reads the arrival of an unconstrained agent off the distance field
+    (with or without the banned exit move): the same value as the search, unreachable as INF."""
+    from primal2.planners.cbsh import CBSNode, CBSSearch
+
+    # A ring, where a banned move sends the agent round, beside a room it cannot reach.
+    grid = Grid.from_strings(["@@@@@@@@@@", "@.....@..@", "@.@@@.@..@", "@.....@..@", "@@@@@@@@@@"])
+    low = SpaceTimeAStar(grid)
+    rng = np.random.default_rng(5)
+    free = grid.free_flat
+    starts = rng.choice(free, size=30)
+    search = CBSSearch(low, starts, starts, stay=False)
+    node = CBSNode(None, (), [np.array([s]) for s in starts], [], 0)
+    node.keys = {a: frozenset() for a in range(starts.size)}
+    unreachable = longer = 0
+    for a in range(starts.size):
+        target = int(rng.choice(free))
+        cell = int(rng.choice(free))
+        moves = [m for m in range(1, 5) if grid.neighbors[cell, m] >= 0]
+        for banned in ((-1, -1), (cell, int(rng.choice(moves)))):
+            want = low.earliest_arrival(int(starts[a]), target, AgentConstraints(), banned)
+            assert search._arrival(node, a, target, banned) == want
+            unreachable += want >= INF
+            longer += banned[0] >= 0 and INF > want > low.heuristic(target)[starts[a]]
+    assert unreachable > 0 and longer > 0
+
+
+# ------------------------------------------------------------------------------ WDG pair search
+def pair_calls(grid, starts, goals, stay: bool, expansions: int = 25):
+    """Every WDG edge weight a CBSH search of this instance asks for, as ``(joint status, joint
+    value, two-agent CBSH value, whether that CBSH finished)``; the CBSH gets 1,000 expansions,
+    so it is exact on these small instances. The constraint sets are the tree's own."""
+    from primal2.planners.cbsh import CBSSearch
+    from primal2.planners.config import CBSHConfig
+    from primal2.planners.driver import NoSolution
+
+    rows = []
+
+    class Recording(CBSSearch):
+        def _pair_optimum(self, node, a, b, ka, kb):
+            joint = self._joint_pair(a, b, ka, kb, 10**6, node.costs[a], node.costs[b])
+            sub = CBSSearch(
+                self.low, self.starts[[a, b]], self.goals[[a, b]], self.stay,
+                CBSHConfig(heuristic="cg"), max_expansions=1000, base=[ka, kb],
+                root_paths=[node.paths[a], node.paths[b]],
+            )  # fmt: skip
+            try:
+                res = sub.solve()
+                rows.append((*joint, res.lower_bound, res.solved))
+            except NoSolution:
+                rows.append((*joint, INF, True))
+            return joint[1]
+
+    search = Recording(
+        SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), stay, CBSHConfig(),
+        max_expansions=expansions,
+    )  # fmt: skip
+    try:
+        search.solve()
+    except NoSolution:
+        pass
+    return rows
+
+
+@pytest.mark.parametrize("stay", [True, False])
+def test_joint_pair_search_equals_the_two_agent_cbsh(stay):
+    """On seeded random small mazes, at every WDG edge weight of a real search (so under the
+    tree's vertex, edge, range and length constraints), the compiled joint A* finds exactly the
+    optimum of the two-agent CBSH that the weight was computed with before."""
+    from primal2.env.goals import place_agents
+    from primal2.planners._cbs_pair import PAIR_LIMIT, warm_up_pair
+
+    warm_up_pair()
+    compared = 0
+    for seed in range(24):
+        grid = generate_maze(8 + seed % 3, 0.3, 4, seed=seed)
+        starts, goals = place_agents(grid, 4 + seed % 4, seed)
+        for status, joint, cbs, exact in pair_calls(grid, starts, goals, stay):
+            assert status != PAIR_LIMIT
+            if exact:
+                assert joint == cbs, (seed, joint, cbs)
+                compared += 1
+            else:
+                assert joint >= cbs, (seed, joint, cbs)
+    assert compared >= 40, compared
+
+
+def test_joint_pair_search_past_its_limit_gives_a_lower_bound():
+    """Cut off after a few states, the kernel returns a bound no larger than the optimum."""
+    from primal2.planners._cbs_pair import PAIR_FOUND, PAIR_LIMIT, pair_search, warm_up_pair
+
+    warm_up_pair()
+    rng = np.random.default_rng(3)
+    grid = generate_maze(10, 0.3, 5, seed=5)
+    low = SpaceTimeAStar(grid)
+    free = grid.free_flat[grid.components.ravel()[grid.free_flat] == 0]
+    cut = 0
+    for _ in range(40):
+        s1, g1, s2, g2 = (int(x) for x in rng.choice(free, size=4, replace=False))
+        ct, block = AgentConstraints().tables(low.num_cells)
+
+        def run(limit, s1=s1, g1=g1, s2=s2, g2=g2, ct=ct, block=block):
+            return pair_search(
+                low.nbr, low.unreachable, True, low.heuristic(g1), s1, g1, ct, block, 0, INF,
+                0, low.heuristic(g2), s2, g2, ct, block, 0, INF, 0, limit,
+            )  # fmt: skip
+
+        status, optimum, _ = run(10**6)
+        if status != PAIR_FOUND:
+            continue
+        assert optimum >= int(low.heuristic(g1)[s1]) + int(low.heuristic(g2)[s2])
+        status, bound, expanded = run(3)
+        if status == PAIR_LIMIT:
+            cut += 1
+            assert expanded == 3
+            assert bound <= optimum
+    assert cut >= 10

@@ -513,10 +513,22 @@ def _wvc_component(comp, adj, edges, max_nodes) -> int:
     w = np.zeros((n, n), dtype=np.int64)
     # Heaviest first, ties in the edges' order (a stable sort): the matching bound's order.
     ranked = sorted(edges.items(), key=lambda kv: -kv[1])
+    # The search is a function of the branching order and the ranked edges alone, and a child
+    # node's graph repeats its parent's components but the few it touched.
+    key = (tuple(order), tuple(ranked), max_nodes)
+    cached = _COMPONENT_CACHE.get(key)
+    if cached is not None:
+        return cached
     eu = np.fromiter((index[u] for (u, _), _ in ranked), dtype=np.int64, count=len(ranked))
     ev = np.fromiter((index[v] for (_, v), _ in ranked), dtype=np.int64, count=len(ranked))
     ew = np.fromiter((x for _, x in ranked), dtype=np.int64, count=len(ranked))
     w[eu, ev] = ew
     w[ev, eu] = ew
     value, _exact = wvc_component(w, eu, ev, ew, max_nodes)
+    if len(_COMPONENT_CACHE) > 100_000:
+        _COMPONENT_CACHE.clear()
+    _COMPONENT_CACHE[key] = int(value)
     return int(value)
+
+
+_COMPONENT_CACHE: dict[tuple, int] = {}

@@ -11,7 +11,8 @@ uses the CBSH-RCT variant of Li et al. (ICAPS 2020). Every technique is switchab
 - ``heuristic``: an admissible high-level heuristic, ``none``, ``cg`` (minimum vertex cover of the
   cardinal conflict graph), ``dg`` (of the pairwise dependency graph, from joint MDDs) or ``wdg``
   (minimum weighted vertex cover, each dependent pair weighted by the extra cost of its optimal
-  two-agent solution, found by a small CBS);
+  two-agent solution: a compiled joint A*, :mod:`primal2.planners._cbs_pair`, exact within
+  ``wdg_joint_expansions`` states, else the larger of its bound and a small CBS's);
 - ``rectangle``, ``corridor``, ``target``: the symmetry reasoning of
   :mod:`primal2.planners.cbs_reasoning` (``rectangle_mdd``: rectangles entered at MDD
   singletons, RM, rather than only at the starts).
@@ -39,6 +40,7 @@ import numpy as np
 
 from primal2.env.config import Mode
 from primal2.planners import cbs_reasoning as rs
+from primal2.planners._cbs_pair import PAIR_FOUND, PAIR_LIMIT, pair_search, warm_up_pair
 from primal2.planners.base import register_planner
 from primal2.planners.cbs_reasoning import CARDINAL, NON, SEMI, Conflict
 from primal2.planners.config import CBSHConfig, Heuristic
@@ -80,6 +82,10 @@ class CBSStats:
     runtime: float = 0.0
     kinds: dict = field(default_factory=dict)
     """branchings by kind (standard, target, corridor, rectangle)"""
+    pair_searches: int = 0
+    """compiled joint two-agent searches behind WDG edge weights (``wdg_joint_expansions``)"""
+    pair_expanded: int = 0
+    """joint states those searches expanded"""
     late_rectangles: int = 0
     """rectangle branchings (of ``kinds["rectangle"]``) entered after t = 0 by an agent, at an
     MDD singleton of its path (``rectangle_mdd``)"""
@@ -250,6 +256,9 @@ class CBSSearch:
 
     def key(self, node: CBSNode, agent: int) -> frozenset:
         """The agent's constraint set at ``node`` (normalised, hashable)."""
+        k = node.keys.get(agent)
+        if k is not None:
+            return k
         chain = []
         n = node
         while n is not None and agent not in n.keys:
@@ -262,6 +271,21 @@ class CBSSearch:
                 k = k | frozenset(new)
             n.keys[agent] = k
         return k
+
+    def _inherit_keys(self, child: CBSNode, named) -> None:
+        """Every agent's constraint set at a new child: its parent's, with the child's own
+        constraints added for the agents ``named`` (the only ones they constrain). Kept whole
+        at each node, :meth:`key` is one lookup instead of a walk up the tree."""
+        parent = child.parent
+        if len(parent.keys) < self.m:
+            for a in range(self.m):
+                self.key(parent, a)
+        keys = dict(parent.keys)
+        for a in named:
+            new = [c for c in (self._normalize(c, a) for c in child.constraints) if c is not None]
+            if new:
+                keys[a] = keys[a] | frozenset(new)
+        child.keys = keys
 
     def agent_constraints(self, key: frozenset) -> AgentConstraints:
         cached = self.caches.cons.get(key)
@@ -361,6 +385,7 @@ class CBSSearch:
         named = {c[1] for c in cons}
         if any(c[0] == "leq" for c in cons):
             named = range(self.m)
+        self._inherit_keys(child, named)
         replan = sorted(
             a
             for a in named
@@ -382,8 +407,10 @@ class CBSSearch:
             k: v for k, v in parent.pair_h.items() if k[0] not in moved and k[1] not in moved
         }
         kept = [c for c in parent.conflicts if c.a1 not in moved and c.a2 not in moved]
-        child.conflicts = kept + find_conflicts(child.paths, self.stay, among=replan)
-        child.classified = all(c.priority != rs.UNKNOWN for c in child.conflicts)
+        new = find_conflicts(child.paths, self.stay, among=replan)
+        child.conflicts = kept + new
+        # New conflicts are unclassified; the kept ones are as the parent left them.
+        child.classified = not new and all(c.priority != rs.UNKNOWN for c in kept)
         return child
 
     # ------------------------------------------------------------------------- classification
@@ -470,9 +497,18 @@ class CBSSearch:
         ck = (int(self.starts[agent]), key, target, banned)
         v = self.caches.arrival.get(ck)
         if v is None:
-            v = self.low.earliest_arrival(
-                int(self.starts[agent]), target, self.agent_constraints(key), banned
-            )
+            cons = self.agent_constraints(key)
+            start = int(self.starts[agent])
+            if cons.vertex.size == 0 and cons.edge.size == 0:
+                # Nothing in the way: the exact distance field of the search is the answer.
+                h = (
+                    self.low.heuristic(target)
+                    if banned[0] < 0
+                    else self.low.heuristic_without(target, banned)
+                )
+                v = int(h[start]) if h[start] < self.low.unreachable else INF
+            else:
+                v = self.low.earliest_arrival(start, target, cons, banned)
             self.caches.arrival[ck] = v
         return v
 
@@ -637,33 +673,97 @@ class CBSSearch:
         )
         v = self.caches.pair_cost.get(ck)
         if v is None:
-            sub_opts = dataclasses.replace(
-                self.opt, prioritize_conflicts=True, heuristic=Heuristic.cg
-            )
-            sub = CBSSearch(
-                self.low,
-                self.starts[[a, b]],
-                self.goals[[a, b]],
-                self.stay,
-                sub_opts,
-                deadline=self.deadline,
-                max_expansions=self.opt.wdg_node_limit,
-                base=[ka, kb],
-                caches=self.caches,
-                geometry=self.geom,
-                # The node's paths are shortest under these very constraint sets.
-                root_paths=[node.paths[a], node.paths[b]],
-            )
-            try:
-                res = sub.solve()
-                v = res.lower_bound
-            except NoSolution:
-                v = INF
-            self.stats.low_level_searches += sub.stats.low_level_searches
+            v = self._pair_optimum(node, a, b, ka, kb)
             self.caches.pair_cost[ck] = v
         if v >= INF:
             return 1
         return int(v - node.costs[a] - node.costs[b])
+
+    def _pair_optimum(self, node: CBSNode, a: int, b: int, ka: frozenset, kb: frozenset) -> int:
+        """The optimal two-agent cost of ``a`` and ``b`` under ``ka`` and ``kb``, or a lower
+        bound of it (:data:`INF`: no joint solution).
+
+        First the compiled joint A* (:func:`primal2.planners._cbs_pair.pair_search`, up to
+        ``wdg_joint_expansions`` states: exact where it finds a joint solution); past its limit,
+        the larger of its bound and that of a two-agent CBSH of ``wdg_node_limit`` expansions
+        (both bounds are admissible, so is their maximum). Where it proves that the pair has no
+        joint solution, the weight is the CBSH's, as without it (the heuristic takes no
+        solution as weight 1).
+        """
+        bound = 0
+        limit = self.opt.wdg_joint_expansions
+        if limit > 0:
+            status, value = self._joint_pair(a, b, ka, kb, limit, node.costs[a], node.costs[b])
+            if status == PAIR_FOUND:
+                return value
+            if status == PAIR_LIMIT:
+                bound = value
+        return max(bound, self._pair_cbs(node, a, b, ka, kb))
+
+    def _joint_pair(
+        self, a: int, b: int, ka: frozenset, kb: frozenset, limit: int, lb_a: int, lb_b: int
+    ) -> tuple[int, int]:
+        """``(status, value)`` of :func:`pair_search` for agents ``a`` and ``b`` (``lb_a``,
+        ``lb_b``: their single-agent optima under ``ka`` and ``kb``)."""
+        ca, cb = self.agent_constraints(ka), self.agent_constraints(kb)
+        ct_a, block_a = ca.tables(self.low.num_cells)
+        ct_b, block_b = cb.tables(self.low.num_cells)
+        sa, ga, sb, gb = (
+            int(self.starts[a]),
+            int(self.goals[a]),
+            int(self.starts[b]),
+            int(self.goals[b]),
+        )
+        status, value, expanded = pair_search(
+            self.nbr,
+            self.low.unreachable,
+            self.stay,
+            self.low.heuristic(ga),
+            sa,
+            ga,
+            ct_a,
+            block_a,
+            ca.min_finish,
+            ca.max_finish,
+            int(lb_a),
+            self.low.heuristic(gb),
+            sb,
+            gb,
+            ct_b,
+            block_b,
+            cb.min_finish,
+            cb.max_finish,
+            int(lb_b),
+            limit,
+        )
+        self.stats.pair_searches += 1
+        self.stats.pair_expanded += int(expanded)
+        return int(status), int(value)
+
+    def _pair_cbs(self, node: CBSNode, a: int, b: int, ka: frozenset, kb: frozenset) -> int:
+        """The lower bound (or optimum) of a two-agent CBSH of ``wdg_node_limit`` expansions."""
+        sub_opts = dataclasses.replace(self.opt, prioritize_conflicts=True, heuristic=Heuristic.cg)
+        sub = CBSSearch(
+            self.low,
+            self.starts[[a, b]],
+            self.goals[[a, b]],
+            self.stay,
+            sub_opts,
+            deadline=self.deadline,
+            max_expansions=self.opt.wdg_node_limit,
+            base=[ka, kb],
+            caches=self.caches,
+            geometry=self.geom,
+            # The node's paths are shortest under these very constraint sets.
+            root_paths=[node.paths[a], node.paths[b]],
+        )
+        try:
+            res = sub.solve()
+            v = res.lower_bound
+        except NoSolution:
+            v = INF
+        self.stats.low_level_searches += sub.stats.low_level_searches
+        return v
 
     # ------------------------------------------------------------------------- search
     def _choose(self, node: CBSNode) -> Conflict:
@@ -783,6 +883,7 @@ def solve_cbsh(
     """
     warm_up()
     rs.warm_up_cover()
+    warm_up_pair()
     low = low or SpaceTimeAStar(grid)
     deadline = None if time_limit is None else time.perf_counter() + time_limit
     search = CBSSearch(low, grid.flat(starts), grid.flat(goals), stay, options, deadline=deadline)
@@ -802,6 +903,7 @@ class CBSHPlanner(OneShotPlanner):
         super().reset(env)
         warm_up()
         rs.warm_up_cover()
+        warm_up_pair()
         self._low = SpaceTimeAStar(env.grid)
         self.last_stats: CBSStats | None = None
 

@@ -94,11 +94,18 @@ class CBSHConfig(PlannerConfig):
     target: bool = True
     """target reasoning (length constraints for agents crossing a finished agent's goal)"""
     wdg_node_limit: int = 10
-    """expansions of each two-agent search behind a WDG edge weight"""
+    """expansions of the two-agent CBSH behind a WDG edge weight (where the joint A* gave up)"""
+    wdg_joint_expansions: int = 5000
+    """states the compiled joint A* of a WDG edge weight expands for the pair's exact optimum
+    before it falls back to the two-agent CBSH (0: that CBSH only, the former weights)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         self.heuristic = member("planner.heuristic", Heuristic, self.heuristic)
+        if self.wdg_joint_expansions < 0:
+            raise ConfigError(
+                f"planner.wdg_joint_expansions={self.wdg_joint_expansions} must be >= 0"
+            )
 
     @classmethod
     def plain(cls, **keys) -> CBSHConfig:
