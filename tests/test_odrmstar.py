@@ -224,17 +224,19 @@ def test_each_true_cost_state_space_alone_is_optimal_and_within_eps(costs, varia
         assert opt <= true_soc(paths, goals) <= 2 * opt
 
 
-@pytest.mark.parametrize("size, seed", [(40, 13), (20, 12)])
-def test_a_goal_in_the_way_is_raced_in_the_commit_space(size, seed):
-    # The slowest of the benchmark's instances (8 agents, maze density 0.3): an agent parked on
-    # its goal must make way, and counting its waits there takes the parked space about 35,000
-    # nodes (over 150 ms); the commit space needs under 4,000, and the race answers from it.
+@pytest.mark.parametrize("size, seed, parked_nodes", [(40, 13, 4000), (20, 12, 16000)])
+def test_a_goal_in_the_way_is_solved_in_both_state_spaces(size, seed, parked_nodes):
+    # Slow instances of the benchmark (8 agents, maze density 0.3): an agent parked on its goal
+    # must make way. Counting its waits there took the parked space about 35,000 nodes; with
+    # solved paths keyed by their cost and replayed across wait counts it takes 2,104 and 14,606,
+    # and the commit space under 4,500; the race answers within the same budget.
     grid = generate_maze(size, 0.3, 10, seed=seed)
     starts, goals = place_agents(grid, 8, seed)
-    with pytest.raises(SolverTimeout):
-        solve(grid, starts, goals, 2.0, costs="parked", max_nodes=1 << 15)
+    solve(grid, starts, goals, 2.0, costs="parked", max_nodes=1 << 15, stats=(parked := {}))
+    assert parked["nodes"] < parked_nodes
+    solve(grid, starts, goals, 2.0, costs="commit", max_nodes=1 << 15, stats=(commit := {}))
+    assert commit["nodes"] < 4500
     paths = solve(grid, starts, goals, 2.0, max_nodes=1 << 15, stats=(stats := {}))
-    assert stats["model"] == "commit" and stats["nodes"] < 4000 and stats["tries"] == 2
     assert plan_violations(grid, paths, starts, goals) == []
     assert true_soc(paths, goals) == stats["cost"]
 
@@ -330,6 +332,91 @@ def test_pair_heuristic_counts_the_waits_of_a_parked_agent_that_must_leave():
     key = np.array([g_flat[0] + hw * (grid.num_free + 1), s_flat[1]], dtype=np.int32)
     assert _mstar._node_h(state, 0, 0, key)[1] != 0
     del arrays
+
+
+def test_pair_table_is_the_two_agent_optimum_from_every_joint_start():
+    # The table is built backwards from the goals over the joint graph without storing it: each
+    # entry must be the brute-force optimum of the two agents alone from those cells.
+    from primal2.planners import _mstar
+
+    grid = Grid.from_strings(["@@@@@@@@", "@......@", "@@@.@@@@", "@@@@@@@@"])
+    starts, goals = [(1, 3), (1, 5)], [(1, 6), (1, 1)]
+    state, arrays, _, _ = _classic_search_state(grid, starts, goals)
+    assert _mstar._build_pair(state, 0, 1)
+    free = grid.free_flat
+    v = free.size + 2
+    tab = arrays[_mstar.A_PTAB][: v * v]
+    for ia, ca in enumerate(free):
+        for ib, cb in enumerate(free):
+            got = int(tab[ia * v + ib])
+            if ca == cb:
+                assert got == _mstar.INF
+                continue
+            opt, _ = joint_astar(grid, grid.unflat(np.array([ca, cb])), np.array(goals))
+            assert got == (_mstar.INF if opt is None else opt), (ca, cb)
+    del arrays
+
+
+def test_a_node_on_a_solved_path_is_keyed_by_its_whole_cost():
+    # Its h is the cost to go along the path already found: g + h is a solution's cost, not an
+    # estimate to inflate (else a search from a start one step away runs past it first).
+    from primal2.planners import _mstar
+
+    grid = Grid.from_strings(["......", "......"])
+    starts, goals = [(0, 0), (1, 0)], [(0, 5), (1, 5)]
+    state, arrays, s_flat, _ = _classic_search_state(grid, starts, goals)
+    x = _mstar._get_node(state, 0, 0, s_flat.astype(np.int32), 2)
+    n32, n64 = arrays[_mstar.A_N32], arrays[_mstar.A_N64]
+    n32[x, _mstar.F_G] = 3
+    n32[x, _mstar.F_H] = 10
+    _mstar._push(state, 0, x)
+    assert arrays[_mstar.A_HKEY][0] == 3 + 2.0 * 10
+    n64[x, _mstar.L_FWD] = x
+    _mstar._push(state, 0, x)
+    assert sorted(arrays[_mstar.A_HKEY][:2]) == [3 + 10, 3 + 2.0 * 10]
+    del arrays
+
+
+def test_a_sub_planner_replays_a_solved_path_for_a_start_that_differs_in_wait_counts():
+    # 6 agents in a small maze: sub-planners are asked again from starts whose agents parked on
+    # their goals have waited more or less; 142 searches without the replay, 73 with it.
+    grid = generate_maze(8, 0.3, 10, seed=13)
+    starts, goals = place_agents(grid, 6, 13)
+    paths = solve(grid, starts, goals, 2.0, costs="parked", stats=(stats := {}))
+    assert stats["searches"] < 100 and stats["reused"] > 0
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == stats["cost"]
+    opt, _ = cbsh_optimum(grid, starts, goals, "classic")
+    assert opt <= stats["cost"] <= 2 * opt
+    solve(grid, starts, goals, 2.0, costs="parked", reuse_solved=False, stats=(former := {}))
+    assert former["reused"] == 0 and former["searches"] > stats["searches"]
+
+
+def test_dominated_parked_children_are_not_searched_and_stay_exact():
+    # A child with the cells of a node already reached at no higher cost, and no fewer waits
+    # counted, is linked to that node: 1,840 expansions without it, 296 with it, same cost.
+    grid = generate_maze(8, 0.3, 10, seed=27)
+    starts, goals = place_agents(grid, 5, 27)
+    kw = {"costs": "parked", "prune_dominated": True}
+    paths = solve(grid, starts, goals, 2.0, stats=(stats := {}), **kw)
+    assert stats["dominated"] > 0 and stats["expanded"] < 600
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == stats["cost"]
+    for grid, starts, goals, opt in solvable_instances(40, seed=1):
+        paths = solve(grid, starts, goals, 1.0, stats=(stats := {}), **kw)
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert true_soc(paths, goals) == opt == stats["cost"]
+
+
+def test_the_race_resumes_its_searches_instead_of_starting_them_again():
+    # 8 agents, size 10, density 0.3, seed 0: three rounds of the race, but each state space's
+    # search starts once, and a later round carries on where the earlier one stopped.
+    grid = generate_maze(10, 0.3, 10, seed=0)
+    starts, goals = place_agents(grid, 8, 0)
+    paths = solve(grid, starts, goals, 2.0, stats=(stats := {}))
+    assert stats["tries"] >= 3 and stats["attempts"] == 2
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == stats["cost"]
 
 
 def test_free_wait_costs_count_no_wait_on_the_goal():

@@ -39,7 +39,10 @@ array rows and no Python object:
 A node whose agents all stand on their goals (parked, committed, finished or gone) ends a search. A
 sub-search that exhausts its graph proves that no node it expanded has a solution (each was
 reachable from its start): they are all marked :data:`DEAD`, so that later queries from any of
-them (a committed agent in another's way, over and over along a path) are answered at once.
+them (a committed agent in another's way, over and over along a path) are answered at once. In
+:data:`CLASSIC`, a query from a start whose cells are those of a node on a solved path (only wait
+counts of parked agents differ) replays that path where its cost stays within ε of the start's
+heuristic (:func:`_reuse`).
 
 Two choices keep numba fast and its disk cache sound:
 
@@ -90,7 +93,8 @@ A_NBR = 0  # (HW, 5) int32: the cell each action leads to, -1 if blocked (column
 A_DIST = 1  # (M, HW) int32: each agent's BFS distance to its goal, INF if unreachable
 A_GOAL = 2  # (M,) int32: goal cells
 A_PF = 3  # (2,) float64: inflation, time budget in seconds (then the deadline on _clock)
-A_PI = 4  # (8,) int64: recursive, OD, collision-set memory, M, model, pmax, pair-table V, trigger
+A_PI = 4  # (9,) int64: recursive, OD, collision-set memory, M, model, pmax, pair-table V,
+# trigger, CLASSIC shortcut flags
 A_N32 = 5  # (NC, 8) int32 node fields, see F_*
 A_N64 = 6  # (NC, 6) int64 node fields, see L_*
 A_CPOOL = 7  # (KC,) int32 node keys (vertices, then the movers' origins)
@@ -122,7 +126,9 @@ A_FREE = 31  # (F,) int32 the free cells
 A_PTAB = 32  # (S * V * V,) int32 pair tables, see _build_pair (V = F + 2)
 A_PSLOT = 33  # (M * M + 1,) int32 the pair table of agents (a, b), a < b, at a * M + b (-1 none),
 # then the number of tables built
-NUM_SLOTS = 34
+A_CANON = 34  # a map: canonical key hash -> a node of the current search (see _child)
+A_SOLVED = 35  # a map: canonical key hash -> a standard node on a solved path (see _reuse)
+NUM_SLOTS = 36
 
 # node int32 fields
 F_PLANNER = 0
@@ -182,6 +188,11 @@ K_BACKPROP = 15  # nodes visited by back-propagation
 K_FAILS = 21  # sub-searches that exhausted their graph
 K_FAIL_EXP = 22  # expansions of those sub-searches
 K_DEADPAIR = 24  # nodes found dead by a pair table (statistics)
+K_CANON = 25  # entries in the A_CANON map
+K_DOMINATED = 26  # children replaced by a node that dominates them (statistics, see _child)
+K_PAIR_NS = 27  # nanoseconds spent building pair tables (statistics)
+K_SOLVED = 28  # entries in the A_SOLVED map
+K_REUSED = 23  # sub-searches answered by another start's solved path (statistics, see _reuse)
 K_EXP = 29  # entries in EXP
 K_DEPTH = 30  # the search frame in progress
 K_INIT = 31  # the top search's start node
@@ -215,11 +226,13 @@ def allocate(
         goal: ``(M,)`` int32 goal cells.
         fparams: ``(2,)`` float64: the inflation ε >= 1 of the open-list key ``g + ε·h``, and the
             time budget in seconds (may be ``inf``).
-        iparams: ``(8,)`` int64: recursive, operator decomposition, collision-set memory, M, the
+        iparams: ``(9,)`` int64: recursive, operator decomposition, collision-set memory, M, the
             cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`, :data:`COMMIT`),
             ``pmax`` (:data:`CLASSIC`'s longest wait on a goal), ``V`` (the vertices of one agent
-            in a pair table, ``F + 2``; 0: no pair tables) and the expansions of a planner
-            after which it builds the pair tables of its agents.
+            in a pair table, ``F + 2``; 0: no pair tables), the expansions of a planner
+            after which it builds the pair tables of its agents, and the flags of the
+            :data:`CLASSIC` shortcuts (1: prune dominated children, see :func:`_child`; 2: replay
+            solved paths, see :func:`_reuse`; an ``(8,)`` array has neither).
         caps: ``(5,)`` int64 capacities of the pools (see ``POOL_*``).
         free: ``(F,)`` the free cells (flat), for the pair tables.
         tables: the room for pair tables (of ``V * V`` entries each), or the ``(ptab, pslot)``
@@ -266,6 +279,10 @@ def allocate(
     arrays[A_BPS] = np.empty((ec, 2), dtype=np.int64)
     arrays[A_FR] = np.zeros((m + 2, 8), dtype=np.int64)
     arrays[A_EXP] = np.empty(2 * nc, dtype=np.int64)
+    # The maps of the CLASSIC shortcuts, only as large as they need to be when in use.
+    flags = int(iparams[8]) if iparams.shape[0] > 8 and int(iparams[4]) == CLASSIC else 0
+    arrays[A_CANON] = np.full((pow2(2 * nc) if flags & 1 else 16, 2), -1, dtype=np.int64)
+    arrays[A_SOLVED] = np.full((pow2(nc) if flags & 2 else 16, 2), -1, dtype=np.int64)
     free = np.zeros(0, dtype=np.int32) if free is None else np.asarray(free, dtype=np.int32)
     fidx = np.full(hw, -1, dtype=np.int32)
     fidx[free] = np.arange(free.size, dtype=np.int32)
@@ -980,7 +997,10 @@ def _build_pair(T, a, b):
 
     Entry ``ia * V + ib`` is the least cost, under the table model, for the two agents to stand
     on their goals from vertices ``ia`` and ``ib`` (see :func:`_vidx`), :data:`INF` if they
-    cannot (or if the joint vertex is itself a collision).
+    cannot (or if the joint vertex is itself a collision). A backward Dijkstra from the goal
+    vertices over the joint graph, which is never stored: the predecessors of a joint vertex are
+    the pairs of each agent's predecessors (a short list per agent) that do not collide. A joint
+    step costs 0, 1 or 2, so the queue is three FIFO buckets (Dial's algorithm).
     """
     pi = _i64(T, A_PI)
     m = pi[3]
@@ -995,110 +1015,97 @@ def _build_pair(T, a, b):
     nbr, goal, free = _nbr(T), _i32(T, A_GOAL), _i32(T, A_FREE)
     hw = nbr.shape[0]
     f = free.shape[0]
-    ga, gb = goal[a], goal[b]
-    # The vertex code of each table index, per agent.
-    code = np.empty((2, v), dtype=np.int32)
-    for i in range(f):
-        code[0, i] = free[i]
-        code[1, i] = free[i]
-    code[0, f] = hw + ga
-    code[1, f] = hw + gb
-    code[0, f + 1] = -1
-    code[1, f + 1] = -1
-    # Which indices are vertices of the model: committed / finished and gone are not FREE_WAIT's.
+    ags = (a, b)
+    # Per agent: the vertex code, cell and goal flag of each table index, and its predecessors
+    # in compressed rows (index, the vertex the step leads to, its cost).
     nv = f if model == FREE_WAIT else (f + 1 if model == COMMIT else f + 2)
-    oa = np.empty(8, dtype=np.int32)
-    ob = np.empty(8, dtype=np.int32)
-    # Reverse edges in compressed rows: a count pass, then a fill pass.
-    start = np.zeros(vv + 1, dtype=np.int64)
-    for sweep in range(2):
-        if sweep == 1:
-            for t in range(vv):
-                start[t + 1] += start[t]
-            src = np.empty(start[vv], dtype=np.int32)
-            wgt = np.empty(start[vv], dtype=np.int8)
-            fill = start[:vv].copy()
-        for ia in range(nv):
-            ua = code[0, ia]
-            ca = _cell(ua, hw, ga)
-            na = _options(nbr, goal, a, ua, oa, model, 0)
-            for ib in range(nv):
-                ub = code[1, ib]
-                cb = _cell(ub, hw, gb)
-                if ca >= 0 and ca == cb:
-                    continue
-                if _at_goal(ua, ga, hw, model) and _at_goal(ub, gb, hw, model):
-                    continue  # a goal vertex: the search ends there
-                nb = _options(nbr, goal, b, ub, ob, model, 0)
-                s_idx = ia * v + ib
-                for x in range(na):
-                    va = oa[x]
-                    ja = _vidx(T, va, model)
-                    for y in range(nb):
-                        vb = ob[y]
-                        if _collide(ua, va, ga, ub, vb, gb, hw):
-                            continue
-                        t_idx = ja * v + _vidx(T, vb, model)
-                        if sweep == 0:
-                            start[t_idx + 1] += 1
-                        else:
-                            e = fill[t_idx]
-                            src[e] = s_idx
-                            wgt[e] = _cost(ua, va, ga, hw, model) + _cost(ub, vb, gb, hw, model)
-                            fill[t_idx] = e + 1
+    code = np.empty((2, v), dtype=np.int32)
+    cell = np.empty((2, v), dtype=np.int32)
+    home = np.zeros((2, v), dtype=np.bool_)
+    rstart = np.zeros((2, v + 1), dtype=np.int32)
+    rsrc = np.empty((2, 6 * v), dtype=np.int32)
+    rto = np.empty((2, 6 * v), dtype=np.int32)
+    rw = np.empty((2, 6 * v), dtype=np.int32)
+    out = np.empty(8, dtype=np.int32)
+    for s in range(2):
+        ag = ags[s]
+        g = goal[ag]
+        for i in range(f):
+            code[s, i] = free[i]
+        code[s, f] = hw + g
+        code[s, f + 1] = -1
+        for i in range(v):
+            cell[s, i] = _cell(code[s, i], hw, g)
+            home[s, i] = _at_goal(code[s, i], g, hw, model)
+        for i in range(nv):
+            for x in range(_options(nbr, goal, ag, code[s, i], out, model, 0)):
+                rstart[s, _vidx(T, out[x], model) + 1] += 1
+        for j in range(v):
+            rstart[s, j + 1] += rstart[s, j]
+        fill = rstart[s, :v].copy()
+        for i in range(nv):
+            u = code[s, i]
+            for x in range(_options(nbr, goal, ag, u, out, model, 0)):
+                j = _vidx(T, out[x], model)
+                e = fill[j]
+                rsrc[s, e] = i
+                rto[s, e] = out[x]
+                rw[s, e] = _cost(u, out[x], g, hw, model)
+                fill[j] = e + 1
+    ga, gb = goal[a], goal[b]
     tab = tab_all[slot * vv : (slot + 1) * vv]
     tab[:] = INF
-    # Dijkstra from the goal vertices; heap entries are (cost << 32) | index.
-    heap = np.empty(start[vv] + vv + 1, dtype=np.int64)
-    hs = 0
+    queue = np.empty((3, vv), dtype=np.int32)
+    qlen = np.zeros(3, dtype=np.int64)
     for ia in range(nv):
         for ib in range(nv):
-            ua = code[0, ia]
-            ub = code[1, ib]
-            ca = _cell(ua, hw, ga)
-            if ca >= 0 and ca == _cell(ub, hw, gb):
+            if cell[0, ia] >= 0 and cell[0, ia] == cell[1, ib]:
                 continue
-            if _at_goal(ua, ga, hw, model) and _at_goal(ub, gb, hw, model):
+            if home[0, ia] and home[1, ib]:
                 tab[ia * v + ib] = 0
-                heap[hs] = ia * v + ib
-                hs += 1
-    # (the entries so far are sorted: a heap)
-    while hs > 0:
-        top = heap[0]
-        hs -= 1
-        last = heap[hs]
-        i = 0
-        while True:
-            c = 2 * i + 1
-            if c >= hs:
-                break
-            if c + 1 < hs and heap[c + 1] < heap[c]:
-                c += 1
-            if heap[c] >= last:
-                break
-            heap[i] = heap[c]
-            i = c
-        if hs > 0:
-            heap[i] = last
-        dcur = np.int64(top >> 32)
-        t_idx = top & 0xFFFFFFFF
-        if dcur > tab[t_idx]:
+                queue[0, qlen[0]] = ia * v + ib
+                qlen[0] += 1
+    dcur = 0
+    empty = 0
+    while empty < 3:
+        q = dcur % 3
+        if qlen[q] == 0:
+            empty += 1
+            dcur += 1
             continue
-        for e in range(start[t_idx], start[t_idx + 1]):
-            sidx = src[e]
-            nd = dcur + wgt[e]
-            if nd < tab[sidx]:
-                tab[sidx] = nd
-                key = (nd << 32) | sidx
-                i = hs
-                hs += 1
-                while i > 0:
-                    par = (i - 1) // 2
-                    if heap[par] <= key:
-                        break
-                    heap[i] = heap[par]
-                    i = par
-                heap[i] = key
+        empty = 0
+        t = 0
+        # Zero-cost steps append to the bucket being read.
+        while t < qlen[q]:
+            tgt = queue[q, t]
+            t += 1
+            if tab[tgt] != dcur:
+                continue
+            ja = tgt // v
+            jb = tgt - ja * v
+            for ea in range(rstart[0, ja], rstart[0, ja + 1]):
+                ia = rsrc[0, ea]
+                ua = code[0, ia]
+                va = rto[0, ea]
+                ca = cell[0, ia]
+                for eb in range(rstart[1, jb], rstart[1, jb + 1]):
+                    ib = rsrc[1, eb]
+                    if ca >= 0 and ca == cell[1, ib]:
+                        continue
+                    if home[0, ia] and home[1, ib]:
+                        continue  # a goal vertex: the search ends there
+                    nd = dcur + rw[0, ea] + rw[1, eb]
+                    sidx = ia * v + ib
+                    if nd >= tab[sidx]:
+                        continue
+                    if _collide(ua, va, ga, code[1, ib], rto[1, eb], gb, hw):
+                        continue
+                    tab[sidx] = nd
+                    qb = nd % 3
+                    queue[qb, qlen[qb]] = sidx
+                    qlen[qb] += 1
+        qlen[q] = 0
+        dcur += 1
     pslot[a * m + b] = slot
     pslot[m * m] = slot + 1
     return True
@@ -1107,6 +1114,13 @@ def _build_pair(T, a, b):
 @numba.njit(cache=True)
 def _build_pairs(T, p):
     """Build the missing pair tables of planner ``p``'s agents (as long as there is room)."""
+    t0 = _clock()
+    _build_pairs_of(T, p)
+    _i64(T, A_CNT)[K_PAIR_NS] += np.int64((_clock() - t0) * 1e9)
+
+
+@numba.njit(cache=True)
+def _build_pairs_of(T, p):
     p32 = _p32(T)
     p32[p, Q_PAIRS] = 1
     ag = _agents(T, p)
@@ -1250,6 +1264,151 @@ def _get_node(T, p, r, key, n):
     return x
 
 
+# ------------------------------------------------------------------ dominated parked states
+# In CLASSIC, an agent parked on its goal after p waits (vertex goal + HW * p; its goal cell is
+# p = 0) differs from the same agent parked after p' > p waits only in what leaving costs: 1 + p
+# against 1 + p'. So two nodes of a planner with the same cells (vertices and movers' origins, the
+# wait counts dropped: their *canonical key*) where every agent's count in node y is at most its
+# count in node c stand in a simulation: every move sequence from c is one from y (same cells, so
+# the same conflicts, policies and collisions; a count past pmax only removes options from c), at
+# no greater cost, and it ends where c's ends or in a node that dominates it the same way. Hence
+# the cost to go of y is at most c's, and if y was reached in this search at g(y) <= g(c), every
+# path through c is matched by one through y costing no more: c need not be searched. Its parent
+# is linked to y instead (back-propagation edge, y's collision set), exactly as for a duplicate of
+# y reached at a cost no lower than g(y), so collisions met below y reach c's parent as they
+# would have through c, and A*'s bounds (optimal at ε = 1, within ε above) are those of the
+# search over the quotient graph. Without it, every extra wait of a parked agent makes a new node
+# and the search below it is repeated once per count.
+@numba.njit(cache=True, inline="always")
+def _wait_count(v, hw):
+    return v // hw if v >= hw else 0
+
+
+@numba.njit(cache=True)
+def _canon_hash(T, p, r, key, n):
+    """The hash of the canonical key (wait counts dropped) of planner ``p``'s node with OD index
+    ``r`` and key ``key[:n]``, or -1 if no agent of it stands on its goal (no other node has
+    that canonical key)."""
+    hw = _hw(T)
+    ag = _agents(T, p)
+    goal = _i32(T, A_GOAL)
+    k = ag.shape[0]
+    on_goal = False
+    for t in range(n):
+        if key[t] >= hw or (t < k and key[t] == goal[ag[t]]):
+            on_goal = True
+            break
+    if not on_goal:
+        return np.int64(-1)
+    h = _HASH_SEED ^ np.uint64(p * 64 + r + 0x5A5A)
+    for t in range(n):
+        c = key[t] % hw if key[t] >= hw else key[t]
+        h = (h ^ np.uint64(c + 1)) * _HASH_MUL
+    return np.int64(_mix(h) >> np.uint64(1))
+
+
+@numba.njit(cache=True)
+def _dominates(T, y, p, r, key, n, cost):
+    """Whether node ``y``, reached in planner ``p``'s current search, dominates the node of key
+    ``key[:n]`` reached at ``cost`` (same canonical key, no higher counts, g(y) <= cost)."""
+    n32, n64, cpool = _n32(T), _n64(T), _i32(T, A_CPOOL)
+    if n32[y, F_PLANNER] != p or n32[y, F_R] != r or n32[y, F_UPD] != _p32(T)[p, Q_UPD]:
+        return False
+    if n32[y, F_G] > cost:
+        return False
+    hw = _hw(T)
+    k = n - r
+    off = n64[y, L_OFF]
+    for t in range(n):
+        a = cpool[off + t]
+        b = key[t]
+        if (a % hw if a >= hw else a) != (b % hw if b >= hw else b):
+            return False
+        if t < k and _wait_count(a, hw) > _wait_count(b, hw):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _canon_put(T, h, x, slot=A_CANON, count=K_CANON):
+    """Make node ``x`` the representative of canonical hash ``h`` in map ``slot`` (A_CANON or
+    A_SOLVED, its entries counted at ``count``; the map is cleared when half full: it only saves
+    work)."""
+    tab = _map(T, slot)
+    cnt = _i64(T, A_CNT)
+    mask = tab.shape[0] - 1
+    i = np.int64(_mix(h) & np.uint64(mask))
+    while True:
+        k = tab[i, 0]
+        if k == h:
+            tab[i, 1] = x
+            return
+        if k < 0:
+            if 2 * (cnt[count] + 1) > tab.shape[0]:
+                tab[:] = -1
+                cnt[count] = 0
+                i = np.int64(_mix(h) & np.uint64(mask))
+                continue
+            cnt[count] += 1
+            tab[i, 0] = h
+            tab[i, 1] = x
+            return
+        i = (i + 1) & mask
+
+
+@numba.njit(cache=True)
+def _child(T, p, r, key, n, cost):
+    """The node to relax for planner ``p``'s child of OD index ``r`` and key ``key[:n]`` reached
+    at ``cost``: the child itself (made on first sight, see :func:`_get_node`), or, in CLASSIC,
+    a node of the current search that dominates it (see above); -1 on overflow. The node with the
+    lowest g per canonical key is kept as the one to compare with."""
+    pi = _i64(T, A_PI)
+    if pi[4] != CLASSIC or (pi.shape[0] > 8 and pi[8] & 1 == 0):
+        return _get_node(T, p, r, key, n)
+    h = _canon_hash(T, p, r, key, n)
+    if h < 0:
+        return _get_node(T, p, r, key, n)
+    n32 = _n32(T)
+    rep = _map_get(_map(T, A_CANON), h)
+    live = rep >= 0 and _dominates(T, rep, p, r, key, n, INF - 1)
+    if live and _dominates(T, rep, p, r, key, n, cost):
+        # A solved path through the child itself is still worth taking.
+        x = _find_node(T, p, r, key, n)
+        if x < 0 or _n64(T)[x, L_FWD] < 0:
+            _i64(T, A_CNT)[K_DOMINATED] += 1
+            return rep
+    x = _get_node(T, p, r, key, n)
+    if x < 0:
+        return x
+    g = n32[x, F_G]
+    if cost < g and not (n32[x, F_FLAGS] & CLOSED and _f64(T, A_PF)[0] != 1.0):
+        g = cost
+    if g < INF and (not live or g < n32[rep, F_G]):
+        _canon_put(T, h, x)
+    return x
+
+
+@numba.njit(cache=True)
+def _find_node(T, p, r, key, n):
+    """The node of planner ``p`` with OD index ``r`` and key ``key[:n]``, -1 if there is none
+    (nothing made or reset)."""
+    n32, n64, cpool, htab = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_HTAB)
+    h = _hash_ints(p * 64 + r, key, n)
+    x = htab[h & (htab.shape[0] - 1)]
+    while x >= 0:
+        if n64[x, L_HASH] == h and n32[x, F_PLANNER] == p and n32[x, F_R] == r:
+            off = n64[x, L_OFF]
+            same = True
+            for t in range(n):
+                if cpool[off + t] != key[t]:
+                    same = False
+                    break
+            if same:
+                return x
+        x = n64[x, L_HNEXT]
+    return np.int64(-1)
+
+
 @numba.njit(cache=True, inline="always")
 def _heap_less(hkey, hval, i, j):
     if hkey[i] != hkey[j]:
@@ -1272,8 +1431,8 @@ def _heap_swap(hkey, hval, i, j):
 
 @numba.njit(cache=True)
 def _push(T, d, x):
-    """Open node ``x`` in frame ``d``'s heap: key ``g + ε·h``, ties to the smaller ``h``, then to
-    the newer node."""
+    """Open node ``x`` in frame ``d``'s heap: key ``g + ε·h`` (``g + h`` on a solved path, see
+    below), ties to the smaller ``h``, then to the newer node."""
     n32, cnt, fr = _n32(T), _i64(T, A_CNT), _fr(T)
     hkey, hval = _f64(T, A_HKEY), _hval(T)
     base = fr[d, R_HBASE]
@@ -1287,7 +1446,15 @@ def _push(T, d, x):
     h = n32[x, F_H]
     seq = cnt[K_SEQ]
     cnt[K_SEQ] = seq + 1
-    hkey[i] = g + _f64(T, A_PF)[0] * h
+    if _n64(T)[x, L_FWD] >= 0 and _i64(T, A_PI)[4] != VANISH:
+        # On a solved path h is that path's cost to go: the key is the cost of a whole solution,
+        # so a search from near a solved start takes the cached path instead of first expanding
+        # the inflated heuristic's depression. In VANISH (the recorder's lifelong calls) the
+        # eager cached paths made one call of 1,000 demonstration episodes time out (2.7 million
+        # expansions, against 0.15 at most before): there the key stays inflated.
+        hkey[i] = g + h
+    else:
+        hkey[i] = g + _f64(T, A_PF)[0] * h
     hval[i, 0] = h
     hval[i, 1] = -seq
     hval[i, 2] = x
@@ -1492,7 +1659,7 @@ def _expand_od(T, d, p, x, again):
             j += 1
         if ok:
             rj = 0 if j == k else j
-            child = _get_node(T, p, rj, key, k + rj)
+            child = _child(T, p, rj, key, k + rj, cost)
             if child < 0:
                 return col_acc
             col_acc = _merge(T, col_acc, _relax(T, d, x, child, cost, j < k, again))
@@ -1552,7 +1719,7 @@ def _expand_joint(T, d, p, x, again):
         cost = g0
         for t in range(k):
             cost += _cost(cur[t], key[t], goal[ag[t]], hw, model)
-        child = _get_node(T, p, 0, key, k)
+        child = _child(T, p, 0, key, k, cost)
         if child < 0:
             return col_acc
         col_acc = _merge(T, col_acc, _relax(T, d, x, child, cost, False, again))
@@ -1646,7 +1813,10 @@ def _expand_rm(T, d, p, x, again):
         if n64[sn, L_FWD] < 0:
             if n32[sn, F_FLAGS] & DEAD:
                 return OK, np.int64(0), np.int64(-1), np.int64(-1)  # no successor
-            return NEED, np.int64(0), sp, sn
+            if model != CLASSIC or pi.shape[0] <= 8 or pi[8] & 2 == 0 or not _reuse(T, sp, sn):
+                return NEED, np.int64(0), sp, sn
+            if cnt[K_STATUS] != OK:
+                return OVERFLOW, np.int64(0), np.int64(-1), np.int64(-1)
         y = n64[sn, L_FWD]
         while n32[y, F_R] != 0:
             y = n64[y, L_FWD]
@@ -1656,12 +1826,12 @@ def _expand_rm(T, d, p, x, again):
                 new[loc[t]] = cpool[yoff + t]
     col_acc = _joint_conflicts(T, ag, cur, new)
     if col_acc == 0:
-        child = _get_node(T, p, 0, new, k)
-        if child < 0:
-            return OVERFLOW, np.int64(0), np.int64(-1), np.int64(-1)
         cost = n32[x, F_G]
         for j in range(k):
             cost += _cost(cur[j], new[j], goal[ag[j]], hw, model)
+        child = _child(T, p, 0, new, k, cost)
+        if child < 0:
+            return OVERFLOW, np.int64(0), np.int64(-1), np.int64(-1)
         before = n32[child, F_G]
         col_acc = _relax(T, d, x, child, cost, False, again)
         if n32[child, F_G] < before:
@@ -1670,16 +1840,153 @@ def _expand_rm(T, d, p, x, again):
 
 
 @numba.njit(cache=True)
+def _left_extra(stint, left, diff):
+    """The extra cost paid so far by the replay's agents that have left their goals."""
+    e = np.int64(0)
+    for t in range(stint.shape[0]):
+        if stint[t] and left[t]:
+            e += diff[t]
+    return e
+
+
+@numba.njit(cache=True)
+def _replay_key(T, p, x, skey, stint, left, diff, i, key):
+    """Fill ``key`` with the vertices of step ``i`` of the replay (see :func:`_reuse`) along the
+    solved node ``x``: ``x``'s vertices, but an agent of ``stint`` that has not left its goal
+    yet has its own count, ``i`` waits more than in ``skey``. Marks in ``left`` the agents
+    that leave at this step; -1 if one of them can no longer leave (past ``pmax``)."""
+    n64, cpool = _n64(T), _i32(T, A_CPOOL)
+    hw = _hw(T)
+    pmax = _i64(T, A_PI)[5]
+    goal = _i32(T, A_GOAL)
+    ag = _agents(T, p)
+    xo = n64[x, L_OFF]
+    for t in range(key.shape[0]):
+        v = cpool[xo + t]
+        g = goal[ag[t]]
+        if stint[t] and not left[t]:
+            c = _wait_count(skey[t], hw) + i
+            if c > pmax:
+                return -1  # it stays for good before the path's end: no replay
+            if _at_goal(v, g, hw, CLASSIC):
+                v = g + hw * c
+            else:
+                left[t] = True
+        key[t] = v
+    return 0
+
+
+@numba.njit(cache=True)
+def _reuse(T, p, sn):
+    """Answer a query of planner ``p`` from its standard node ``sn`` with a solved path of
+    another start of the same cells (CLASSIC; see the dominance note above ``_wait_count``):
+    True if ``sn`` now leads along forward pointers to a goal node, False if a search is needed.
+
+    Let ``y`` be a node on a solved path whose canonical key is ``sn``'s. An agent whose wait
+    count differs between them stands on its goal in both; replayed from ``sn``, every step of
+    ``y``'s path keeps its cells, so it stays conflict-free, and costs the same except that each
+    such agent pays its own count when it first leaves its goal (``p_sn - p_y`` more, or less),
+    provided its count is still at most ``pmax`` then. The replayed path is taken only if its
+    cost ``C`` is at most ``ε · h(sn)``, with ``h`` admissible: then ``C <= ε · C*(sn)``, the
+    bound a search from ``sn`` would give. Its nodes are made, with forward pointers and their
+    exact costs to go, as a search's solution would leave them.
+    """
+    n32, n64, cpool, cnt = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_CNT)
+    k = _p32(T)[p, Q_K]
+    off = n64[sn, L_OFF]
+    skey = cpool[off : off + k]
+    h = _canon_hash(T, p, 0, skey, k)
+    if h < 0:
+        return False
+    y = _map_get(_map(T, A_SOLVED), h)
+    if y < 0 or y == sn or n32[y, F_PLANNER] != p or n32[y, F_R] != 0 or n64[y, L_FWD] < 0:
+        return False
+    hw = _hw(T)
+    yoff = n64[y, L_OFF]
+    # Agents whose count differs: their count in sn, and the difference they pay on leaving.
+    diff = np.zeros(k, dtype=np.int64)
+    stint = np.zeros(k, dtype=np.bool_)
+    for t in range(k):
+        a = cpool[yoff + t]
+        b = skey[t]
+        if (a % hw if a >= hw else a) != (b % hw if b >= hw else b):
+            return False  # a hash collision
+        if a != b:
+            stint[t] = True
+            diff[t] = _wait_count(b, hw) - _wait_count(a, hw)
+    key = np.empty(k, dtype=np.int32)
+    left = np.zeros(k, dtype=np.bool_)
+    # First pass: validity and cost of the replay, up to its end or to the first replayed node
+    # already on a solved path (whose own forward pointers are then kept).
+    total = np.int64(n32[y, F_H])
+    x = y
+    i = 0
+    stop = -1
+    while n64[x, L_FWD] != x:
+        x = n64[x, L_FWD]
+        if n32[x, F_R] != 0:
+            continue
+        i += 1
+        if _replay_key(T, p, x, skey, stint, left, diff, i, key) == -1:
+            return False
+        found = _find_node(T, p, 0, key, k)
+        if found == sn or (found >= 0 and n32[found, F_FLAGS] & DEAD):
+            return False
+        if found >= 0 and n64[found, L_FWD] >= 0:
+            stop = i
+            # The cost of the replayed prefix, then the found node's own cost to go.
+            total = n32[y, F_H] - n32[x, F_H] + _left_extra(stint, left, diff) + n32[found, F_H]
+            break
+    if stop < 0:
+        total = np.int64(n32[y, F_H]) + _left_extra(stint, left, diff)
+    if total > _f64(T, A_PF)[0] * n32[sn, F_H]:
+        return False
+    # Second pass: make the replayed nodes, each with its cost to go.
+    left[:] = False
+    cur = np.int64(sn)
+    n32[sn, F_H] = total
+    x = y
+    i = 0
+    while n64[x, L_FWD] != x:
+        x = n64[x, L_FWD]
+        if n32[x, F_R] != 0:
+            continue
+        i += 1
+        _replay_key(T, p, x, skey, stint, left, diff, i, key)
+        nx = _get_node(T, p, 0, key, k)
+        if nx < 0:
+            return False
+        n64[cur, L_FWD] = nx
+        cur = nx
+        if i == stop:
+            break
+        n32[nx, F_H] = total - (n32[y, F_H] - n32[x, F_H] + _left_extra(stint, left, diff))
+    if stop < 0:
+        n64[cur, L_FWD] = cur
+    cnt[K_REUSED] += 1
+    return True
+
+
+@numba.njit(cache=True)
 def _backtrack(T, x):
     """Set forward pointers from the search's start to ``x`` (which leads to the goal) and raise
     each node's heuristic to its now-known cost to go."""
     n32, n64 = _n32(T), _n64(T)
+    classic = _i64(T, A_PI)[4] == CLASSIC
+    cpool = _i32(T, A_CPOOL)
     prev = np.int64(-1)
     cur = np.int64(x)
     while True:
         if prev >= 0:
             n64[cur, L_FWD] = prev
             n32[cur, F_H] = n32[prev, F_H] + n32[prev, F_G] - n32[cur, F_G]
+        if classic and n32[cur, F_R] == 0:
+            # Other starts of the same cells may follow this path (see _reuse).
+            p = n32[cur, F_PLANNER]
+            off = n64[cur, L_OFF]
+            h = _canon_hash(T, p, 0, cpool[off : off + _p32(T)[p, Q_K]], _p32(T)[p, Q_K])
+            if h >= 0:
+                _canon_put(T, h, cur, A_SOLVED, K_SOLVED)
         back = n64[cur, L_BACK]
         if back == cur:
             return
@@ -1708,6 +2015,12 @@ def _start(T, d, p, init):
     n64[init, L_BACK] = init
     n32[init, F_FLAGS] |= OPEN
     _push(T, d, init)
+    if _i64(T, A_PI)[4] == CLASSIC:
+        off = n64[init, L_OFF]
+        key = _i32(T, A_CPOOL)[off : off + p32[p, Q_K]]
+        h = _canon_hash(T, p, 0, key, key.shape[0])
+        if h >= 0:
+            _canon_put(T, h, init)
 
 
 @numba.njit(cache=True, inline="always")
@@ -1939,12 +2252,27 @@ def grow(arrays: list[np.ndarray], caps: np.ndarray) -> tuple[tuple[int, ...], l
         A_EXP: int(cnt[K_EXP]),
     }
     for slot in range(NUM_SLOTS):
-        if slot in (A_NBR, A_DIST, A_GOAL, A_PF, A_PI, A_HTAB, A_BPS, A_PTAB, A_PSLOT):
+        if slot in (
+            A_NBR,
+            A_DIST,
+            A_GOAL,
+            A_PF,
+            A_PI,
+            A_HTAB,
+            A_BPS,
+            A_PTAB,
+            A_PSLOT,
+            A_CANON,
+            A_SOLVED,
+        ):
             continue
         if slot in used:
             new[slot][: used[slot]] = old[slot][: used[slot]]
         else:
             new[slot][...] = old[slot]
+    # The map of dominating nodes only saves work: the larger one starts empty.
+    new[A_CNT][K_CANON] = 0
+    new[A_CNT][K_SOLVED] = 0
     rehash(state)
     return state, new
 

@@ -10,7 +10,8 @@ lifelong tests, ε = 10 one-shot, 60 s per call). Subdimensional expansion (Wagn
   back-propagated to every ancestor, reopening those whose set grew;
 - recursion (rM*): collision sets merge only when they overlap; each disjoint set is handed to
   its own sub-planner, a recursive M* over those agents alone, whose optimal joint path the set
-  then follows (sub-planner solutions are cached and reused from every node on them); a planner
+  then follows (sub-planner solutions are cached and reused from every node on them, and in the
+  ``parked`` space from starts that differ from such a node only in wait counts); a planner
   branches itself only when its set covers all its agents;
 - operator decomposition (OD, Standley 2010): within a joint step one agent moves at a time,
   through intermediate nodes, so a node has at most 5 children instead of 5^k;
@@ -71,7 +72,8 @@ RACE_NODES = 1 << 12
 PAIR_MAX_V = 720
 PAIR_BYTES = 64 << 20
 #: A planner builds the pair tables of its agents once it has expanded this many times V^2
-#: nodes (a table costs about as much as V^2 / 4 expansions).
+#: nodes. A table costs about as much as V^2 / 20 expansions (24 ms at V = 577), but building
+#: them earlier (0.1) made the benchmark grid slower: the search is sensitive to when they come.
 PAIR_TRIGGER = 0.5
 _MODEL_NAMES = {_mstar.CLASSIC: "parked", _mstar.COMMIT: "commit"}
 
@@ -101,6 +103,8 @@ def solve(
     initial_nodes: int = INITIAL_NODES,
     stats: dict | None = None,
     pair_tables: bool = True,
+    prune_dominated: bool = False,
+    reuse_solved: bool = True,
 ) -> np.ndarray:
     """Joint paths from ``starts`` to ``goals`` by ODrM*.
 
@@ -126,10 +130,22 @@ def solve(
         pair_tables: (ε > 1 only) a planner that has expanded more nodes than a pair table
             costs builds the exact two-agent costs to go of its agents' pairs, and its heuristic
             adds their excess over the single-agent distances for disjoint pairs (a lower bound).
+        prune_dominated: (``parked`` space) a child with the same cells as a node already
+            reached in the search at no higher cost, and no fewer waits counted for any parked
+            agent, is not searched again (see :func:`primal2.planners._mstar._child`; false: the
+            former search, for comparisons).
+        reuse_solved: (``parked`` space) a sub-planner asked from a start whose cells are those of
+            a node on a path it already solved (only wait counts differ) replays that path when
+            its cost stays within ε of the start's heuristic, instead of searching (see
+            :func:`primal2.planners._mstar._reuse`; false: the former search).
         stats: if given, filled with search statistics of the search that answered
             (``expanded``, ``nodes``, ``planners``, ``searches``, ``per_planner``: agents,
-            searches and expansions of each planner), ``tries`` (searches started by the race),
-            ``model`` (the state space that answered) and ``cost``, the solution's cost.
+            searches and expansions of each planner), ``tries`` (rounds of the race),
+            ``attempts`` (searches started: a raced search that fills its round's budget is
+            resumed in the next round, not started again), ``dominated`` and ``reused`` (the
+            two ``parked`` shortcuts above, counted), ``pair_seconds`` (the pair-table builds,
+            every search of the race, also filled when the call times out), ``model`` (the
+            state space that answered) and ``cost``, the solution's cost.
 
     Returns:
         ``(T + 1, M, 2)`` int64 joint paths; ``paths[0]`` are the starts and every agent stands on
@@ -204,6 +220,10 @@ def solve(
     # The tables depend on the instance only: every search of the race shares them.
     tables: int | tuple = ntab
     attempts = grown = tries = 0
+    # A raced search that fills its round's budget stops between two expansions (GROW) and is
+    # kept: the next round grows its pools and resumes it, so no round redoes an earlier one.
+    paused: dict[int, tuple] = {}
+    pair_ns: dict[int, int] = {}
     for mdl, budget in rounds:
         tries += 1
         start_codes = s_flat.astype(np.int32)
@@ -219,6 +239,7 @@ def solve(
                 pmax,
                 v if ntab else 0,
                 pair_trigger,
+                prune_dominated | reuse_solved << 1,
             ],
             np.int64,
         )
@@ -227,19 +248,27 @@ def solve(
         caps = np.array([nodes, nodes * (m + 4), 2 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
         try:
             while True:
-                attempts += 1
-                fparams[1] = t_end - time.perf_counter()
-                state, arrays = _mstar.allocate(
-                    nbr, dist, goal32, fparams, iparams, caps, free, tables
-                )
-                if ntab:
-                    tables = (arrays[_mstar.A_PTAB], arrays[_mstar.A_PSLOT])
-                status, init = _mstar.search(state, start_codes)
+                if mdl in paused:
+                    state, arrays, caps, init = paused.pop(mdl)
+                    status = _mstar.GROW
+                else:
+                    attempts += 1
+                    fparams[1] = t_end - time.perf_counter()
+                    state, arrays = _mstar.allocate(
+                        nbr, dist, goal32, fparams, iparams, caps, free, tables
+                    )
+                    if ntab:
+                        tables = (arrays[_mstar.A_PTAB], arrays[_mstar.A_PSLOT])
+                    status, init = _mstar.search(state, start_codes)
                 while status == _mstar.GROW:
                     # Larger node pools, same search: it carries on where it stopped.
                     if time.perf_counter() > t_end:
                         raise SolverTimeout("ODrM* ran past its deadline")
-                    _grow_node_pools(caps, budget, budget < max_nodes)
+                    try:
+                        _grow_node_pools(caps, budget, budget < max_nodes)
+                    except _OutOfBudget:
+                        paused[mdl] = (state, arrays, caps, init)
+                        raise
                     grown += 1
                     state, arrays = _mstar.grow(arrays, caps)
                     status, init = _mstar.resume(state)
@@ -256,15 +285,25 @@ def solve(
                     raise SolverTimeout("ODrM* ran past its deadline")
         except _OutOfBudget:
             continue
+        finally:
+            # Table builds, over every search of the race (also when the call times out).
+            pair_ns[mdl] = int(arrays[_mstar.A_CNT][_mstar.K_PAIR_NS])
+            if stats is not None:
+                stats["pair_seconds"] = sum(pair_ns.values()) * 1e-9
         break
     else:
         raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
+    paused.clear()
     if stats is not None:
         stats.update(
             expanded=int(cnt[_mstar.K_EXPANDED]),
             nodes=int(cnt[_mstar.K_NODES]),
             edges=int(cnt[_mstar.K_EDGES]),
             back_propagated=int(cnt[_mstar.K_BACKPROP]),
+            # Children replaced by a node of the same cells with fewer waits counted (parked).
+            dominated=int(cnt[_mstar.K_DOMINATED]),
+            # Sub-planner queries answered by replaying another start's solved path (parked).
+            reused=int(cnt[_mstar.K_REUSED]),
             # Sub-searches that ran dry (no solution from their start), and their expansions.
             failed=int(cnt[_mstar.K_FAILS]),
             failed_expanded=int(cnt[_mstar.K_FAIL_EXP]),
@@ -275,7 +314,7 @@ def solve(
             attempts=attempts,
             grown=grown,
             capacity=int(caps[_mstar.POOL_NODES]),
-            # The race: searches started, and the state space of the one that answered.
+            # The race: rounds run, and the state space of the search that answered.
             tries=tries,
             model=_MODEL_NAMES.get(mdl, costs),
             # Per planner: (agents, searches, expansions), the top planner first.
