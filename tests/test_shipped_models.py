@@ -12,7 +12,7 @@ from primal2.env.config import ObservationConfig, PredictionAgents
 from primal2.env.environment import Environment
 from primal2.errors import CheckpointError
 from primal2.planners.base import make_planner
-from primal2.planners.config import PolicyPlannerConfig
+from primal2.planners.config import PolicyPlannerConfig, Shield
 from primal2.policy.checkpoint import load_checkpoint
 from primal2.world.maze import generate_maze
 
@@ -61,6 +61,7 @@ def test_shipped_model_loads_small_and_runnable(name):
         ("primal2_oneshot", "oneshot"),
         ("primal", "primal"),
         ("primal2_free", "free"),
+        ("primal2_shield", "free"),
     ],
 )
 def test_planner_options_select_the_shipped_models(option, name):
@@ -85,6 +86,15 @@ def test_planner_primal2_free_runs_without_any_move_rule():
     c = compose_config("planner=primal2_free").conventions
     assert (c.corridor_blocking, c.no_reversing, c.no_return, c.no_following) == (False,) * 4
     assert compose_config("planner=primal2").conventions.no_following
+
+
+def test_planner_primal2_shield_is_the_free_model_under_the_pibt_shield():
+    cfg = compose_config("planner=primal2_shield")
+    assert (cfg.planner.shield, cfg.planner.shield_weight) == (Shield.pibt, 0.0)
+    c = cfg.conventions
+    assert (c.corridor_blocking, c.no_reversing, c.no_return, c.no_following) == (False,) * 4
+    assert compose_config("planner=primal2_free").planner.shield is None
+    assert compose_config("planner=primal2_shield", "planner.shield_weight=0.05").planner.shield
 
 
 @pytest.mark.parametrize("name", sorted(models.SHIPPED))
