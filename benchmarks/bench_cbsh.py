@@ -8,7 +8,9 @@ expanded constraint-tree nodes on the instances every solver solved with the rat
 first solver (plain CBS, all techniques off, unless ``--no-plain``), and its expansions per CPU
 second over all the cell's instances, solved or not (how fast it searches where it times out),
 and its rectangle branchings over the cell's instances (``rect``; ``late``: those that an agent
-enters after t = 0, at an MDD singleton of its path, which only ``rectangle_mdd`` finds).
+enters after t = 0, at an MDD singleton of its path, which only ``rectangle_mdd`` finds), and
+per instance the cost, or the lower bound of the optimum a search reached when it stopped
+(``bound``).
 ``--maps NAME ...`` runs the MovingAI maps shipped in ``primal2/maps`` (e.g. ``maze-32-32-4``)
 instead of generated mazes, with the environment's placement (seed = instance index), so
 instance 0 is the first planning call of an episode of seed 0.
@@ -17,18 +19,21 @@ The paper's limit is 60 s; the default here is shorter, since the benchmark runs
 on a small shared machine. Costs are classic MAPF (agents stay on their goals) by default, or
 the paper's one-shot MAPF (agents vanish on arrival) with ``--mode oneshot``. Times are CPU
 seconds of this process (``time.process_time``), so other work on the machine does not inflate
-them; the time limit itself is wall time, as a planning call's.
+them; the time limit itself is wall time, as a planning call's, or with ``--cpu-time`` CPU time
+(on a loaded machine, both revisions of ``--against`` then get the same CPU time).
 
 ``--against REV`` also runs the CBSH-RCT variants of git revision ``REV`` (its ``cbsh``,
 ``cbs_reasoning``, ``low_level`` and, where it has them, ``_cover`` and ``_cbs_pair`` modules,
 loaded beside the current ones) on the same instances, so a change is measured before and after in one process.
+``--variant NAME:KEY=VALUE,...`` adds the current CBSH-RCT under other planner keys.
 ``--profile N`` then runs the current CBSH-RCT variants once more on the last cell's instances
 under the profiler (outside the timings) and prints the N entries with the most own CPU time.
 
     python benchmarks/bench_cbsh.py [--time-limit 10] [--instances 5] [--sizes 20 40]
                                     [--agents 8 16 32 64] [--heuristics wdg dg] [--quick]
                                     [--mode oneshot] [--against HEAD] [--profile 15] [--no-plain]
-                                    [--maps maze-32-32-4]
+                                    [--maps maze-32-32-4] [--cpu-time]
+                                    [--variant nocbs:wdg_node_limit=0]
 """
 
 from __future__ import annotations
@@ -69,20 +74,24 @@ def load_revision(rev: str):
 
 
 def run(
-    grid, starts, goals, options, stay: bool, limit: float, impl=None, profile=None
-) -> tuple[bool, float, int, int, int, int]:
-    """``(solved, CPU seconds, expanded nodes, cost, rectangle branchings, late ones)`` of one
-    search (``impl``: the ``(cbsh, low_level)`` modules to run, default the current ones)."""
+    grid, starts, goals, options, stay: bool, limit: float, impl=None, profile=None, cpu=False
+) -> tuple[bool, float, int, int, int, int, int]:
+    """``(solved, CPU seconds, expanded nodes, cost, rectangle branchings, late ones, lower
+    bound)`` of one search (``impl``: the ``(cbsh, low_level)`` modules to run, default the
+    current ones; ``cpu``: ``limit`` counts CPU seconds of this process, not wall seconds)."""
     search_cls, low_cls = (
         (CBSSearch, SpaceTimeAStar) if impl is None else (impl[0].CBSSearch, impl[1].SpaceTimeAStar)
     )
+    if cpu:
+        search_cls = cpu_bound(search_cls, time.process_time() + limit)
     search = search_cls(
         low_cls(grid),
         grid.flat(starts),
         grid.flat(goals),
         stay,
         options,
-        deadline=time.perf_counter() + limit,
+        # Under --cpu-time, the two-agent sub-searches (own class) get no wall deadline either.
+        deadline=None if cpu else time.perf_counter() + limit,
     )
     t0 = time.process_time()
     if profile is not None:
@@ -90,11 +99,34 @@ def run(
     try:
         res = search.solve()
     except (SolverTimeout, NoSolution):
-        return False, time.process_time() - t0, search.stats.expanded, -1, *rectangles(search)
+        cpu = time.process_time() - t0
+        return False, cpu, search.stats.expanded, -1, *rectangles(search), bound(search)
     finally:
         if profile is not None:
             profile.disable()
-    return True, time.process_time() - t0, res.stats.expanded, res.cost, *rectangles(search)
+    cpu = time.process_time() - t0
+    return True, cpu, res.stats.expanded, res.cost, *rectangles(search), res.cost
+
+
+def cpu_bound(search_cls, deadline: float):
+    """``search_cls`` with its deadline on this process's CPU clock (``time.process_time``), so
+    that on a loaded machine a search of either revision gets the same CPU time."""
+
+    def _check_time(self) -> None:
+        if time.process_time() > deadline:
+            raise SolverTimeout("past the CPU-time limit")
+
+    return type(f"CPUBound{search_cls.__name__}", (search_cls,), {"_check_time": _check_time})
+
+
+def bound(search) -> int:
+    """The lower bound a stopped search reached: the largest ``f`` it popped, where it counts
+    it, else (a former revision) the smallest ``f`` left open, which can exceed the bound by the
+    node it was expanding."""
+    lb = getattr(search.stats, "lower_bound", None)
+    if lb is not None:
+        return int(lb)
+    return int(min(search._open)[0]) if search._open else -1
 
 
 def rectangles(search) -> tuple[int, int]:
@@ -102,6 +134,25 @@ def rectangles(search) -> tuple[int, int]:
     revision does not count the latter)."""
     stats = search.stats
     return stats.kinds.get("rectangle", 0), getattr(stats, "late_rectangles", 0)
+
+
+def parse_variant(spec: str) -> tuple[str, dict]:
+    """``("name", {key: value})`` of ``--variant name:key=value,...`` (ints, floats, true/false)."""
+    name, _, body = spec.partition(":")
+    keys = {}
+    for item in filter(None, body.split(",")):
+        key, sep, raw = item.partition("=")
+        if not sep or key not in CBSHConfig.__dataclass_fields__:
+            sys.exit(f"--variant {spec}: {item!r} is not KEY=VALUE of a planner key")
+        low = raw.lower()
+        if low in ("true", "false"):
+            keys[key] = low == "true"
+        else:
+            try:
+                keys[key] = int(raw)
+            except ValueError:
+                keys[key] = float(raw)
+    return name, keys
 
 
 def median(xs) -> float:
@@ -124,6 +175,18 @@ def main() -> None:
     ap.add_argument("--mode", choices=["classic", "oneshot"], default="classic")
     ap.add_argument("--density", type=float, default=0.3)
     ap.add_argument("--corridor-length", type=int, default=10)
+    ap.add_argument(
+        "--cpu-time",
+        action="store_true",
+        help="the time limit counts this process's CPU seconds (a loaded machine slows no one)",
+    )
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME:KEY=VALUE,...",
+        help="also run the current CBSH-RCT with these planner keys (e.g. nocbs:wdg_node_limit=0)",
+    )
     ap.add_argument("--quick", action="store_true", help="2 instances, 2 s, size 20, 8-16 agents")
     ap.add_argument("--against", metavar="REV", help="also run CBSH-RCT of this git revision")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="print N profile rows")
@@ -135,12 +198,16 @@ def main() -> None:
     if args.quick:
         args.instances, args.time_limit, args.sizes, args.agents = 2, 2.0, [20], [8, 16]
     stay = args.mode == "classic"
+    cpu = args.cpu_time
     solvers: dict = {} if args.no_plain else {"CBS": (CBSHConfig.plain(), None)}
     old = load_revision(args.against) if args.against else None
     for h in args.heuristics:
         solvers[f"CBSH-RCT/{h}"] = (CBSHConfig(heuristic=Heuristic(h)), None)
         if old is not None:
             solvers[f"{h}@{args.against}"] = (CBSHConfig(heuristic=Heuristic(h)), old)
+        for spec in args.variant:
+            name, keys = parse_variant(spec)
+            solvers[f"{h}/{name}"] = (CBSHConfig(heuristic=Heuristic(h), **keys), None)
     warm_up()
     warm_up_cover()
     warm_up_pair()
@@ -159,7 +226,7 @@ def main() -> None:
     )
     header = f"{'size':>4} {'agents':>6} {'solver':<14} {'success':>7} {'med s':>7} "
     header += f"{'med nodes':>10} {'nodes vs ' + next(iter(solvers)):>13} {'nodes/s':>8}"
-    print(header + f" {'rect':>5} {'late':>5}")
+    print(header + f" {'rect':>5} {'late':>5} {'bound':>9}")
     maps = {}
     for name in args.maps or []:
         path = ROOT / "primal2" / "maps" / f"{name}.map"
@@ -183,7 +250,9 @@ def main() -> None:
                 distance_fields(grid).slots(grid.free_flat)
                 last_cell.append((grid, starts, goals))
                 for name, (opt, impl) in solvers.items():
-                    rows[name].append(run(grid, starts, goals, opt, stay, args.time_limit, impl))
+                    rows[name].append(
+                        run(grid, starts, goals, opt, stay, args.time_limit, impl, None, cpu)
+                    )
                 costs = {r[-1][3] for r in rows.values() if r[-1][0]}
                 assert len(costs) <= 1, f"solvers disagree on the optimum: {costs}"
             both = [i for i in range(args.instances) if all(rows[s][i][0] for s in solvers)]
@@ -198,14 +267,15 @@ def main() -> None:
                     f"{size:>4} {n:>6} {name:<14} {len(ok):>3}/{len(r):<3} "
                     f"{median([x[1] for x in ok]):>7.2f} {nodes:>10.0f} {ratio:>13} "
                     f"{sum(x[2] for x in r) / max(sum(x[1] for x in r), 1e-9):>8.0f} "
-                    f"{sum(x[4] for x in r):>5} {sum(x[5] for x in r):>5}"
+                    f"{sum(x[4] for x in r):>5} {sum(x[5] for x in r):>5} "
+                    f"{'/'.join(str(x[6]) for x in r):>9}"
                 )
     if profile is not None:
         # A separate pass: the profiler slows Python calls down, so it stays out of the timings.
         for grid, starts, goals in last_cell:
             for name, (opt, impl) in solvers.items():
                 if impl is None and name != "CBS":
-                    run(grid, starts, goals, opt, stay, args.time_limit, None, profile)
+                    run(grid, starts, goals, opt, stay, args.time_limit, None, profile, cpu)
         out = io.StringIO()
         pstats.Stats(profile, stream=out).sort_stats("tottime").print_stats(args.profile)
         print("\nprofile of the current CBSH-RCT on the last cell's instances (own CPU time):")

@@ -4,6 +4,7 @@ optimum, smaller tree), admissible heuristics, time limits, and plans executed i
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import subprocess
@@ -26,7 +27,7 @@ from primal2.planners.cbsh import (
     solve_cbsh,
 )
 from primal2.planners.config import CBSHConfig, Heuristic
-from primal2.planners.driver import SolverTimeout
+from primal2.planners.driver import NoSolution, SolverTimeout
 from primal2.planners.episode import run_episode
 from primal2.planners.low_level import SpaceTimeAStar, warm_up
 from primal2.world.grid import Grid
@@ -58,6 +59,13 @@ VARIANTS = {
     # The WDG edge weights from the two-agent CBSH alone (no joint A*).
     "wdg_cbs": CBSHConfig.plain(
         prioritize_conflicts=True, heuristic=Heuristic.wdg, wdg_joint_expansions=0
+    ),
+    # The joint A*'s bound alone where it gives up (no two-agent CBSH), cut off early.
+    "wdg_joint": CBSHConfig.plain(
+        prioritize_conflicts=True,
+        heuristic=Heuristic.wdg,
+        wdg_joint_expansions=40,
+        wdg_node_limit=0,
     ),
     "rectangle": CBSHConfig.plain(prioritize_conflicts=True, rectangle=True),
     "corridor": CBSHConfig.plain(prioritize_conflicts=True, corridor=True),
@@ -307,22 +315,68 @@ def test_heuristics_are_ordered_and_admissible():
 
 # ------------------------------------------------------------------------------ limits, env
 def impossible_instance():
-    """Two agents swapping ends of a corridor: no solution, and CBS cannot prove it, so every
-    search runs into its time limit however fast the machine."""
+    """Two agents swapping ends of a corridor: no solution, and CBS under the CG heuristic
+    cannot prove it, so every search runs into its time limit however fast the machine."""
     grid = Grid.from_strings(["@@@@@@@@", "@......@", "@@@@@@@@"])
     return grid, np.array([[1, 1], [1, 6]]), np.array([[1, 6], [1, 1]])
+
+
+#: CBSH-RCT short of the WDG heuristic, which proves the instance above unsolvable at once.
+UNPROVING = CBSHConfig(heuristic=Heuristic.cg)
+
+
+@pytest.mark.parametrize("stay", [True, False])
+@pytest.mark.parametrize("joint", [5000, 0])
+def test_wdg_drops_a_node_whose_pair_has_no_joint_solution(stay, joint):
+    """The swap above has no joint solution (neither agent can step aside), though each agent
+    alone has a path: the WDG edge weight's joint A* exhausts the pair's joint states, so the
+    root is dropped and the tree is empty (formerly the weight was 1 and CBS branched for
+    ever). With the two-agent CBSH alone (``wdg_joint_expansions=0``), which cannot prove it
+    within its node limit, the search still branches."""
+    grid, starts, goals = impossible_instance()
+    low = SpaceTimeAStar(grid)
+    search = CBSSearch(
+        low,
+        grid.flat(starts),
+        grid.flat(goals),
+        stay,
+        CBSHConfig(wdg_joint_expansions=joint),
+        max_expansions=30,
+    )
+    if joint:
+        with pytest.raises(NoSolution, match="exhausted"):
+            search.solve()
+        assert search.stats.pruned == 1 and search.stats.expanded == 0
+    else:
+        res = search.solve()
+        assert not res.solved and search.stats.expanded == 30 and search.stats.pruned == 0
+
+
+def test_wdg_pruning_keeps_a_solvable_sibling():
+    """Two rooms joined by a corridor, three agents: a node below the root whose constraints
+    leave one pair no joint solution is dropped, and the search still ends at the brute-force
+    optimum (28)."""
+    grid = Grid.from_strings(WORLDS["corridor"], name="corridor")
+    starts = np.array([[2, 7], [1, 1], [1, 8]])
+    goals = np.array([[2, 3], [3, 8], [2, 4]])
+    search = CBSSearch(
+        SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), True, CBSHConfig()
+    )
+    res = search.solve()
+    assert res.solved and res.cost == joint_astar(grid, starts, goals)[0] == 28
+    assert search.stats.pruned >= 1
 
 
 def test_time_limit_raises():
     grid, starts, goals = impossible_instance()
     with pytest.raises(SolverTimeout):
-        solve_cbsh(grid, starts, goals, True, CBSHConfig(), time_limit=0.05)
+        solve_cbsh(grid, starts, goals, True, UNPROVING, time_limit=0.05)
 
 
 def test_time_limit_ends_the_episode():
     grid, starts, goals = impossible_instance()
     env = Environment(grid, 2, "classic", 64, seed=0, starts=starts, goals=goals)
-    res = run_episode(env, make_planner(CBSHConfig(time_limit=0.05)))
+    res = run_episode(env, make_planner(dataclasses.replace(UNPROVING, time_limit=0.05)))
     assert res.timed_out and res.metrics["steps"] == 0
 
 
@@ -335,10 +389,10 @@ def test_time_limit_is_kept_on_time():
     for limit in (0.5, 2.0):
         t0 = time.perf_counter()
         with pytest.raises(SolverTimeout):
-            solve_cbsh(grid, starts, goals, True, CBSHConfig(), time_limit=limit)
+            solve_cbsh(grid, starts, goals, True, UNPROVING, time_limit=limit)
         assert limit <= time.perf_counter() - t0 < limit + 1.5
     env = Environment(grid, 2, "classic", 64, seed=0, starts=starts, goals=goals)
-    res = run_episode(env, make_planner(CBSHConfig(time_limit=1.0)))
+    res = run_episode(env, make_planner(dataclasses.replace(UNPROVING, time_limit=1.0)))
     assert res.timed_out and 1.0 <= res.step_seconds[-1] < 2.5
 
 
@@ -375,6 +429,39 @@ def test_config_errors_and_registration():
     assert CBSHConfig(heuristic="dg").heuristic is Heuristic.dg
     with pytest.raises(ConfigError, match=r"planner\.wdg_joint_expansions=-1 must be >= 0"):
         CBSHConfig(wdg_joint_expansions=-1)
+    with pytest.raises(ConfigError, match=r"planner\.wdg_node_limit=-1 must be >= 0"):
+        CBSHConfig(wdg_node_limit=-1)
+
+
+def test_wdg_node_limit_zero_weights_by_the_joint_bound_alone():
+    """``wdg_node_limit=0``: where the joint A* gives up, the edge weight is its bound (at least
+    1) and no two-agent CBSH runs; the search still ends at the brute-force optimum."""
+    from primal2.planners._cbs_pair import PAIR_LIMIT
+
+    sub_searches = 0
+    limits = []
+
+    class Counting(CBSSearch):
+        def _pair_cbs(self, node, a, b, ka, kb):
+            nonlocal sub_searches
+            sub_searches += 1
+            return super()._pair_cbs(node, a, b, ka, kb)
+
+        def _joint_pair(self, a, b, ka, kb, limit, lb_a, lb_b):
+            out = super()._joint_pair(a, b, ka, kb, limit, lb_a, lb_b)
+            if out[0] == PAIR_LIMIT:
+                limits.append(out[1] - lb_a - lb_b)
+            return out
+
+    opts = CBSHConfig(wdg_joint_expansions=3, wdg_node_limit=0)
+    for grid, starts, goals, want in random_instances(20, 3, 4):
+        search = Counting(
+            SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), True, opts,
+            max_expansions=200,
+        )  # fmt: skip
+        res = search.solve()
+        assert res.cost == want if res.solved else res.lower_bound <= want
+    assert limits and sub_searches == 0
 
 
 @pytest.mark.slow

@@ -201,6 +201,53 @@ def test_corridor_arrival_without_constraints_is_the_distance_field():
     assert unreachable > 0 and longer > 0
 
 
+@pytest.mark.parametrize("stay", [True, False])
+def test_corridor_arrival_read_off_the_path_is_the_search(stay):
+    """Where the node's own path of the agent reaches the corridor end at the distance (the
+    banned exit move not taken before), the corridor reasoning reads the arrival off it without
+    a search. On the trees of real searches over seeded mazes, every arrival it computes under
+    vertex or edge constraints equals the search's, and fewer than three in four searched."""
+    from primal2.env.goals import place_agents
+    from primal2.planners.cbsh import CBSSearch
+    from primal2.planners.config import CBSHConfig
+
+    computed = searched = 0
+
+    class Checking(CBSSearch):
+        def _arrival(self, node, agent, target, banned):
+            nonlocal computed
+            key = self.key(node, agent)
+            new = (int(self.starts[agent]), key, target, banned) not in self.caches.arrival
+            v = super()._arrival(node, agent, target, banned)
+            cons = self.agent_constraints(key)
+            if new and (cons.vertex.size or cons.edge.size):
+                computed += 1
+                assert v == self.oracle(int(self.starts[agent]), target, cons, banned)
+            return v
+
+    def counting(search_fn):
+        def call(*args, **kw):
+            nonlocal searched
+            searched += 1
+            return search_fn(*args, **kw)
+
+        return call
+
+    for seed in range(6):
+        grid = generate_maze(12, 0.3, 4, seed=seed)
+        low = SpaceTimeAStar(grid)
+        starts, goals = place_agents(grid, 8, seed)
+        search = Checking(
+            low, grid.flat(starts), grid.flat(goals), stay, CBSHConfig(), max_expansions=40
+        )
+        search.oracle = low.earliest_arrival
+        low.earliest_arrival = counting(search.oracle)
+        search.solve()
+    # Before, each of them searched (and the two-agent sub-searches' arrivals add to
+    # ``searched``), so this read at least 1.
+    assert computed > 0 and searched < 0.75 * computed, (computed, searched)
+
+
 # ------------------------------------------------------------------------------ WDG pair search
 def pair_calls(grid, starts, goals, stay: bool, expansions: int = 25):
     """Every WDG edge weight a CBSH search of this instance asks for, as ``(joint status, joint

@@ -12,7 +12,8 @@ uses the CBSH-RCT variant of Li et al. (ICAPS 2020). Every technique is switchab
   cardinal conflict graph), ``dg`` (of the pairwise dependency graph, from joint MDDs) or ``wdg``
   (minimum weighted vertex cover, each dependent pair weighted by the extra cost of its optimal
   two-agent solution: a compiled joint A*, :mod:`primal2.planners._cbs_pair`, exact within
-  ``wdg_joint_expansions`` states, else the larger of its bound and a small CBS's);
+  ``wdg_joint_expansions`` states, else the larger of its bound and a small CBS's; a node
+  where either proves that a pair has no joint solution is dropped, as it holds none);
 - ``rectangle``, ``corridor``, ``target``: the symmetry reasoning of
   :mod:`primal2.planners.cbs_reasoning` (``rectangle_mdd``: rectangles entered at MDD
   singletons, RM, rather than only at the starts).
@@ -40,7 +41,13 @@ import numpy as np
 
 from primal2.env.config import Mode
 from primal2.planners import cbs_reasoning as rs
-from primal2.planners._cbs_pair import PAIR_FOUND, PAIR_LIMIT, pair_search, warm_up_pair
+from primal2.planners._cbs_pair import (
+    PAIR_FOUND,
+    PAIR_LIMIT,
+    PAIR_NONE,
+    pair_search,
+    warm_up_pair,
+)
 from primal2.planners.base import register_planner
 from primal2.planners.cbs_reasoning import CARDINAL, NON, SEMI, Conflict
 from primal2.planners.config import CBSHConfig, Heuristic
@@ -89,6 +96,11 @@ class CBSStats:
     late_rectangles: int = 0
     """rectangle branchings (of ``kinds["rectangle"]``) entered after t = 0 by an agent, at an
     MDD singleton of its path (``rectangle_mdd``)"""
+    pruned: int = 0
+    """nodes dropped unexpanded since a pair of agents has no joint solution under their
+    constraints there (:meth:`CBSSearch._heuristic`)"""
+    lower_bound: int = 0
+    """the lower bound of the optimum reached so far (the smallest ``f`` not yet expanded)"""
 
 
 @dataclass
@@ -499,18 +511,38 @@ class CBSSearch:
         if v is None:
             cons = self.agent_constraints(key)
             start = int(self.starts[agent])
-            if cons.vertex.size == 0 and cons.edge.size == 0:
-                # Nothing in the way: the exact distance field of the search is the answer.
-                h = (
-                    self.low.heuristic(target)
-                    if banned[0] < 0
-                    else self.low.heuristic_without(target, banned)
-                )
-                v = int(h[start]) if h[start] < self.low.unreachable else INF
+            # The exact distance field of the search (the banned move left out) bounds the
+            # arrival from below; no path at all without constraints is none with them.
+            h = (
+                self.low.heuristic(target)
+                if banned[0] < 0
+                else self.low.heuristic_without(target, banned)
+            )
+            d = int(h[start])
+            if d >= self.low.unreachable:
+                v = INF
+            elif (cons.vertex.size == 0 and cons.edge.size == 0) or self._arrives_at(
+                node.paths[agent], target, d, banned
+            ):
+                v = d
             else:
                 v = self.low.earliest_arrival(start, target, cons, banned)
             self.caches.arrival[ck] = v
         return v
+
+    def _arrives_at(self, path: np.ndarray, target: int, d: int, banned: tuple[int, int]) -> bool:
+        """Whether ``path`` is at ``target`` at time ``d`` without taking the ``banned`` move
+        before. The agent's path at a node obeys all its constraints there (a child replans
+        every agent whose path breaks its new ones; a bypass adopts paths that obey the
+        parent's), so its prefix is a witness: the earliest arrival is at most ``d``, and with
+        ``d`` the distance, exactly ``d``."""
+        if d >= path.size or int(path[d]) != target:
+            return False
+        if banned[0] < 0:
+            return True
+        step = int(self.nbr[banned[0], banned[1]])
+        head = path[: d + 1]
+        return not bool(((head[:-1] == banned[0]) & (head[1:] == step)).any())
 
     def _corridor(self, node: CBSNode, c: Conflict) -> bool:
         g = self.geom
@@ -609,6 +641,18 @@ class CBSSearch:
 
     # ------------------------------------------------------------------------- heuristic
     def _heuristic(self, node: CBSNode) -> int:
+        """The node's admissible ``h``, or :data:`INF` where (WDG) some pair of agents has no
+        joint solution under its constraint sets at the node: then no node of its subtree is a
+        solution, and :meth:`solve` drops it unexpanded.
+
+        Why that is sound: a descendant's constraint set of every agent holds the node's (a
+        child adds constraints; a bypass adopts paths that obey the node's own), so the paths of
+        ``a`` and ``b`` in a solution below the node would be a conflict-free joint solution of
+        the two under the node's sets. :meth:`_pair_optimum` returns :data:`INF` only where it
+        proves there is none: the joint A* exhausted the finite joint state space (module
+        docstring of :mod:`primal2.planners._cbs_pair`), or the two-agent CBSH exhausted its
+        constraint tree, whose branchings each keep every conflict-free pair of paths in one
+        child. So a dropped node holds no solution, and the optimum is still found."""
         kind = self.opt.heuristic
         if kind == "none" or not node.conflicts:
             return 0
@@ -631,6 +675,8 @@ class CBSSearch:
                 else:
                     w = max(1, self._pair_weight(node, a, b))
                 node.pair_h[(a, b)] = w
+            if w >= INF:
+                return INF
             if w:
                 edges[(a, b)] = w
         return rs.min_weighted_vertex_cover(edges)
@@ -676,7 +722,7 @@ class CBSSearch:
             v = self._pair_optimum(node, a, b, ka, kb)
             self.caches.pair_cost[ck] = v
         if v >= INF:
-            return 1
+            return INF
         return int(v - node.costs[a] - node.costs[b])
 
     def _pair_optimum(self, node: CBSNode, a: int, b: int, ka: frozenset, kb: frozenset) -> int:
@@ -686,18 +732,22 @@ class CBSSearch:
         First the compiled joint A* (:func:`primal2.planners._cbs_pair.pair_search`, up to
         ``wdg_joint_expansions`` states: exact where it finds a joint solution); past its limit,
         the larger of its bound and that of a two-agent CBSH of ``wdg_node_limit`` expansions
-        (both bounds are admissible, so is their maximum). Where it proves that the pair has no
-        joint solution, the weight is the CBSH's, as without it (the heuristic takes no
-        solution as weight 1).
+        (both bounds are admissible, so is their maximum; ``wdg_node_limit=0``: its bound
+        alone). Where either proves that the pair has no joint solution, :data:`INF` (the node
+        is then dropped, :meth:`_heuristic`).
         """
         bound = 0
         limit = self.opt.wdg_joint_expansions
         if limit > 0:
             status, value = self._joint_pair(a, b, ka, kb, limit, node.costs[a], node.costs[b])
-            if status == PAIR_FOUND:
+            if status == PAIR_FOUND or status == PAIR_NONE:
                 return value
             if status == PAIR_LIMIT:
                 bound = value
+        if self.opt.wdg_node_limit == 0:
+            # No CBSH: the joint bound (the heuristic makes a weight of it at least 1, which a
+            # dependent or cardinal pair costs).
+            return bound
         return max(bound, self._pair_cbs(node, a, b, ka, kb))
 
     def _joint_pair(
@@ -787,7 +837,10 @@ class CBSSearch:
         try:
             while self._open:
                 self._check_time()
-                _, _, _, node = heapq.heappop(self._open)
+                f, _, _, node = heapq.heappop(self._open)
+                # Every open node's f is at least this one's (children's f are their parent's
+                # or more), so the optimum is too.
+                self.stats.lower_bound = max(self.stats.lower_bound, f)
                 if not node.conflicts:
                     return self._result(True, node, node.g, t0)
                 if not node.classified and classifies(self.opt):
@@ -795,6 +848,9 @@ class CBSSearch:
                 if not node.h_done:
                     node.h_done = True
                     h = self._heuristic(node)
+                    if h >= INF:
+                        self.stats.pruned += 1
+                        continue
                     if node.g + h > node.f:
                         node.h = h
                         node.f = node.g + h

@@ -94,7 +94,8 @@ class CBSHConfig(PlannerConfig):
     target: bool = True
     """target reasoning (length constraints for agents crossing a finished agent's goal)"""
     wdg_node_limit: int = 10
-    """expansions of the two-agent CBSH behind a WDG edge weight (where the joint A* gave up)"""
+    """expansions of the two-agent CBSH behind a WDG edge weight (where the joint A* gave up);
+    0: no CBSH, the weight is the joint A*'s bound there (at least 1)"""
     wdg_joint_expansions: int = 5000
     """states the compiled joint A* of a WDG edge weight expands for the pair's exact optimum
     before it falls back to the two-agent CBSH (0: that CBSH only, the former weights)"""
@@ -106,6 +107,8 @@ class CBSHConfig(PlannerConfig):
             raise ConfigError(
                 f"planner.wdg_joint_expansions={self.wdg_joint_expansions} must be >= 0"
             )
+        if self.wdg_node_limit < 0:
+            raise ConfigError(f"planner.wdg_node_limit={self.wdg_node_limit} must be >= 0")
 
     @classmethod
     def plain(cls, **keys) -> CBSHConfig:
