@@ -184,7 +184,8 @@ class ODrMStarConfig(PlannerConfig):
     col_set_memory: bool = True
     """agents coupled at a node stay coupled along their sub-planner's cached path (used at ε > 1)"""
     max_nodes: int = 8388608
-    """search nodes per call (about 250 bytes each) before the call gives up as timed out"""
+    """search nodes per call (about 250 bytes each, 16-32 more in the parked space where solved
+    paths are replayed) before the call gives up as timed out"""
     pair_tables: bool = True
     """at ε > 1, a sub-planner that has searched long builds its agents' exact two-agent costs to go and adds them to its heuristic (mazes of up to 718 free cells)"""
 
