@@ -197,18 +197,10 @@ def relative_rows(records: list[dict], baseline: str) -> list[dict]:
     Raises:
         ConfigError: ``baseline`` has no lifelong record, naming the labels there are.
     """
-    stats: dict[tuple, dict[str, CellStats]] = defaultdict(dict)
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for r in records:
-        p = r["params"]
-        if p["mode"] != "lifelong":
-            continue
-        groups[(p.get("suite", ""), world_label(p), int(p["num_agents"]), r["label"])].append(
-            r["metrics"]
-        )
-    for (suite, world, n, label), ms in groups.items():
-        stats[(suite, world, n)][label] = aggregate(ms)
-    labels = sorted({label for by_label in stats.values() for label in by_label})
+    series = {suite: ws for (suite, mode), ws in _series(records).items() if mode == "lifelong"}
+    labels = sorted(
+        {label for ws in series.values() for by_label in ws.values() for label in by_label}
+    )
     if baseline not in labels:
         raise ConfigError(
             f"task.baseline={baseline}: no lifelong results of it (the planners there are: "
@@ -221,16 +213,25 @@ def relative_rows(records: list[dict], baseline: str) -> list[dict]:
         return float(st.throughput)
 
     rows = []
-    for (suite, world, n), by_label in sorted(stats.items()):
-        base = value(by_label.get(baseline))
-        for label in labels:
-            if label == baseline or label not in by_label:
-                continue
-            v = value(by_label[label])
-            ratio = v / base if v is not None and base else None
-            rows.append(
-                {"suite": suite, "world": world, "num_agents": n, "planner": label, "ratio": ratio}
-            )
+    for suite, worlds in sorted(series.items()):
+        for world, by_label in sorted(worlds.items()):
+            base = by_label.get(baseline, {})
+            for n in sorted({n for by_n in by_label.values() for n in by_n}):
+                b = value(base.get(n))
+                for label in labels:
+                    if label == baseline or n not in by_label.get(label, {}):
+                        continue
+                    v = value(by_label[label][n])
+                    ratio = v / b if v is not None and b else None
+                    rows.append(
+                        {
+                            "suite": suite,
+                            "world": world,
+                            "num_agents": n,
+                            "planner": label,
+                            "ratio": ratio,
+                        }
+                    )
     return rows
 
 
@@ -301,11 +302,19 @@ def _by_suite(rows: list[dict]) -> dict[tuple, list[dict]]:
 
 
 def render_markdown(
-    records: list[dict], bins: list[tuple[int, int, str]], baseline: str | None = None
+    records: list[dict],
+    bins: list[tuple[int, int, str]],
+    baseline: str | None = None,
+    ratios: list[dict] | None = None,
 ) -> str:
     """``report.md``: per suite and mode, the Table I layout and the per-cell table; with
-    ``baseline``, per lifelong suite the throughput relative to it (:func:`relative_summary`)."""
-    relative = relative_summary(relative_rows(records, baseline)) if baseline else {}
+    ``baseline``, per lifelong suite the throughput relative to it (:func:`relative_summary` of
+    ``ratios``, default :func:`relative_rows`)."""
+    relative = {}
+    if baseline:
+        relative = relative_summary(
+            ratios if ratios is not None else relative_rows(records, baseline)
+        )
     cells = _by_suite(cell_rows(records))
     t1 = _by_suite(table1_rows(records, bins))
     parts = ["# Evaluation report\n"]
@@ -527,7 +536,8 @@ def write_report(
     if records is None:
         records = load_results(path, progress=progress)
     parsed = parse_bins(bins)
-    md = render_markdown(records, parsed, baseline)
+    ratios = relative_rows(records, baseline) if baseline else None
+    md = render_markdown(records, parsed, baseline, ratios)
     out = {
         "report": path / "report.md",
         "table1": path / "table1.csv",
@@ -536,13 +546,12 @@ def write_report(
     out["report"].write_text(md)
     out["table1"].write_text(csv_text(table1_rows(records, parsed)))
     out["cells"].write_text(csv_text(cell_rows(records)))
-    if baseline:
+    if ratios is not None:
         out["relative"] = path / "relative.csv"
-        ratios = [
-            {**r, "ratio": NO_DATA if r["ratio"] is None else f"{r['ratio']:.4f}"}
-            for r in relative_rows(records, baseline)
+        printed = [
+            {**r, "ratio": NO_DATA if r["ratio"] is None else f"{r['ratio']:.4f}"} for r in ratios
         ]
-        out["relative"].write_text(csv_text(ratios))
+        out["relative"].write_text(csv_text(printed))
     figures = plot_figures(records, path, progress=progress) if plots else []
     result = {k: str(v) for k, v in out.items()}
     result["plots"] = [str(p) for p in figures]
