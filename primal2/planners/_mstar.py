@@ -1204,14 +1204,11 @@ def _node_h(T, p, r, key):
 
 
 @numba.njit(cache=True)
-def _get_node(T, p, r, key, n):
-    """The node of planner ``p`` with OD index ``r`` and key ``key[:n]`` (``n = k + r``), reset
-    for the planner's current search; made on first sight. -1 on overflow."""
-    n32, n64, cpool, htab, cnt = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_HTAB), _i64(T, A_CNT)
-    upd = _p32(T)[p, Q_UPD]
-    h = _hash_ints(p * 64 + r, key, n)
-    slot = h & (htab.shape[0] - 1)
-    x = htab[slot]
+def _lookup(T, p, r, key, n, h):
+    """The node of planner ``p`` with OD index ``r``, key ``key[:n]`` and key hash ``h`` in the
+    node hash table, -1 if there is none."""
+    n32, n64, cpool, htab = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_HTAB)
+    x = htab[h & (htab.shape[0] - 1)]
     while x >= 0:
         if n64[x, L_HASH] == h and n32[x, F_PLANNER] == p and n32[x, F_R] == r:
             off = n64[x, L_OFF]
@@ -1221,19 +1218,33 @@ def _get_node(T, p, r, key, n):
                     same = False
                     break
             if same:
-                if n32[x, F_UPD] != upd:
-                    _reset(n32, n64, x, upd)
-                    if n32[x, F_HEP] != _ntables(T):
-                        # Pair tables were built since: the node's heuristic can only rise.
-                        hv, dead = _node_h(T, p, r, key)
-                        if hv > n32[x, F_H]:
-                            n32[x, F_H] = hv
-                        if dead:
-                            n32[x, F_FLAGS] |= DEAD
-                            n32[x, F_COL] = _merge(T, np.int64(n32[x, F_COL]), dead)
-                        n32[x, F_HEP] = _ntables(T)
                 return x
         x = n64[x, L_HNEXT]
+    return np.int64(-1)
+
+
+@numba.njit(cache=True)
+def _get_node(T, p, r, key, n):
+    """The node of planner ``p`` with OD index ``r`` and key ``key[:n]`` (``n = k + r``), reset
+    for the planner's current search; made on first sight. -1 on overflow."""
+    n32, n64, cpool, htab, cnt = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_HTAB), _i64(T, A_CNT)
+    upd = _p32(T)[p, Q_UPD]
+    h = _hash_ints(p * 64 + r, key, n)
+    slot = h & (htab.shape[0] - 1)
+    x = _lookup(T, p, r, key, n, h)
+    if x >= 0:
+        if n32[x, F_UPD] != upd:
+            _reset(n32, n64, x, upd)
+            if n32[x, F_HEP] != _ntables(T):
+                # Pair tables were built since: the node's heuristic can only rise.
+                hv, dead = _node_h(T, p, r, key)
+                if hv > n32[x, F_H]:
+                    n32[x, F_H] = hv
+                if dead:
+                    n32[x, F_FLAGS] |= DEAD
+                    n32[x, F_COL] = _merge(T, np.int64(n32[x, F_COL]), dead)
+                n32[x, F_HEP] = _ntables(T)
+        return x
     x = cnt[K_NODES]
     off = cnt[K_CPOOL]
     if x >= n32.shape[0]:
@@ -1392,21 +1403,7 @@ def _child(T, p, r, key, n, cost):
 def _find_node(T, p, r, key, n):
     """The node of planner ``p`` with OD index ``r`` and key ``key[:n]``, -1 if there is none
     (nothing made or reset)."""
-    n32, n64, cpool, htab = _n32(T), _n64(T), _i32(T, A_CPOOL), _i64(T, A_HTAB)
-    h = _hash_ints(p * 64 + r, key, n)
-    x = htab[h & (htab.shape[0] - 1)]
-    while x >= 0:
-        if n64[x, L_HASH] == h and n32[x, F_PLANNER] == p and n32[x, F_R] == r:
-            off = n64[x, L_OFF]
-            same = True
-            for t in range(n):
-                if cpool[off + t] != key[t]:
-                    same = False
-                    break
-            if same:
-                return x
-        x = n64[x, L_HNEXT]
-    return np.int64(-1)
+    return _lookup(T, p, r, key, n, _hash_ints(p * 64 + r, key, n))
 
 
 @numba.njit(cache=True, inline="always")
