@@ -86,7 +86,7 @@ def test_saved_episode_replays_to_the_recorded_metrics(tmp_path):
         ep = read_episode(tmp_path / r["episode"])
         assert ep.meta["scenario"] == r["scenario"]
         again = score_recorded(ep)
-        for k in ("steps", "success", "makespan", "sum_of_costs", "arrived"):
+        for k in ("steps", "success", "makespan", "sum_of_costs", "arrived", "collision_rate"):
             assert getattr(again, k) == r["metrics"][k]
     assert all(r["metrics"]["success"] is not None for r in s.records)
 

@@ -287,3 +287,41 @@ def test_aggregate_oneshot_rates_and_means_over_successes():
     c = aggregate(ms)
     assert c.success == pytest.approx(2 / 3) and c.success_95 == pytest.approx(2 / 3)
     assert c.makespan == pytest.approx(7.0) and c.sum_of_costs == pytest.approx(14.0)
+
+
+# Two rows; the three agents start on the top row with goals on the bottom one, which nobody
+# reaches in these four steps. Collided moves, by step:
+#   t=0: agents 0 and 1 try to swap (both), agent 2 walks off the map: 3;
+#   t=1: agent 0 follows agent 1 to the right, into the cell it leaves: 0;
+#   t=2: agent 1 walks into agent 2, who stays, and agent 0 queues behind agent 1: 2;
+#   t=3: everyone waits: 0.
+COLLIDING = [[RIGHT, LEFT, UP], [RIGHT, RIGHT, STAY], [RIGHT, RIGHT, STAY], [STAY, STAY, STAY]]
+
+
+def colliding_env() -> Environment:
+    grid = Grid.from_strings([".....", "....."])
+    starts, goals = [[0, 0], [0, 1], [0, 3]], [[1, 0], [1, 1], [1, 4]]
+    return Environment(grid, 3, mode="lifelong", max_steps=4, seed=0, starts=starts, goals=goals)
+
+
+def test_collision_rate_counts_every_kind_of_collided_move(tmp_path):
+    from primal2.data.episode_file import read_episode, write_rollout
+
+    env = colliding_env()
+    s = score_result(env, run_episode(env, Scripted(COLLIDING)))
+    assert env.stats.collisions == 5 and s.collision_rate == pytest.approx(5 / 12)
+    # The same episode written to a file and scored from its states and actions.
+    env = colliding_env()
+    write_rollout(tmp_path / "ep.mcap", env, Scripted(COLLIDING), {"planner": "scripted"})
+    again = score_recorded(read_episode(tmp_path / "ep.mcap"), mode="lifelong")
+    assert again.collision_rate == pytest.approx(5 / 12)
+
+
+def test_collision_rate_counts_only_the_steps_an_agent_acts():
+    # One-shot agents arrived at t=3 and t=5 act in 3 and 5 steps, the third in all 7.
+    s = score_episode("oneshot", 7, 2, np.array([3, 5, -1]), collisions=3)
+    assert s.collision_rate == pytest.approx(3 / 15)
+    assert score_episode("lifelong", 10, 0, np.full(4, -1), collisions=6).collision_rate == 0.15
+    assert score_episode("lifelong", 10, 0, np.full(4, -1)).collision_rate is None
+    st = aggregate([{"collision_rate": 0.1}, {"collision_rate": 0.3}, {"collision_rate": None}])
+    assert st.collision_rate == pytest.approx(0.2)

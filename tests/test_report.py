@@ -80,6 +80,23 @@ def test_cell_rows():
     assert (o["makespan"], o["sum_of_costs"], o["throughput"]) == ("9.0", "24.0", o["throughput"])
 
 
+def test_cell_rows_collision_rate():
+    records = load_results(FIXTURE)
+    # Results written before the collisions were scored have none: the cell is left empty.
+    assert {r["collision_rate"] for r in cell_rows(records)} == {""}
+    cell = [
+        r
+        for r in records
+        if r["label"] == "alpha"
+        and r["params"]["num_agents"] == 4
+        and r["params"].get("map") == "maze-32-32-4"
+    ]
+    for r, rate in zip(cell, [0.1, 0.4], strict=True):
+        r["metrics"]["collision_rate"] = rate
+    t = row(cell_rows(records), planner="alpha", world="maze-32-32-4", num_agents=4)
+    assert t["collision_rate"] == "0.250"
+
+
 def test_write_report_files(tmp_path):
     shutil.copytree(FIXTURE, tmp_path / "sweep")
     out = write_report(tmp_path / "sweep")

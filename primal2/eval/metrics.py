@@ -28,6 +28,14 @@ Lifelong MAPF (Sec. VI-B):
 
 Planning time per step: the mean and the max over the steps of an episode, in seconds; a cell
 gives the mean of its episodes' means and the max of their maxima.
+
+Every mode:
+
+- ``collision_rate``: the moves that collided (an agent chose a move and stayed: a wall, a swap,
+  a contested cell lost, or a queue behind an agent that stays; :mod:`primal2.env.collisions`)
+  per active agent-step. A centralized planner's joint moves never collide; a decentralized
+  policy's collisions are the steps its agents lose to each other. A cell gives the mean over
+  its episodes.
 """
 
 from __future__ import annotations
@@ -99,6 +107,7 @@ class EpisodeScore:
         failed: the planner proved its instance unsolvable.
         mean_step_seconds: planning time per step, mean.
         max_step_seconds: planning time per step, max.
+        collision_rate: moves that collided per active agent-step (None when not counted).
     """
 
     mode: str
@@ -115,9 +124,19 @@ class EpisodeScore:
     failed: bool
     mean_step_seconds: float
     max_step_seconds: float
+    collision_rate: float | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+
+def active_agent_steps(mode: Mode | str, steps: int, arrival_time: np.ndarray) -> int:
+    """Agent-steps in which agents could act: ``steps * N``, except in one-shot mode, where an
+    agent that arrived at step ``t`` (``arrival_time`` ``(N,)``, -1 if not) acted in ``t`` steps."""
+    arrival = np.asarray(arrival_time, dtype=np.int64)
+    if Mode(mode) != Mode.oneshot:
+        return int(steps) * int(arrival.size)
+    return int(np.where(arrival >= 0, np.minimum(arrival, steps), steps).sum())
 
 
 def score_episode(
@@ -129,6 +148,7 @@ def score_episode(
     timed_out: bool = False,
     failed: bool = False,
     fraction: float = SUCCESS_FRACTION,
+    collisions: int | None = None,
 ) -> EpisodeScore:
     """Score one episode.
 
@@ -143,6 +163,8 @@ def score_episode(
         timed_out, failed: how the episode ended.
         fraction: the relaxed success fraction; the 95 % metric by arrivals (a centralized
             planner's subset runs replace ``success_95``: see :func:`agent_subsets`).
+        collisions: moves that collided in the episode (None: not counted); the rate divides
+            them by :func:`active_agent_steps`.
     """
     mode = Mode(mode)
     arrival_time = np.asarray(arrival_time, dtype=np.int64)
@@ -164,6 +186,9 @@ def score_episode(
         mean_step_seconds=float(secs.mean()) if secs.size else 0.0,
         max_step_seconds=float(secs.max()) if secs.size else 0.0,
     )
+    if collisions is not None:
+        agent_steps = active_agent_steps(mode, steps, arrival_time)
+        score.collision_rate = collisions / agent_steps if agent_steps else 0.0
     if mode == Mode.lifelong:
         return score
     arrived = arrival_time >= 0
@@ -190,6 +215,7 @@ def score_result(
         timed_out=result.timed_out,
         failed=result.failed,
         fraction=fraction,
+        collisions=env.stats.collisions,
     )
 
 
@@ -204,7 +230,8 @@ def score_recorded(
 
     Args:
         episode: the trajectory: ``positions``/``goals`` ``(T + 1, N, 2)``, ``active`` and
-            ``reached`` ``(T + 1, N)``.
+            ``reached`` ``(T + 1, N)``, ``actions`` ``(T, N)`` (the collisions: an active agent
+            that chose a move and is where it was).
         mode: the env mode (default: the file's metadata).
         step_seconds, timed_out, fraction: as :func:`score_episode`.
     """
@@ -221,6 +248,9 @@ def score_recorded(
         goals_reached = int(on_goal.sum())  # agents on goals, not arrivals
     else:
         arrival = np.full(reached.shape[1], -1)
+    pos = np.asarray(episode.positions)
+    stayed = (pos[1:] == pos[:-1]).all(axis=-1)
+    collisions = int((np.asarray(episode.active)[:-1] & (episode.actions != 0) & stayed).sum())
     return score_episode(
         mode,
         steps=steps,
@@ -229,6 +259,7 @@ def score_recorded(
         step_seconds=step_seconds,
         timed_out=timed_out,
         fraction=fraction,
+        collisions=collisions,
     )
 
 
@@ -247,6 +278,7 @@ class CellStats:
         sum_of_costs: mean sum of costs of the successful episodes.
         mean_step_seconds: mean over episodes of the mean planning time per step.
         max_step_seconds: max over episodes of the max planning time per step.
+        collision_rate: mean over the episodes that count it of their collision rates.
     """
 
     episodes: int
@@ -258,6 +290,7 @@ class CellStats:
     sum_of_costs: float | None
     mean_step_seconds: float | None
     max_step_seconds: float | None
+    collision_rate: float | None = None
 
     @property
     def all_timed_out(self) -> bool:
@@ -289,4 +322,5 @@ def aggregate(metrics: list[dict]) -> CellStats:
         sum_of_costs=_mean([m["sum_of_costs"] for m in ok]),
         mean_step_seconds=_mean([m.get("mean_step_seconds") for m in metrics]),
         max_step_seconds=max((m.get("max_step_seconds") or 0.0 for m in metrics), default=None),
+        collision_rate=_mean([m.get("collision_rate") for m in metrics]),
     )

@@ -152,6 +152,7 @@ def cell_rows(records: list[dict]) -> list[dict]:
                 "sum_of_costs": _fmt(st.sum_of_costs, 1) if oneshot else NO_DATA,
                 "mean_step_ms": _fmt_time(st.mean_step_seconds),
                 "max_step_ms": _fmt_time(st.max_step_seconds),
+                "collision_rate": _fmt(st.collision_rate, 3),
             }
         )
     return rows
@@ -342,8 +343,11 @@ def render_markdown(
             keep += ["throughput"]
         else:
             keep += ["success", "success_95", "makespan", "sum_of_costs"]
-        keep += ["mean_step_ms", "max_step_ms"]
-        parts.append("\nPer cell (planning times in ms per step)\n\n")
+        keep += ["mean_step_ms", "max_step_ms", "collision_rate"]
+        parts.append(
+            "\nPer cell (planning times in ms per step; collision_rate: moves that collided per "
+            "agent-step)\n\n"
+        )
         parts.append(markdown_table(cells[(suite, mode)], keep))
     return "".join(parts)
 
