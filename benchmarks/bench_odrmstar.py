@@ -254,9 +254,10 @@ def grid_table(args: argparse.Namespace) -> None:
 def worst_table(every: list[tuple], n: int) -> None:
     """The ``n`` slowest instances (after) with their search statistics: the state space that
     answered, rounds of the race, expansions and nodes of that search, pair tables built and
-    the seconds their builds took (every search of the race), sub-planner queries answered by a
-    replayed path, and its three planners with the most expansions (agents, searches,
-    expansions)."""
+    the seconds their builds took (every search of the race, triple tables included), triple
+    tables built, the lower bound that certified a greedy plan (model ``greedy``) and the greedy
+    plans rejected, sub-planner queries answered by a replayed path, and its three planners with
+    the most expansions (agents, searches, expansions)."""
     print(f"\nthe {n} slowest instances (size/density/seed), after:")
     for cpu, solved, size, dens, seed, st in sorted(every, key=lambda e: -e[0])[:n]:
         top = sorted(st.get("per_planner", []), key=lambda q: -q[2])[:3]
@@ -264,7 +265,8 @@ def worst_table(every: list[tuple], n: int) -> None:
             f"  {size}/{dens:g}/{seed}: {'' if solved else 'timeout, '}{cpu * 1e3:.0f} ms, "
             f"model {st.get('model')}, tries {st.get('tries')}, expanded {st.get('expanded')}, "
             f"nodes {st.get('nodes')}, tables {st.get('pair_tables')} "
-            f"({st.get('pair_seconds', 0) * 1e3:.0f} ms), replays {st.get('reused')}, "
+            f"({st.get('pair_seconds', 0) * 1e3:.0f} ms), triples {st.get('triple_tables')}, "
+            f"bound {st.get('bound')}, rejected {st.get('rejected')}, replays {st.get('reused')}, "
             f"top planners {top}"
         )
 

@@ -257,8 +257,9 @@ def test_pair_tables_solve_a_dense_maze_where_agents_must_make_way():
 def test_without_pair_tables_the_dense_maze_runs_out_of_nodes():
     grid = generate_maze(10, 0.2, 10, seed=2)
     starts, goals = place_agents(grid, 8, 2)
+    # The two ε searches alone (the race's greedy contestant solves it even without the tables).
     with pytest.raises(SolverTimeout):
-        solve(grid, starts, goals, 2.0, max_nodes=1 << 18, pair_tables=False)
+        solve(grid, starts, goals, 2.0, max_nodes=1 << 18, pair_tables=False, greedy_factor=1.0)
 
 
 @pytest.mark.parametrize("costs", ["classic", "vanish"])
@@ -281,9 +282,10 @@ def test_plans_with_pair_tables_from_the_first_search_stay_within_eps(costs, mon
     assert built > 0
 
 
-def _classic_search_state(grid, starts, goals):
+def _classic_search_state(grid, starts, goals, tables=1, triples=0):
     """The compiled state of a classic (parked) ODrM* search of ``grid`` at ε = 2 with room for
-    the pair tables, its top planner made (planner 0), nothing expanded."""
+    ``tables`` pair tables and ``triples`` triple tables, its top planner made (planner 0),
+    nothing expanded."""
     from primal2.planners import _mstar
     from primal2.world.distance import distance_fields
 
@@ -304,7 +306,8 @@ def _classic_search_state(grid, starts, goals):
         iparams,
         caps,
         free,
-        1,
+        tables,
+        triples,
     )
     _mstar._intern_colset(state, np.empty(0, dtype=np.int32), 0)
     _mstar._planner_of(state, _mstar._intern_group(state, np.arange(m).astype(np.int32), m))
@@ -355,6 +358,130 @@ def test_pair_table_is_the_two_agent_optimum_from_every_joint_start():
             opt, _ = joint_astar(grid, grid.unflat(np.array([ca, cb])), np.array(goals))
             assert got == (_mstar.INF if opt is None else opt), (ca, cb)
     del arrays
+
+
+def test_triple_table_is_the_three_agent_optimum_from_every_joint_start():
+    # The pair tables' backward Dijkstra over three agents: each entry must be the brute-force
+    # optimum of the three alone from those cells.
+    from primal2.planners import _mstar
+
+    grid = Grid.from_strings(["@@@@@@@@", "@......@", "@@@.@@@@", "@@@@@@@@"])
+    starts, goals = [(1, 1), (1, 3), (1, 6)], [(1, 6), (1, 1), (1, 5)]
+    state, arrays, _, _ = _classic_search_state(grid, starts, goals, triples=1)
+    assert _mstar._build_triple(state, np.arange(3, dtype=np.int32))
+    free = grid.free_flat
+    v = free.size + 2
+    tab = arrays[_mstar.A_TTAB][: v**3]
+    checked = 0
+    for ia, ca in enumerate(free):
+        for ib, cb in enumerate(free):
+            for ic, cc in enumerate(free):
+                got = int(tab[(ia * v + ib) * v + ic])
+                if len({ca, cb, cc}) < 3:
+                    assert got == _mstar.INF
+                    continue
+                opt, _ = joint_astar(grid, grid.unflat(np.array([ca, cb, cc])), np.array(goals))
+                assert got == (_mstar.INF if opt is None else opt), (ca, cb, cc)
+                checked += opt is not None
+    assert checked > 0
+    del arrays
+
+
+def test_triple_heuristic_sees_what_the_pairs_miss():
+    # Three agents in a corridor with one pocket: each pair alone needs the pocket once, but all
+    # three must take turns in it. The pairs' bound falls short of the optimum; the triple table
+    # is exact at a standard node, and within the optimum at the intermediate nodes of a step.
+    from primal2.planners import _mstar
+
+    grid = Grid.from_strings(["@@@@@@@@", "@......@", "@@@.@@@@", "@@@@@@@@"])
+    starts, goals = [(1, 1), (1, 3), (1, 6)], [(1, 6), (1, 1), (1, 5)]
+    opt, _ = joint_astar(grid, starts, goals)
+    state, arrays, s_flat, _ = _classic_search_state(grid, starts, goals, tables=3, triples=1)
+    key = s_flat.astype(np.int32)
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        assert _mstar._build_pair(state, a, b)
+    pairs, dead = _mstar._node_h(state, 0, 0, key)
+    assert dead == 0 and pairs < opt
+    assert _mstar._build_triple(state, np.arange(3, dtype=np.int32))
+    assert _mstar._node_h(state, 0, 0, key) == (opt, 0)
+    # Agent 0 has made the first move of the joint step (key: its new cell, then its origin).
+    nbr = grid.neighbors[key[0]]
+    for to in nbr[nbr >= 0]:
+        inter = np.array([to, key[1], key[2], key[0]], dtype=np.int32)
+        h, _ = _mstar._node_h(state, 0, 1, inter)
+        rest, _ = joint_astar(grid, grid.unflat(np.array([to, key[1], key[2]])), np.array(goals))
+        # Every plan from the intermediate node completes the step: at most 1 + the optimum
+        # after agent 0's move (which it has paid), and at least the bound.
+        assert pairs <= h and (rest is None or h <= rest + 2)
+    del arrays
+
+
+@pytest.mark.parametrize("costs", ["classic", "parked", "commit"])
+def test_plans_with_triple_tables_from_the_first_search_stay_within_eps(costs, monkeypatch):
+    # Pair and triple tables built at once: every three-agent planner's heuristic reads its
+    # triple table, and the plans stay within ε of the optimum in every true-cost state space.
+    monkeypatch.setattr(odrmstar, "PAIR_TRIGGER", 0.0)
+    monkeypatch.setattr(odrmstar, "TRIPLE_TRIGGER", 0.0)
+    built = 0
+    for grid, starts, goals, opt in solvable_instances(40, seed=5):
+        paths = solve(grid, starts, goals, 2.0, costs=costs, greedy_factor=1.0, stats=(st := {}))
+        built += st["triple_tables"]
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert opt <= true_soc(paths, goals) == st["cost"] <= 2 * opt
+    assert built > 0
+
+
+def test_start_bound_is_a_lower_bound_and_exact_for_two_agents():
+    from primal2.planners import _mstar
+
+    exact = 0
+    for grid, starts, goals, opt in solvable_instances(40, seed=3):
+        m = len(starts)
+        state, arrays, s_flat, _ = _classic_search_state(grid, starts, goals, tables=m)
+        low = int(_mstar.start_bound(state, s_flat.astype(np.int32)))
+        dist = arrays[_mstar.A_DIST][np.arange(m), s_flat].sum()
+        assert dist <= low <= opt
+        if m == 2:
+            assert low == opt
+            exact += 1
+        del arrays
+    assert exact > 0
+
+
+def test_the_race_takes_a_greedy_plan_only_within_eps_of_its_bound():
+    # 8 agents in a 10x10 maze of one-wide corridors (density 0.6, seed 14): the sum of
+    # distances is 99 and the plans cost 165-225, so the ε = 2 searches of both state spaces
+    # wander for more than 10^6 expansions. The race's greedy search (g + 3ε·h) finds a plan
+    # in a few thousand, and it is taken because it costs at most ε times a lower bound of the
+    # optimum (here the sum of distances raised by the best pairing's pair-table excess).
+    grid = generate_maze(10, 0.6, 10, seed=14)
+    starts, goals = place_agents(grid, 8, 14)
+    paths = solve(grid, starts, goals, 2.0, max_nodes=1 << 18, stats=(stats := {}))
+    assert stats["model"] == "greedy" and stats["expanded"] < 50_000
+    assert stats["cost"] <= 2 * stats["bound"] and stats["bound"] >= 99
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == stats["cost"]
+
+
+@pytest.mark.slow
+def test_without_the_greedy_contestant_the_corridor_maze_runs_out_of_nodes():
+    grid = generate_maze(10, 0.6, 10, seed=14)
+    starts, goals = place_agents(grid, 8, 14)
+    with pytest.raises(SolverTimeout):
+        solve(grid, starts, goals, 2.0, max_nodes=1 << 18, greedy_factor=1.0)
+
+
+def test_greedy_plans_stay_within_eps_of_the_optimum(monkeypatch):
+    # The greedy contestant first in every round: its plans are taken (they are within ε of the
+    # bound) or rejected, and what the race returns stays within ε of the optimum.
+    monkeypatch.setattr(odrmstar, "GREEDY_POSITION", 0)
+    greedy = 0
+    for grid, starts, goals, opt in solvable_instances(40, seed=4):
+        paths = solve(grid, starts, goals, 2.0, stats=(stats := {}))
+        greedy += stats["model"] == "greedy"
+        assert plan_violations(grid, paths, starts, goals) == []
+        assert opt <= true_soc(paths, goals) == stats["cost"] <= 2 * opt
+    assert greedy > 0
 
 
 def test_a_node_on_a_solved_path_is_keyed_by_its_whole_cost():
@@ -409,12 +536,13 @@ def test_dominated_parked_children_are_not_searched_and_stay_exact():
 
 
 def test_the_race_resumes_its_searches_instead_of_starting_them_again():
-    # 8 agents, size 10, density 0.3, seed 0: three rounds of the race, but each state space's
-    # search starts once, and a later round carries on where the earlier one stopped.
+    # 8 agents, size 10, density 0.3, seed 0: more tries of the race than searches, since each
+    # contestant's search (the two state spaces and the greedy one) starts once, and a later
+    # round carries on where the earlier one stopped.
     grid = generate_maze(10, 0.3, 10, seed=0)
     starts, goals = place_agents(grid, 8, 0)
     paths = solve(grid, starts, goals, 2.0, stats=(stats := {}))
-    assert stats["tries"] >= 3 and stats["attempts"] == 2
+    assert stats["tries"] > stats["attempts"] == 3
     assert plan_violations(grid, paths, starts, goals) == []
     assert true_soc(paths, goals) == stats["cost"]
 

@@ -93,8 +93,8 @@ A_NBR = 0  # (HW, 5) int32: the cell each action leads to, -1 if blocked (column
 A_DIST = 1  # (M, HW) int32: each agent's BFS distance to its goal, INF if unreachable
 A_GOAL = 2  # (M,) int32: goal cells
 A_PF = 3  # (2,) float64: inflation, time budget in seconds (then the deadline on _clock)
-A_PI = 4  # (9,) int64: recursive, OD, collision-set memory, M, model, pmax, pair-table V,
-# trigger, CLASSIC shortcut flags
+A_PI = 4  # (10,) int64: recursive, OD, collision-set memory, M, model, pmax, pair-table V,
+# trigger, CLASSIC shortcut flags, triple-table trigger (-1: none; absent in a (9,) array)
 A_N32 = 5  # (NC, 8) int32 node fields, see F_*
 A_N64 = 6  # (NC, 6) int64 node fields, see L_*
 A_CPOOL = 7  # (KC,) int32 node keys (vertices, then the movers' origins)
@@ -128,7 +128,9 @@ A_PSLOT = 33  # (M * M + 1,) int32 the pair table of agents (a, b), a < b, at a 
 # then the number of tables built
 A_CANON = 34  # a map: canonical key hash -> a node of the current search (see _child)
 A_SOLVED = 35  # a map: canonical key hash -> a standard node on a solved path (see _reuse)
-NUM_SLOTS = 36
+A_TTAB = 36  # (S3 * V**3,) int32 triple tables, see _build_triple
+A_TKEY = 37  # (S3 + 1,) int64 the agents (a * M + b) * M + c of each triple table, then how many
+NUM_SLOTS = 38
 
 # node int32 fields
 F_PLANNER = 0
@@ -139,7 +141,7 @@ F_COL = 4  # collision set
 F_PREV = 5  # collision set that the predecessor used when it reached this node (memory)
 F_UPD = 6  # search counter of the planner when the node was last reset
 F_FLAGS = 7
-F_HEP = 8  # the number of pair tables built when F_H was computed
+F_HEP = 8  # the tables built when F_H was computed (pair and triple tables, see _hep)
 # node int64 fields
 L_OFF = 0  # key offset in CPOOL
 L_BACK = 1  # back pointer (itself at the start)
@@ -158,7 +160,7 @@ Q_FULL = 2  # the collision set {all agents of the planner}
 Q_UPD = 3
 Q_SEARCHES = 4  # searches run (statistics)
 Q_EXPANDED = 5  # expansions (statistics)
-Q_PAIRS = 6  # whether the pair tables of the planner's agents were built
+Q_PAIRS = 6  # bit 1: the pair tables of the planner's agents were built; bit 2: its triple table
 # search frame fields
 R_PLANNER = 0
 R_INIT = 1
@@ -216,7 +218,8 @@ def allocate(
     iparams: np.ndarray,
     caps: np.ndarray,
     free: np.ndarray | None = None,
-    tables: int | tuple[np.ndarray, np.ndarray] = 0,
+    tables: int | tuple[np.ndarray, ...] = 0,
+    triples: int = 0,
 ) -> tuple[tuple[int, ...], list[np.ndarray]]:
     """The arrays of a fresh search, and the state tuple that addresses them.
 
@@ -232,11 +235,16 @@ def allocate(
             in a pair table, ``F + 2``; 0: no pair tables), the expansions of a planner
             after which it builds the pair tables of its agents, and the flags of the
             :data:`CLASSIC` shortcuts (1: prune dominated children, see :func:`_child`; 2: replay
-            solved paths, see :func:`_reuse`; an ``(8,)`` array has neither).
+            solved paths, see :func:`_reuse`; an ``(8,)`` array has neither), and the
+            expansions of a three-agent planner after which it builds its triple table (-1:
+            none; a ``(9,)`` array has none).
         caps: ``(5,)`` int64 capacities of the pools (see ``POOL_*``).
         free: ``(F,)`` the free cells (flat), for the pair tables.
         tables: the room for pair tables (of ``V * V`` entries each), or the ``(ptab, pslot)``
-            arrays of an earlier search of the same instance, to reuse the tables it built.
+            or ``(ptab, pslot, ttab, tkey)`` arrays of an earlier search of the same instance,
+            to reuse the tables it built.
+        triples: the room for triple tables (of ``V**3`` entries each) where ``tables`` is a
+            number.
 
     Returns:
         ``(T, arrays)``: keep ``arrays`` alive while ``T`` is in use.
@@ -289,12 +297,18 @@ def allocate(
     arrays[A_FIDX] = fidx
     arrays[A_FREE] = np.ascontiguousarray(free)
     v = free.size + 2
-    if isinstance(tables, tuple):
+    if isinstance(tables, tuple) and len(tables) == 4:
+        arrays[A_PTAB], arrays[A_PSLOT], arrays[A_TTAB], arrays[A_TKEY] = tables
+    elif isinstance(tables, tuple):
         arrays[A_PTAB], arrays[A_PSLOT] = tables
     else:
         arrays[A_PTAB] = np.empty(max(1, tables * v * v), dtype=np.int32)
         arrays[A_PSLOT] = np.full(m * m + 1 if tables else 1, -1, dtype=np.int32)
         arrays[A_PSLOT][-1] = 0
+    if arrays[A_TTAB] is None:
+        # np.empty only reserves the pages: an instance that never builds a table never fills them.
+        arrays[A_TTAB] = np.empty(max(1, triples * v**3), dtype=np.int32)
+        arrays[A_TKEY] = np.zeros(triples + 1, dtype=np.int64)
     state: list[int] = []
     for a in arrays:
         state += [a.ctypes.data, a.shape[0]]
@@ -1111,6 +1125,238 @@ def _build_pair(T, a, b):
     return True
 
 
+# ------------------------------------------------------------------ triple tables
+# A three-agent planner in a small maze (V <= 128) that has searched long builds the exact cost to
+# go of its three agents alone, for every joint vertex (V**3 entries, the pair tables' backward
+# Dijkstra over three agents). Every planner that holds the three adds it to its heuristic (see
+# _node_h): the pair terms miss what the third agent costs the other two, as where three goals
+# lie in one corridor and must be filled in one order.
+@numba.njit(cache=True, inline="always")
+def _ntriples(T):
+    """The number of triple tables built."""
+    return _i64(T, A_TKEY)[T[2 * A_TKEY + 1] - 1]
+
+
+@numba.njit(cache=True, inline="always")
+def _hep(T):
+    """The tables a node's heuristic was computed with (it is recomputed when they change): both
+    counts only grow, so their sum changes whenever a table is built."""
+    return np.int32(_ntables(T) + _ntriples(T))
+
+
+@numba.njit(cache=True)
+def _triple_slot(T, ag):
+    """The triple table of the three sorted agents ``ag``, -1 if none."""
+    m = _i64(T, A_PI)[3]
+    want = (np.int64(ag[0]) * m + ag[1]) * m + ag[2]
+    tkey = _i64(T, A_TKEY)
+    for s in range(_ntriples(T)):
+        if tkey[s] == want:
+            return s
+    return -1
+
+
+@numba.njit(cache=True)
+def _triple_cost(T, tab, ua, ub, uc, model):
+    """A lower bound, from the triple table ``tab`` (``V**3``), of the cost to go of three agents
+    at vertices ``ua``, ``ub``, ``uc``: the least over the choices of :func:`_pair_index` (each
+    parked agent stays for good, or leaves later and pays its counted waits)."""
+    v = _i64(T, A_PI)[6]
+    idx = np.empty((3, 2), dtype=np.int64)
+    due = np.empty((3, 2), dtype=np.int64)
+    for t, u in enumerate((ua, ub, uc)):
+        i0, i1, dd = _pair_index(T, u, model)
+        idx[t, 0], idx[t, 1], due[t, 0], due[t, 1] = i0, i1, 0, dd
+    best = np.int64(INF)
+    for ca in range(2):
+        if idx[0, ca] < 0:
+            continue
+        for cb in range(2):
+            if idx[1, cb] < 0:
+                continue
+            for cc in range(2):
+                if idx[2, cc] < 0:
+                    continue
+                c = np.int64(tab[(idx[0, ca] * v + idx[1, cb]) * v + idx[2, cc]])
+                if c < INF:
+                    c += due[0, ca] + due[1, cb] + due[2, cc]
+                    if c < best:
+                        best = c
+    return best
+
+
+@numba.njit(cache=True)
+def _triple_h(T, s, ag, r, key):
+    """The triple table's bound of the cost to go of three agents ``ag`` of a planner's node:
+    ``r`` of them (the first) have moved in this joint step, ``key`` holds their vertices
+    (:data:`INF` if there is no way to the goals). A standard node (``r = 0``) reads the table.
+    In an intermediate node the first ``r`` agents have moved in this joint step and the others
+    not yet, and the table (indexed by joint vertices at one time step) cannot be read there:
+    the bound is the least, over every option of each agent yet to move (a superset of the moves
+    the search may take), of that move's cost plus the table's bound after the step. Every
+    solution from the node completes the step with one of those options and then costs at least
+    the table's bound, so this is admissible."""
+    pi = _i64(T, A_PI)
+    model, pmax, v = pi[4], pi[5], pi[6]
+    nbr, goal = _nbr(T), _i32(T, A_GOAL)
+    hw = nbr.shape[0]
+    tab = _i32(T, A_TTAB)[s * v * v * v : (s + 1) * v * v * v]
+    if r == 0:
+        return _triple_cost(T, tab, key[0], key[1], key[2], model)
+    opts = np.empty((3, 8), dtype=np.int32)
+    step = np.zeros((3, 8), dtype=np.int64)
+    nopt = np.ones(3, dtype=np.int64)
+    for j in range(3):
+        if j < r:
+            opts[j, 0] = key[j]
+            continue
+        nopt[j] = _options(nbr, goal, ag[j], key[j], opts[j], model, pmax)
+        for o in range(nopt[j]):
+            step[j, o] = _cost(key[j], opts[j, o], goal[ag[j]], hw, model)
+    best = np.int64(INF)
+    for oa in range(nopt[0]):
+        for ob in range(nopt[1]):
+            for oc in range(nopt[2]):
+                c = _triple_cost(T, tab, opts[0, oa], opts[1, ob], opts[2, oc], model)
+                if c < INF:
+                    c += step[0, oa] + step[1, ob] + step[2, oc]
+                    if c < best:
+                        best = c
+    return best
+
+
+@numba.njit(cache=True)
+def _build_triple(T, ag):
+    """Build the triple table of the three sorted agents ``ag`` in the next free slot; False if
+    there is none. Entry ``(ia * V + ib) * V + ic`` is the least cost, under the table model, for
+    the three to stand on their goals from vertices ``ia``, ``ib``, ``ic`` (see :func:`_vidx`),
+    :data:`INF` if they cannot (or the joint vertex is a collision): :func:`_build_pair`'s
+    backward Dijkstra over three agents, a joint step costing 0 to 3 (four FIFO buckets)."""
+    pi = _i64(T, A_PI)
+    m = pi[3]
+    model = _table_model(pi[4])
+    v = pi[6]
+    v3 = v * v * v
+    tkey = _i64(T, A_TKEY)
+    slot = _ntriples(T)
+    tab_all = _i32(T, A_TTAB)
+    if slot >= tkey.shape[0] - 1 or (slot + 1) * v3 > tab_all.shape[0]:
+        return False
+    nbr, goal, free = _nbr(T), _i32(T, A_GOAL), _i32(T, A_FREE)
+    hw = nbr.shape[0]
+    f = free.shape[0]
+    nv = f if model == FREE_WAIT else (f + 1 if model == COMMIT else f + 2)
+    code = np.empty((3, v), dtype=np.int32)
+    cell = np.empty((3, v), dtype=np.int32)
+    home = np.zeros((3, v), dtype=np.bool_)
+    rstart = np.zeros((3, v + 1), dtype=np.int32)
+    rsrc = np.empty((3, 6 * v), dtype=np.int32)
+    rto = np.empty((3, 6 * v), dtype=np.int32)
+    rw = np.empty((3, 6 * v), dtype=np.int32)
+    out = np.empty(8, dtype=np.int32)
+    for s in range(3):
+        a = ag[s]
+        g = goal[a]
+        for i in range(f):
+            code[s, i] = free[i]
+        code[s, f] = hw + g
+        code[s, f + 1] = -1
+        for i in range(v):
+            cell[s, i] = _cell(code[s, i], hw, g)
+            home[s, i] = _at_goal(code[s, i], g, hw, model)
+        for i in range(nv):
+            for x in range(_options(nbr, goal, a, code[s, i], out, model, 0)):
+                rstart[s, _vidx(T, out[x], model) + 1] += 1
+        for j in range(v):
+            rstart[s, j + 1] += rstart[s, j]
+        fill = rstart[s, :v].copy()
+        for i in range(nv):
+            u = code[s, i]
+            for x in range(_options(nbr, goal, a, u, out, model, 0)):
+                j = _vidx(T, out[x], model)
+                e = fill[j]
+                rsrc[s, e] = i
+                rto[s, e] = out[x]
+                rw[s, e] = _cost(u, out[x], g, hw, model)
+                fill[j] = e + 1
+    tab = tab_all[slot * v3 : (slot + 1) * v3]
+    tab[:] = INF
+    queue = np.empty((4, v3), dtype=np.int32)
+    qlen = np.zeros(4, dtype=np.int64)
+    for ia in range(nv):
+        for ib in range(nv):
+            if cell[0, ia] >= 0 and cell[0, ia] == cell[1, ib]:
+                continue
+            for ic in range(nv):
+                if cell[2, ic] >= 0 and (cell[2, ic] == cell[0, ia] or cell[2, ic] == cell[1, ib]):
+                    continue
+                if home[0, ia] and home[1, ib] and home[2, ic]:
+                    t = (ia * v + ib) * v + ic
+                    tab[t] = 0
+                    queue[0, qlen[0]] = t
+                    qlen[0] += 1
+    dcur = 0
+    empty = 0
+    while empty < 4:
+        q = dcur % 4
+        if qlen[q] == 0:
+            empty += 1
+            dcur += 1
+            continue
+        empty = 0
+        t = 0
+        # Zero-cost steps append to the bucket being read.
+        while t < qlen[q]:
+            tgt = queue[q, t]
+            t += 1
+            if tab[tgt] != dcur:
+                continue
+            ja = tgt // (v * v)
+            jb = (tgt // v) % v
+            jc = tgt % v
+            # A state in the queue has three distinct cells, so the step into it has no vertex
+            # conflict: only the origins' cells and swaps are checked (see _collide).
+            ta, tb, tc = cell[0, ja], cell[1, jb], cell[2, jc]
+            for ea in range(rstart[0, ja], rstart[0, ja + 1]):
+                ia = rsrc[0, ea]
+                ca = cell[0, ia]
+                for eb in range(rstart[1, jb], rstart[1, jb + 1]):
+                    ib = rsrc[1, eb]
+                    cb = cell[1, ib]
+                    if ca >= 0 and ca == cb:
+                        continue
+                    if ta >= 0 and tb >= 0 and ta == cb and tb == ca:
+                        continue
+                    wab = dcur + rw[0, ea] + rw[1, eb]
+                    base = (ia * v + ib) * v
+                    hab = home[0, ia] and home[1, ib]
+                    for ec in range(rstart[2, jc], rstart[2, jc + 1]):
+                        ic = rsrc[2, ec]
+                        cc = cell[2, ic]
+                        if cc >= 0 and (cc == ca or cc == cb):
+                            continue
+                        if hab and home[2, ic]:
+                            continue  # a goal vertex: the search ends there
+                        nd = wab + rw[2, ec]
+                        sidx = base + ic
+                        if nd >= tab[sidx]:
+                            continue
+                        if tc >= 0 and (
+                            (ta >= 0 and ta == cc and tc == ca)
+                            or (tb >= 0 and tb == cc and tc == cb)
+                        ):
+                            continue
+                        tab[sidx] = nd
+                        qb = nd % 4
+                        queue[qb, qlen[qb]] = sidx
+                        qlen[qb] += 1
+        qlen[q] = 0
+        dcur += 1
+    tkey[slot] = (np.int64(ag[0]) * m + ag[1]) * m + ag[2]
+    tkey[tkey.shape[0] - 1] = slot + 1
+    return True
+
+
 @numba.njit(cache=True)
 def _build_pairs(T, p):
     """Build the missing pair tables of planner ``p``'s agents (as long as there is room)."""
@@ -1122,7 +1368,7 @@ def _build_pairs(T, p):
 @numba.njit(cache=True)
 def _build_pairs_of(T, p):
     p32 = _p32(T)
-    p32[p, Q_PAIRS] = 1
+    p32[p, Q_PAIRS] |= 1
     ag = _agents(T, p)
     m = _i64(T, A_PI)[3]
     pslot = _i32(T, A_PSLOT)
@@ -1136,18 +1382,78 @@ def _build_pairs_of(T, p):
 def _maybe_build_pairs(T, p):
     """Build planner ``p``'s pair tables once it has expanded more nodes than a table costs."""
     p32, pi = _p32(T), _i64(T, A_PI)
-    if pi[6] > 0 and p32[p, Q_PAIRS] == 0 and p32[p, Q_K] >= 2 and p32[p, Q_EXPANDED] >= pi[7]:
+    if pi[6] > 0 and p32[p, Q_PAIRS] & 1 == 0 and p32[p, Q_K] >= 2 and p32[p, Q_EXPANDED] >= pi[7]:
         _build_pairs(T, p)
+    if (
+        p32[p, Q_K] == 3
+        and p32[p, Q_PAIRS] & 2 == 0
+        and T[2 * A_PI + 1] > 9
+        and 0 <= pi[9] <= p32[p, Q_EXPANDED]
+    ):
+        p32[p, Q_PAIRS] |= 2
+        t0 = _clock()
+        _build_triple(T, _agents(T, p))
+        _i64(T, A_CNT)[K_PAIR_NS] += np.int64((_clock() - t0) * 1e9)
 
 
 @numba.njit(cache=True)
 def _node_h(T, p, r, key):
+    """The heuristic of planner ``p``'s node with OD index ``r`` and vertices ``key`` (see
+    :func:`_node_h_pairs`), raised by the planner's triple table where it has one (three agents:
+    see :func:`_triple_h`). Returns ``(h, dead)``."""
+    hv, dead = _node_h_pairs(T, p, r, key, np.int64(0))
+    if dead or _ntriples(T) == 0:
+        return hv, dead
+    ag = _agents(T, p)
+    k = ag.shape[0]
+    if k < 3 or k > 64:
+        return hv, dead
+    # Each triple table of three of the planner's agents: the triple's bound, plus the pair terms
+    # and distances of the other agents (disjoint groups: their bounds add up).
+    m = _i64(T, A_PI)[3]
+    tkey = _i64(T, A_TKEY)
+    dist, hw = _dist(T), _hw(T)
+    pos = np.empty(3, dtype=np.int64)
+    sub = np.empty(3, dtype=np.int32)
+    sk = np.empty(3, dtype=np.int32)
+    for s in range(_ntriples(T)):
+        t = tkey[s]
+        want = (t // (m * m), (t // m) % m, t % m)
+        n = 0
+        for j in range(k):
+            if n < 3 and ag[j] == want[n]:
+                pos[n] = j
+                n += 1
+        if n < 3:
+            continue
+        mask = np.int64(0)
+        single = np.int64(0)
+        moved = 0
+        for t3 in range(3):
+            sub[t3] = ag[pos[t3]]
+            sk[t3] = key[pos[t3]]
+            mask |= np.int64(1) << pos[t3]
+            single += _hv(dist, sub[t3], sk[t3], hw)
+            if pos[t3] < r:
+                moved += 1
+        h3 = _triple_h(T, s, sub, moved, sk)
+        if h3 >= INF:
+            continue
+        rest, _ = _node_h_pairs(T, p, r, key, mask)
+        if rest - single + h3 > hv:
+            hv = rest - single + h3
+    return hv, dead
+
+
+@numba.njit(cache=True)
+def _node_h_pairs(T, p, r, key, excl):
     """The heuristic of planner ``p``'s node with OD index ``r`` and vertices ``key[:k]``: the sum
     of the agents' distances, plus the excess of the pair tables' costs over the two distances
     for a greedy set of disjoint pairs (both agents moved in this joint step, or neither).
     Returns ``(h, dead)``: ``dead`` is 0, or the collision set of a pair that cannot reach its
     goals from there. Such a node is dead, and the pair is in its collision set: a collision
-    below it, which the predecessors must resolve by moving the two jointly."""
+    below it, which the predecessors must resolve by moving the two jointly. The agents of the
+    bit mask ``excl`` (indices among the planner's agents) are left out of the pairs."""
     ag = _agents(T, p)
     dist = _dist(T)
     hw = _hw(T)
@@ -1172,7 +1478,7 @@ def _node_h(T, p, r, key):
     for i in range(k):
         for j in range(i + 1, k):
             sl = pslot[ag[i] * m + ag[j]]
-            if sl < 0 or (i < r) != (j < r) or n >= ex.shape[0]:
+            if sl < 0 or (i < r) != (j < r) or n >= ex.shape[0] or (excl >> i | excl >> j) & 1:
                 continue
             c = _pair_cost(T, ptab[sl * vv : (sl + 1) * vv], key[i], key[j], model)
             if c >= INF:
@@ -1201,6 +1507,80 @@ def _node_h(T, p, r, key):
                 w += 1
         n = w
     return hsum, np.int64(0)
+
+
+@numba.njit(cache=True)
+def start_bound(T, starts):
+    """An admissible lower bound of the optimal cost from ``starts`` (``(M,)`` int32 vertices,
+    every agent): the sum of the distances plus the largest sum, over the disjoint pairings of
+    the agents, of each pair's excess ``c_ab - d_a - d_b`` from its pair table (the missing
+    tables are built first, where there is room; a pair without one adds nothing).
+
+    Admissible: let ``P`` be an optimal joint plan and ``{a, b}`` a pair of the pairing. ``P``
+    restricted to ``a`` and ``b`` is a plan of the two alone (they do not collide in it), so the
+    two pay at least ``c_ab`` in it, the pair's optimum under the table's model, which bounds the
+    true sum of costs from below (see :func:`_table_model`); an agent outside the pairing pays at
+    least its distance. The pairs are disjoint, so the sum of those bounds is at most the cost of
+    ``P``; the bound holds for every pairing, hence for the best one. :data:`INF` when a pair
+    cannot reach its goals at all. The best pairing is a maximum-weight matching, solved exactly
+    over subsets for ``M <= 16`` and greedily (a pairing all the same) above.
+    """
+    pi, dist = _i64(T, A_PI), _dist(T)
+    m = pi[3]
+    hw = _hw(T)
+    total = np.int64(0)
+    for a in range(m):
+        total += _hv(dist, a, starts[a], hw)
+    if pi[6] == 0 or m < 2:
+        return total
+    model = pi[4]
+    v = pi[6]
+    vv = v * v
+    pslot, cnt = _i32(T, A_PSLOT), _i64(T, A_CNT)
+    t0 = _clock()
+    ex = np.zeros((m, m), dtype=np.int64)
+    for a in range(m):
+        for b in range(a + 1, m):
+            if pslot[a * m + b] < 0 and not _build_pair(T, a, b):
+                continue
+            sl = pslot[a * m + b]
+            c = _pair_cost(T, _i32(T, A_PTAB)[sl * vv : (sl + 1) * vv], starts[a], starts[b], model)
+            if c >= INF:
+                cnt[K_PAIR_NS] += np.int64((_clock() - t0) * 1e9)
+                return np.int64(INF)
+            e = c - _hv(dist, a, starts[a], hw) - _hv(dist, b, starts[b], hw)
+            ex[a, b] = max(e, 0)
+            ex[b, a] = ex[a, b]
+    cnt[K_PAIR_NS] += np.int64((_clock() - t0) * 1e9)
+    if m <= 16:
+        # best[s]: the heaviest matching inside the agent subset s (its lowest agent unmatched,
+        # or matched with another agent of s).
+        best = np.zeros(1 << m, dtype=np.int64)
+        for s in range(1, 1 << m):
+            a = 0
+            while not (s >> a) & 1:
+                a += 1
+            rest = s & ~(1 << a)
+            w = best[rest]
+            for b in range(a + 1, m):
+                if (rest >> b) & 1:
+                    c = ex[a, b] + best[rest & ~(1 << b)]
+                    if c > w:
+                        w = c
+            best[s] = w
+        return total + best[(1 << m) - 1]
+    used = np.zeros(m, dtype=np.bool_)
+    while True:
+        ba, bb, bw = -1, -1, np.int64(0)
+        for a in range(m):
+            for b in range(a + 1, m):
+                if not used[a] and not used[b] and ex[a, b] > bw:
+                    ba, bb, bw = a, b, ex[a, b]
+        if ba < 0:
+            return total
+        used[ba] = True
+        used[bb] = True
+        total += bw
 
 
 @numba.njit(cache=True)
@@ -1235,7 +1615,7 @@ def _get_node(T, p, r, key, n):
     if x >= 0:
         if n32[x, F_UPD] != upd:
             _reset(n32, n64, x, upd)
-            if n32[x, F_HEP] != _ntables(T):
+            if n32[x, F_HEP] != _hep(T):
                 # Pair tables were built since: the node's heuristic can only rise.
                 hv, dead = _node_h(T, p, r, key)
                 if hv > n32[x, F_H]:
@@ -1243,7 +1623,7 @@ def _get_node(T, p, r, key, n):
                 if dead:
                     n32[x, F_FLAGS] |= DEAD
                     n32[x, F_COL] = _merge(T, np.int64(n32[x, F_COL]), dead)
-                n32[x, F_HEP] = _ntables(T)
+                n32[x, F_HEP] = _hep(T)
         return x
     x = cnt[K_NODES]
     off = cnt[K_CPOOL]
@@ -1265,7 +1645,7 @@ def _get_node(T, p, r, key, n):
     n32[x, F_H] = hv
     n32[x, F_COL] = dead
     n32[x, F_FLAGS] = DEAD if dead else 0
-    n32[x, F_HEP] = _ntables(T)
+    n32[x, F_HEP] = _hep(T)
     n64[x, L_OFF] = off
     n64[x, L_FWD] = -1
     n64[x, L_HNEXT] = htab[slot]
@@ -2233,7 +2613,7 @@ def grow(arrays: list[np.ndarray], caps: np.ndarray) -> tuple[tuple[int, ...], l
         old[A_PI],
         caps,
         old[A_FREE],
-        (old[A_PTAB], old[A_PSLOT]),
+        (old[A_PTAB], old[A_PSLOT], old[A_TTAB], old[A_TKEY]),
     )
     cnt = old[A_CNT]
     fr = old[A_FR]
@@ -2259,6 +2639,8 @@ def grow(arrays: list[np.ndarray], caps: np.ndarray) -> tuple[tuple[int, ...], l
             A_BPS,
             A_PTAB,
             A_PSLOT,
+            A_TTAB,
+            A_TKEY,
             A_CANON,
             A_SOLVED,
         ):

@@ -17,6 +17,9 @@ lifelong tests, ε = 10 one-shot, 60 s per call). Subdimensional expansion (Wagn
   through intermediate nodes, so a node has at most 5 children instead of 5^k;
 - the open list is ordered by ``g + ε·h`` (``h``: the sum of the agents' distances), ties to the
   deeper node; ε = 1 is optimal for the sum of costs and ε > 1 stays within ε of the optimum;
+- in classic mode at ε > 1 the race of the two state spaces (see :func:`solve`) has a third,
+  greedier contestant, ``g + 3ε·h``, whose plan is taken only if it costs at most ε times an
+  admissible bound of the optimum; small mazes add three-agent tables to the heuristic;
 - vertex conflicts and swaps are forbidden; following into a cell vacated in the same step is
   allowed.
 
@@ -75,6 +78,21 @@ PAIR_BYTES = 64 << 20
 #: nodes. A table costs about as much as V^2 / 20 expansions (24 ms at V = 577), but building
 #: them earlier (0.1) made the benchmark grid slower: the search is sensitive to when they come.
 PAIR_TRIGGER = 0.5
+#: Triple tables: the most vertices per agent (free cells + 2) for which a three-agent planner
+#: builds the exact cost to go of its agents (V^3 entries, 0.34 s of CPU to build at V = 115),
+#: the memory they may take, and the expansions of the planner after which it builds its table,
+#: as a fraction of V^3.
+TRIPLE_MAX_V = 128
+TRIPLE_BYTES = 48 << 20
+TRIPLE_TRIGGER = 0.1
+#: The race's third contestant (``costs="classic"``, ε > 1): a ``parked`` search ordered by
+#: ``g + w·h`` with ``w`` this many times ε. It is greedier, and where the heuristic misses much
+#: (agents that must make way in dense mazes) it often finds a plan with far fewer expansions.
+#: Its plan is taken only if it costs at most ε times an admissible bound of the start's
+#: optimum (see :func:`solve`), so it keeps the ε guarantee; otherwise the race goes on without it.
+GREEDY_FACTOR = 3.0
+#: Its place in each round of the race (0: before the two ε searches).
+GREEDY_POSITION = 1
 _MODEL_NAMES = {_mstar.CLASSIC: "parked", _mstar.COMMIT: "commit"}
 
 
@@ -105,6 +123,8 @@ def solve(
     pair_tables: bool = True,
     prune_dominated: bool = False,
     reuse_solved: bool = True,
+    greedy_factor: float = GREEDY_FACTOR,
+    triple_tables: bool = True,
 ) -> np.ndarray:
     """Joint paths from ``starts`` to ``goals`` by ODrM*.
 
@@ -138,6 +158,19 @@ def solve(
             a node on a path it already solved (only wait counts differ) replays that path when
             its cost stays within ε of the start's heuristic, instead of searching (see
             :func:`primal2.planners._mstar._reuse`; false: the former search).
+        triple_tables: (with the pair tables, the true sum of costs, mazes of up to
+            ``TRIPLE_MAX_V - 2`` free cells) a planner of three agents that has expanded
+            ``TRIPLE_TRIGGER · V^3`` nodes builds their exact three-agent costs to go, and every
+            planner holding the three adds them to its heuristic, where the pair terms miss what
+            the third agent costs the other two (false: pairs only).
+        greedy_factor: (``costs="classic"``, ε > 1) the race's third contestant, a ``parked``
+            search ordered by ``g + greedy_factor·ε·h``, is run beside the two ε searches; its
+            plan, of cost ``C``, is taken only if ``C <= ε·L`` for an admissible lower bound
+            ``L`` of the optimum from the starts: the sum of distances, or if that is not
+            enough, the sum plus the best disjoint pairing's pair-table excess
+            (:func:`primal2.planners._mstar.start_bound`). Then ``C <= ε·L <= ε·C*``: the
+            guarantee of an ε search. A plan over that bound drops the contestant from the race.
+            1 or less: no third contestant (the former race).
         stats: if given, filled with search statistics of the search that answered
             (``expanded``, ``nodes``, ``planners``, ``searches``, ``per_planner``: agents,
             searches and expansions of each planner), ``tries`` (rounds of the race),
@@ -145,7 +178,10 @@ def solve(
             resumed in the next round, not started again), ``dominated`` and ``reused`` (the
             two ``parked`` shortcuts above, counted), ``pair_seconds`` (the pair-table builds,
             every search of the race, also filled when the call times out), ``model`` (the
-            state space that answered) and ``cost``, the solution's cost.
+            state space that answered: ``parked``, ``commit`` or ``greedy``, the certified third
+            contestant), ``rejected`` (plans of the greedy contestant over its bound, 0 or 1),
+            ``bound`` (the lower bound that certified the greedy plan) and ``cost``, the
+            solution's cost.
 
     Returns:
         ``(T + 1, M, 2)`` int64 joint paths; ``paths[0]`` are the starts and every agent stands on
@@ -196,16 +232,21 @@ def solve(
     # optimality: it serves inflated searches only.
     memory = col_set_memory and inflation > 1
     goal32 = g_flat.astype(np.int32)
-    models = COST_MODELS[costs]
-    # A race: each model in turn with a node budget, 4x larger every round, so that the call
-    # costs a few times what the faster model needs (each is slow where the other is fast).
+    # The contestants of the race: (cost model, weight of h in the open-list key).
+    contest = [(mdl, float(inflation)) for mdl in COST_MODELS[costs]]
+    greedy = -1
+    if costs == "classic" and inflation > 1 and greedy_factor > 1:
+        greedy = min(GREEDY_POSITION, len(contest))
+        contest.insert(greedy, (_mstar.CLASSIC, float(inflation * greedy_factor)))
+    # A race: each contestant in turn with a node budget, 4x larger every round, so that the
+    # call costs a few times what the faster one needs (each is slow where another is fast).
     rounds: list[tuple[int, int]] = []
-    if len(models) == 1:
-        rounds.append((models[0], int(max_nodes)))
+    if len(contest) == 1:
+        rounds.append((0, int(max_nodes)))
     else:
         budget = min(RACE_NODES, int(max_nodes))
         while True:
-            rounds += [(mdl, budget) for mdl in models]
+            rounds += [(c, budget) for c in range(len(contest))]
             if budget >= max_nodes:
                 break
             budget = min(4 * budget, int(max_nodes))
@@ -217,6 +258,12 @@ def solve(
     if not pair_tables or v > PAIR_MAX_V or inflation == 1:
         ntab = 0
     pair_trigger = int(PAIR_TRIGGER * v * v)
+    # Triple tables, where pair tables are on and the maze is small.
+    ntri = min(m * (m - 1) * (m - 2) // 6, TRIPLE_BYTES // (4 * v**3)) if ntab and m >= 3 else 0
+    # The true sum of costs only (the vanish costs of lifelong and one-shot calls keep the pairs).
+    if v > TRIPLE_MAX_V or not triple_tables or costs not in ("classic", "parked", "commit"):
+        ntri = 0
+    triple_trigger = int(TRIPLE_TRIGGER * v**3) if ntri else -1
     # The tables depend on the instance only: every search of the race shares them.
     tables: int | tuple = ntab
     attempts = grown = tries = 0
@@ -224,7 +271,12 @@ def solve(
     # kept: the next round grows its pools and resumes it, so no round redoes an earlier one.
     paused: dict[int, tuple] = {}
     pair_ns: dict[int, int] = {}
-    for mdl, budget in rounds:
+    rejected = 0
+    bound = None
+    for who, budget in rounds:
+        if who == greedy and rejected:
+            continue
+        mdl, weight = contest[who]
         tries += 1
         start_codes = s_flat.astype(np.int32)
         if mdl == _mstar.VANISH:
@@ -240,25 +292,29 @@ def solve(
                 v if ntab else 0,
                 pair_trigger,
                 prune_dominated | reuse_solved << 1,
+                triple_trigger,
             ],
             np.int64,
         )
-        fparams = np.array([inflation, 0.0], dtype=np.float64)
+        fparams = np.array([weight, 0.0], dtype=np.float64)
         nodes = max(16, min(int(initial_nodes), budget))
         caps = np.array([nodes, nodes * (m + 4), 2 * nodes, max(256, 4 * m), 1024], dtype=np.int64)
         try:
             while True:
-                if mdl in paused:
-                    state, arrays, caps, init = paused.pop(mdl)
+                if who in paused:
+                    state, arrays, caps, init = paused.pop(who)
                     status = _mstar.GROW
                 else:
                     attempts += 1
                     fparams[1] = t_end - time.perf_counter()
                     state, arrays = _mstar.allocate(
-                        nbr, dist, goal32, fparams, iparams, caps, free, tables
+                        nbr, dist, goal32, fparams, iparams, caps, free, tables, ntri
                     )
                     if ntab:
-                        tables = (arrays[_mstar.A_PTAB], arrays[_mstar.A_PSLOT])
+                        tables = tuple(
+                            arrays[a]
+                            for a in (_mstar.A_PTAB, _mstar.A_PSLOT, _mstar.A_TTAB, _mstar.A_TKEY)
+                        )
                     status, init = _mstar.search(state, start_codes)
                 while status == _mstar.GROW:
                     # Larger node pools, same search: it carries on where it stopped.
@@ -267,7 +323,7 @@ def solve(
                     try:
                         _grow_node_pools(caps, budget, budget < max_nodes)
                     except _OutOfBudget:
-                        paused[mdl] = (state, arrays, caps, init)
+                        paused[who] = (state, arrays, caps, init)
                         raise
                     grown += 1
                     state, arrays = _mstar.grow(arrays, caps)
@@ -287,9 +343,18 @@ def solve(
             continue
         finally:
             # Table builds, over every search of the race (also when the call times out).
-            pair_ns[mdl] = int(arrays[_mstar.A_CNT][_mstar.K_PAIR_NS])
+            pair_ns[who] = int(arrays[_mstar.A_CNT][_mstar.K_PAIR_NS])
             if stats is not None:
                 stats["pair_seconds"] = sum(pair_ns.values()) * 1e-9
+        if who == greedy and status == _mstar.OK:
+            bound = _certify(state, arrays, init, start_codes, inflation)
+            pair_ns[who] = int(arrays[_mstar.A_CNT][_mstar.K_PAIR_NS])
+            if stats is not None:
+                stats["pair_seconds"] = sum(pair_ns.values()) * 1e-9
+            if bound is None:
+                # Over ε times the bound: the ε searches go on alone.
+                rejected = 1
+                continue
         break
     else:
         raise SolverTimeout(f"ODrM* needs more than max_nodes={max_nodes} search nodes")
@@ -308,6 +373,7 @@ def solve(
             failed=int(cnt[_mstar.K_FAILS]),
             failed_expanded=int(cnt[_mstar.K_FAIL_EXP]),
             pair_tables=max(0, int(arrays[_mstar.A_PSLOT][-1])),
+            triple_tables=int(arrays[_mstar.A_TKEY][-1]),
             dead_by_pairs=int(cnt[_mstar.K_DEADPAIR]),
             planners=int(cnt[_mstar.K_PLANNERS]),
             searches=int(cnt[_mstar.K_SEARCHES]),
@@ -316,7 +382,9 @@ def solve(
             capacity=int(caps[_mstar.POOL_NODES]),
             # The race: rounds run, and the state space of the search that answered.
             tries=tries,
-            model=_MODEL_NAMES.get(mdl, costs),
+            model="greedy" if who == greedy else _MODEL_NAMES.get(mdl, costs),
+            rejected=rejected,
+            bound=bound,
             # Per planner: (agents, searches, expansions), the top planner first.
             per_planner=arrays[_mstar.A_P32][: cnt[_mstar.K_PLANNERS], [1, 4, 5]].tolist(),
         )
@@ -335,6 +403,21 @@ def solve(
     while keep > 1 and (cells[keep - 1] == cells[keep - 2]).all():
         keep -= 1
     return grid.unflat(cells[:keep])
+
+
+def _certify(
+    state: tuple, arrays: list[np.ndarray], init: int, starts: np.ndarray, inflation: float
+) -> int | None:
+    """The admissible lower bound ``L`` of the optimum from ``starts`` that shows the greedy
+    search's plan (from node ``init``) to cost at most ``inflation·L``, or None if it costs more
+    than ``inflation`` times the best bound: the sum of distances, then, only where that is not
+    enough, the sum with the best pairing's pair-table excess (tables are built for it)."""
+    cost = int(arrays[_mstar.A_N32][init, _mstar.F_H])  # the exact cost of the solved path
+    dist = arrays[_mstar.A_DIST]
+    low = int(dist[np.arange(starts.size), starts].sum())
+    if cost > inflation * low:
+        low = int(_mstar.start_bound(state, starts))
+    return low if cost <= inflation * low else None
 
 
 def _grow_node_pools(caps: np.ndarray, max_nodes: int, raced: bool = False) -> None:
@@ -422,4 +505,20 @@ def warm_up() -> None:
     grid = Grid.from_strings(["....", ".@..", "...."])
     # A tiny first capacity also runs the growth path (grow, rehash, resume).
     solve(grid, [(0, 0), (0, 3), (2, 0)], [(0, 3), (0, 0), (2, 3)], 2.0, initial_nodes=16)
+    # The certificate of the race's greedy plans (only called where the distances do not do).
+    fields = distance_fields(grid)
+    goals = grid.flat(np.array([(0, 3), (0, 0)]))
+    slots = fields.slots(goals)
+    dist = fields.table[slots].astype(np.int32)
+    free = grid.free_flat.astype(np.int32)
+    v = free.size + 2
+    nbr = np.ascontiguousarray(grid.neighbors, dtype=np.int32)
+    iparams = np.array([1, 1, 1, 2, _mstar.CLASSIC, 4, v, 0, 2, -1], np.int64)
+    caps = np.array([64, 384, 128, 256, 1024], np.int64)
+    fparams = np.array([2.0, math.inf])
+    state, arrays = _mstar.allocate(
+        nbr, dist, goals.astype(np.int32), fparams, iparams, caps, free, 1
+    )
+    _mstar.start_bound(state, grid.flat(np.array([(0, 0), (0, 3)])).astype(np.int32))
+    del arrays
     _WARM = True
