@@ -67,6 +67,10 @@ VARIANTS = {
         wdg_joint_expansions=40,
         wdg_node_limit=0,
     ),
+    # The joint A* cut off at once, so that most weights take their ancestors' bounds.
+    "wdg_inherit": CBSHConfig.plain(
+        prioritize_conflicts=True, heuristic=Heuristic.wdg, wdg_joint_expansions=3
+    ),
     "rectangle": CBSHConfig.plain(prioritize_conflicts=True, rectangle=True),
     "corridor": CBSHConfig.plain(prioritize_conflicts=True, corridor=True),
     "target": CBSHConfig.plain(prioritize_conflicts=True, target=True),
@@ -142,7 +146,9 @@ def test_agrees_with_brute_force_on_small_instances(variant):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["plain", "full", "wdg", "corridor", "target", "rectangle"])
+@pytest.mark.parametrize(
+    "variant", ["plain", "full", "wdg", "wdg_inherit", "corridor", "target", "rectangle"]
+)
 def test_agrees_with_brute_force_on_many_instances(variant):
     instances = random_instances(100, seed=11)
     solved = check_against_brute_force(instances, VARIANTS[variant], 5000)
@@ -447,10 +453,10 @@ def test_wdg_node_limit_zero_weights_by_the_joint_bound_alone():
             sub_searches += 1
             return super()._pair_cbs(node, a, b, ka, kb)
 
-        def _joint_pair(self, a, b, ka, kb, limit, lb_a, lb_b):
-            out = super()._joint_pair(a, b, ka, kb, limit, lb_a, lb_b)
+        def _joint_pair(self, a, b, ka, kb, limit):
+            out = super()._joint_pair(a, b, ka, kb, limit)
             if out[0] == PAIR_LIMIT:
-                limits.append(out[1] - lb_a - lb_b)
+                limits.append(out[1])
             return out
 
     opts = CBSHConfig(wdg_joint_expansions=3, wdg_node_limit=0)

@@ -260,8 +260,8 @@ def pair_calls(grid, starts, goals, stay: bool, expansions: int = 25):
     rows = []
 
     class Recording(CBSSearch):
-        def _pair_optimum(self, node, a, b, ka, kb):
-            joint = self._joint_pair(a, b, ka, kb, 10**6, node.costs[a], node.costs[b])
+        def _pair_optimum(self, node, a, b, ka, kb, floor=0):
+            joint = self._joint_pair(a, b, ka, kb, 10**6)
             sub = CBSSearch(
                 self.low, self.starts[[a, b]], self.goals[[a, b]], self.stay,
                 CBSHConfig(heuristic="cg"), max_expansions=1000, base=[ka, kb],
@@ -310,7 +310,13 @@ def test_joint_pair_search_equals_the_two_agent_cbsh(stay):
 
 def test_joint_pair_search_past_its_limit_gives_a_lower_bound():
     """Cut off after a few states, the kernel returns a bound no larger than the optimum."""
-    from primal2.planners._cbs_pair import PAIR_FOUND, PAIR_LIMIT, pair_search, warm_up_pair
+    from primal2.planners._cbs_pair import (
+        PAIR_FOUND,
+        PAIR_LIMIT,
+        cost_to_go,
+        pair_search,
+        warm_up_pair,
+    )
 
     warm_up_pair()
     rng = np.random.default_rng(3)
@@ -324,8 +330,9 @@ def test_joint_pair_search_past_its_limit_gives_a_lower_bound():
 
         def run(limit, s1=s1, g1=g1, s2=s2, g2=g2, ct=ct, block=block):
             return pair_search(
-                low.nbr, low.unreachable, True, low.heuristic(g1), s1, g1, ct, block, 0, INF,
-                0, low.heuristic(g2), s2, g2, ct, block, 0, INF, 0, limit,
+                low.nbr, True, cost_to_go(low.nbr, g1, ct, block, 0, INF, True), s1, g1, ct,
+                block, 0, INF, cost_to_go(low.nbr, g2, ct, block, 0, INF, True), s2, g2, ct,
+                block, 0, INF, limit,
             )  # fmt: skip
 
         status, optimum, _ = run(10**6)
@@ -338,3 +345,186 @@ def test_joint_pair_search_past_its_limit_gives_a_lower_bound():
             assert expanded == 3
             assert bound <= optimum
     assert cut >= 10
+
+
+@pytest.mark.parametrize("stay", [True, False])
+def test_cost_to_go_at_the_start_is_the_single_agent_optimum(stay):
+    """Row 0 of the joint A*'s per-agent table (the exact remaining cost under the agent's
+    constraints) equals the cost the single-agent A* finds from each start, under random vertex,
+    range, permanent, edge and length constraints; INF exactly where it finds no path."""
+    from primal2.planners._cbs_pair import cost_to_go, warm_up_pair
+
+    warm_up_pair()
+    rng = np.random.default_rng(11)
+    checked = unreachable = 0
+    for seed in range(6):
+        grid = generate_maze(8, 0.3, 4, seed=seed)
+        low = SpaceTimeAStar(grid)
+        free = grid.free_flat
+        for _ in range(6):
+            goal = int(rng.choice(free))
+            k = int(rng.integers(1, 12))
+            cells = rng.choice(free, size=k)
+            lo = rng.integers(0, 10, size=k)
+            hi = lo + rng.integers(0, 4, size=k)
+            hi[rng.random(k) < 0.15] = INF  # blocked from lo on
+            vertex = np.stack([cells, lo, hi], axis=1)
+            e = int(rng.integers(0, 6))
+            edge = np.stack(
+                [rng.choice(free, size=e), rng.integers(0, 5, size=e), rng.integers(0, 10, size=e)],
+                axis=1,
+            )
+            lo_f = int(rng.integers(0, 8)) if stay and rng.random() < 0.3 else 0
+            hi_f = int(rng.integers(lo_f, 20)) if stay and rng.random() < 0.3 else INF
+            cons = AgentConstraints(vertex, edge, lo_f, hi_f)
+            ct, block = cons.tables(low.num_cells)
+            togo = cost_to_go(low.nbr, goal, ct, block, cons.min_finish, cons.max_finish, stay)
+            for start in free.tolist():
+                if (ct.shape[0] and ct[0, start] & 1) or block[start] <= 0:
+                    continue  # the search rejects such a start itself
+                res = low.search(int(start), goal, cons, stay=stay)
+                want = res.cost if res.found else INF
+                assert int(togo[0, start]) == want, (seed, start, goal, want, int(togo[0, start]))
+                checked += 1
+                unreachable += want >= INF
+    # (Without length constraints, vanishing agents reach their goals from almost anywhere.)
+    assert checked > 1000 and (unreachable > 10 or not stay), (checked, unreachable)
+
+
+@pytest.mark.parametrize("stay", [True, False])
+def test_inherited_pair_bounds_never_exceed_the_pair_optimum(stay):
+    """``wdg_inherit``: a node's pair bound inherited from its ancestors (the floor of its WDG
+    edge weight where the joint A* gives up) is at most the pair's optimum under the node's own
+    constraint sets, which hold the ancestors'; checked against the joint A* run to the end at
+    every such weight of real searches, whose joint A* is cut off after 3 states."""
+    from primal2.env.goals import place_agents
+    from primal2.planners._cbs_pair import PAIR_LIMIT, warm_up_pair
+    from primal2.planners.cbsh import CBSSearch
+    from primal2.planners.config import CBSHConfig
+    from primal2.planners.driver import NoSolution
+
+    warm_up_pair()
+    floors = 0
+    for seed in range(16):
+        grid = generate_maze(8 + seed % 3, 0.3, 4, seed=seed)
+        starts, goals = place_agents(grid, 4 + seed % 4, seed)
+
+        class Checking(CBSSearch):
+            def _pair_optimum(self, node, a, b, ka, kb, floor=0):
+                nonlocal floors
+                out = super()._pair_optimum(node, a, b, ka, kb, floor)
+                if floor > 0:
+                    status, exact = self._joint_pair(a, b, ka, kb, 10**6)
+                    assert status != PAIR_LIMIT  # found, or INF: no joint solution
+                    assert out <= exact and floor <= exact, (floor, out, exact)
+                    floors += 1
+                return out
+
+        search = Checking(
+            SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), stay,
+            CBSHConfig(wdg_joint_expansions=3), max_expansions=40,
+        )  # fmt: skip
+        try:
+            search.solve()
+        except NoSolution:
+            pass
+    assert floors >= 30, floors
+
+
+def test_distances_from_a_set_are_the_nearest_distance_field():
+    """The rectangle reasoning's entry test reads one BFS from a set of cells: the minimum of
+    the cells' own distance fields (unreachable everywhere for an empty set)."""
+    from primal2.planners.low_level import _distances_from_set
+
+    rng = np.random.default_rng(2)
+    for seed in range(4):
+        grid = generate_maze(9, 0.35, 3, seed=seed)
+        low = SpaceTimeAStar(grid)
+        for k in (0, 1, 3, 7):
+            cells = rng.choice(grid.free_flat, size=k, replace=False).astype(np.int64)
+            got = _distances_from_set(low.nbr, cells, low.unreachable)
+            want = np.full(low.num_cells, low.unreachable, dtype=np.int64)
+            for c in cells.tolist():
+                want = np.minimum(want, low.heuristic(c).astype(np.int64))
+            np.testing.assert_array_equal(got, want)
+
+
+def _unfiltered_rectangles(grid, t, v, p1, p2, entries1, entries2, exits1, exits2, stay, e1, e2):
+    """:func:`rs.rectangle_branches` without its filter of the exits by sign: every entry and
+    exit pair goes to ``_rectangle``."""
+    w = grid.width
+    vr, vc = divmod(int(v), w)
+    goals1 = [divmod(int(p1[e]), w) for e in exits1]
+    goals1 = [
+        g for g, e in zip(goals1, exits1, strict=True) if abs(g[0] - vr) + abs(g[1] - vc) == e - t
+    ]
+    goals2 = [divmod(int(p2[e]), w) for e in exits2]
+    goals2 = [
+        g for g, e in zip(goals2, exits2, strict=True) if abs(g[0] - vr) + abs(g[1] - vc) == e - t
+    ]
+    out, seen = [], set()
+    for t1 in entries1:
+        s1 = divmod(int(p1[t1]), w)
+        if abs(vr - s1[0]) + abs(vc - s1[1]) != t - t1:
+            continue
+        for t2 in entries2:
+            s2 = divmod(int(p2[t2]), w)
+            if abs(vr - s2[0]) + abs(vc - s2[1]) != t - t2:
+                continue
+            en1 = (s1, t1, e1[t1] if t1 > 0 else rs._NONE)
+            en2 = (s2, t2, e2[t2] if t2 > 0 else rs._NONE)
+            for g1 in goals1:
+                for g2 in goals2:
+                    r = rs._rectangle(grid, t, (vr, vc), en1, en2, g1, g2, p1, p2, stay, seen)
+                    if r is not None:
+                        out.append(r)
+    return out
+
+
+@pytest.mark.parametrize("stay", [True, False])
+def test_rectangle_candidates_and_chosen_conflicts_are_the_full_loops(stay):
+    """Two per-node loops that skip work keep their results: the rectangle candidates of every
+    vertex conflict a real search asks about equal those of every entry and exit pair, and
+    the conflict each expansion branches on is the least ``sort_key`` (the first of them)."""
+    from primal2.env.goals import place_agents
+    from primal2.planners.cbsh import CBSSearch
+    from primal2.planners.config import CBSHConfig
+    from primal2.planners.driver import NoSolution
+
+    calls = {"rect": 0, "found": 0, "choose": 0}
+    original = rs.rectangle_branches
+
+    def checked(grid, t, v, p1, p2, en1, en2, ex1, ex2, stay_, early1=None, early2=None):
+        got = original(grid, t, v, p1, p2, en1, en2, ex1, ex2, stay_, early1, early2)
+        want = _unfiltered_rectangles(grid, t, v, p1, p2, en1, en2, ex1, ex2, stay_, early1, early2)
+        assert got == want
+        calls["rect"] += 1
+        calls["found"] += len(got)
+        return got
+
+    class Checking(CBSSearch):
+        def _choose(self, node):
+            first = min(node.conflicts, key=lambda c: c.sort_key(self.opt.prioritize_conflicts))
+            c = super()._choose(node)
+            assert c is first
+            calls["choose"] += 1
+            return c
+
+    rs.rectangle_branches = checked
+    try:
+        for seed in range(10):
+            grid = generate_maze(10, 0.2, 5, seed=seed)
+            starts, goals = place_agents(grid, 8, seed)
+            search = Checking(
+                SpaceTimeAStar(grid), grid.flat(starts), grid.flat(goals), stay, CBSHConfig(),
+                max_expansions=40,
+            )  # fmt: skip
+            try:
+                search.solve()
+            except NoSolution:
+                pass
+    finally:
+        rs.rectangle_branches = original
+    # (Vanishing agents leave fewer rectangles behind.)
+    assert calls["rect"] >= (20 if stay else 5) and calls["found"] >= 2, calls
+    assert calls["choose"] >= 50, calls

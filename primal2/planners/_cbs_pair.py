@@ -19,16 +19,35 @@ its finish window ``[min_finish, max_finish]``); two agents conflict as in
   as its single-agent search does).
 
 ``g`` is the sum of the finish times of the done agents and the current time of the others, and
-``h`` the sum over the others of ``max(distance to the goal, lb - t)``, where ``lb`` is a lower
-bound of the agent's own cost (its single-agent optimum under its constraints): admissible, since
-no path of the agent finishes before either, and consistent, since each step adds 1 per
-unfinished agent to ``g`` and takes at most 1 per agent off ``h``. Past ``t_cap`` (the last
-time any constraint or finish bound mentions, plus one) the instance is time-invariant, so states
-that differ only in their time beyond it share one entry, and the one of lower ``g`` dominates
-(its future costs the same): the state space is finite and the search ends. A* then pops a state
-where both are done at the optimum; past ``max_expansions`` the smallest ``f`` still open is a
-lower bound of it (every optimal joint path has a state in the open list at its optimal ``g``,
-whose ``f`` is at most the optimum).
+``h`` the sum over the others of ``togo(cell, t)``, the agent's exact remaining cost under its own
+constraints, the other agent ignored (:func:`cost_to_go`: the earliest finish time of a path of
+the agent alone that is at ``cell`` at ``t`` and has not finished, minus ``t``, by dynamic
+programming backwards over time; ``INF`` where none finishes). Why the search is exact:
+
+- *admissible*: the agent's part of any joint continuation is a path of the agent alone under the
+  same constraints, so it finishes no earlier than ``t + togo``, and the other's likewise;
+- *consistent*: a step of an unfinished agent to an allowed ``n`` adds 1 to ``g``, and
+  ``togo(cell, t) <= 1 + togo(n, t + 1)``, since the minimum over the moves from ``(cell, t)``
+  includes that move; an agent that finishes at ``t + 1`` had ``togo(cell, t) <= 1``. So ``f``
+  never decreases along a joint path, and A* expands no state twice at a lower ``g``;
+- *pruning*: a state where an unfinished agent has ``togo = INF`` has no completion at all (its
+  own path cannot finish, whatever the other does), so dropping it loses no joint solution;
+- *finite*: past ``t_cap`` (the last time any constraint or finish bound of either agent mentions,
+  plus one: :func:`time_invariant_from`) the instance is time invariant (``togo``'s last row holds
+  for every later time), so states that differ only in their time beyond it share one entry, and
+  the one of lower ``g`` dominates (its future costs the same).
+
+So A* pops a state where both are done at exactly the optimum, or exhausts the joint states
+(``PAIR_NONE``: no joint solution); past ``max_expansions`` the smallest ``f`` still open is a
+lower bound of the optimum (every optimal joint path has a state in the open list at its optimal
+``g``, whose ``f`` is at most the optimum). This is the increasing-cost search of ICTS for two
+agents in one pass: the joint states of ``f = c1 + c2 + delta`` (``c``: the single-agent optima)
+pair single-agent states whose slacks ``t + togo - c`` add up to ``delta``, the nodes of the
+MDDs of cost ``c1 + d1`` and ``c2 + d2`` over the splits ``d1 + d2 = delta``; A* keeps each once,
+instead of once per split as ICTS's pairwise tests would. With
+the plain distance as ``h`` the plateaus of an agent's own detours (its constraints make it
+wait) were searched as well; ``togo`` removes them, but not those of the pair's interaction: two
+agents that cross a corridor of length ``L`` head on search every way of waiting up to ``L``.
 """
 
 from __future__ import annotations
@@ -79,18 +98,18 @@ def _goal_last(ct, goal):
 
 
 @numba.njit(cache=True, nogil=True)
-def _moves(nbr, h, unreachable, cell, t, ct, block_from, max_finish, out):
-    """The cells one agent may step to from ``(cell, t)`` (its single-agent move rules); their
-    number, written to ``out``."""
+def _moves(nbr, togo, cell, t, ct, block_from, out):
+    """The cells one agent may step to from ``(cell, t)`` (its single-agent move rules) from
+    which it can still finish (``togo`` finite); their number, written to ``out``."""
     k = 0
     nt = t + 1
     t_ct = ct.shape[0]
+    row = min(nt, togo.shape[0] - 1)
     for a in range(5):
         n = nbr[cell, a]
         if n < 0:
             continue
-        hn = h[n]
-        if hn >= unreachable or nt + hn > max_finish:
+        if togo[row, n] >= INF:
             continue
         if t < t_ct and (ct[t, cell] & (2 << a)):
             continue
@@ -104,41 +123,121 @@ def _moves(nbr, h, unreachable, cell, t, ct, block_from, max_finish, out):
 
 
 @numba.njit(cache=True, nogil=True)
+def cost_to_go(nbr, goal, ct, block_from, min_finish, max_finish, stay):
+    """The exact remaining cost of one agent under its constraints, per state (module docstring).
+
+    Args:
+        nbr: ``(C, 5)`` int64 neighbours (action 0: wait; -1: none).
+        goal: the flat goal cell.
+        ct: ``(T_k, C)`` uint8 constraint table, block_from: ``(C,)`` int64
+            (:func:`primal2.planners.low_level._constraint_table`).
+        min_finish, max_finish: the finish window (``max_finish = INF``: none).
+        stay: classic semantics (hold the goal for ever) or vanish on arrival.
+
+    Returns:
+        ``togo (R, C)`` int64 with ``R = T + 1`` (``T``: :func:`time_invariant_from`): at row
+        ``t < T``, the earliest finish time of a path that is at ``cell`` at ``t`` and has not
+        finished before, minus ``t``; row ``T`` serves every ``t >= T`` (the instance is time
+        invariant there). :data:`INF` where no such path finishes. At the goal under vanish, an
+        arrival: 0 inside the finish window, else :data:`INF` (at ``t = 0``, an agent that
+        starts there before its window leaves first).
+    """
+    num_cells = nbr.shape[0]
+    t_ct = ct.shape[0]
+    big = time_invariant_from(t_ct, min_finish, max_finish)
+    togo = np.full((big + 1, num_cells), INF, dtype=np.int64)
+    goal_last = _goal_last(ct, goal)
+    free = block_from[goal] >= INF
+    # Row `big`: a BFS to the goal over the cells never blocked for ever (every time bound lies
+    # below `big`, so from there on only the permanent blocks remain), where the agent may still
+    # finish at all (no latest finish, and under stay a goal never blocked).
+    if max_finish >= INF and free:
+        queue = np.empty(num_cells, dtype=np.int64)
+        togo[big, goal] = 0
+        queue[0] = goal
+        head, tail = 0, 1
+        while head < tail:
+            v = queue[head]
+            head += 1
+            for a in range(1, 5):
+                u = nbr[v, a]
+                if u < 0 or togo[big, u] < INF or block_from[u] < INF:
+                    continue
+                togo[big, u] = togo[big, v] + 1
+                queue[tail] = u
+                tail += 1
+    for t in range(big - 1, -1, -1):
+        nt = t + 1
+        for cell in range(num_cells):
+            if nbr[cell, 0] < 0:
+                continue
+            best = INF
+            ok = t >= min_finish and t <= max_finish
+            if cell == goal:
+                if stay:
+                    if ok and t > goal_last and free:
+                        best = t
+                elif t > 0 or ok:
+                    togo[t, cell] = 0 if ok else INF
+                    continue
+            for a in range(5):
+                n = nbr[cell, a]
+                if n < 0:
+                    continue
+                if t < t_ct and (ct[t, cell] & (2 << a)):
+                    continue
+                if nt < t_ct and (ct[nt, n] & 1):
+                    continue
+                if block_from[n] <= nt:
+                    continue
+                v = togo[nt, n]
+                if v < INF and nt + v < best:
+                    best = nt + v
+            if best < INF:
+                togo[t, cell] = best - t
+    return togo
+
+
+@numba.njit(cache=True, nogil=True)
+def time_invariant_from(t_ct, min_finish, max_finish):
+    """The time ``T`` from which an agent's instance no longer changes: past every row of its
+    constraint table and every finish bound."""
+    big = max(t_ct, min_finish + 1, 1)
+    if max_finish < INF:
+        big = max(big, max_finish + 1)
+    return big
+
+
+@numba.njit(cache=True, nogil=True)
 def pair_search(
     nbr,
-    unreachable,
     stay,
-    h1,
+    togo1,
     start1,
     goal1,
     ct1,
     block1,
     min1,
     max1,
-    lb1,
-    h2,
+    togo2,
     start2,
     goal2,
     ct2,
     block2,
     min2,
     max2,
-    lb2,
     max_expansions,
 ):
     """The optimal sum of costs of two agents under their constraints (module docstring).
 
     Args:
         nbr: ``(C, 5)`` int64 neighbours (action 0: wait; -1: none).
-        unreachable: the distance value of cells that cannot reach a goal.
         stay: classic semantics (hold the goal for ever) or vanish on arrival.
-        h1, h2: ``(C,)`` int64 distances to each agent's goal.
+        togo1, togo2: ``(R_k, C)`` int64 each agent's :func:`cost_to_go`.
         start1, goal1, start2, goal2: flat cells.
         ct1, ct2: ``(T_k, C)`` uint8 constraint tables, block1, block2: ``(C,)`` int64 the time
             from which a cell is blocked for ever (:func:`primal2.planners.low_level._constraint_table`).
         min1, max1, min2, max2: each agent's finish window (``max = INF``: none).
-        lb1, lb2: lower bounds of each agent's own cost (its single-agent optimum under its
-            constraints, or 0).
         max_expansions: joint states expanded before giving up with a lower bound.
 
     Returns:
@@ -150,11 +249,11 @@ def pair_search(
     last2 = _goal_last(ct2, goal2)
     free1 = block1[goal1] >= INF
     free2 = block2[goal2] >= INF
-    t_cap = max(ct1.shape[0], ct2.shape[0], min1 + 1, min2 + 1, 1)
-    if max1 < INF:
-        t_cap = max(t_cap, max1 + 1)
-    if max2 < INF:
-        t_cap = max(t_cap, max2 + 1)
+    t_cap = max(
+        time_invariant_from(ct1.shape[0], min1, max1), time_invariant_from(ct2.shape[0], min2, max2)
+    )
+    r1 = togo1.shape[0] - 1
+    r2 = togo2.shape[0] - 1
     span = t_cap + 1
 
     cap = 1024
@@ -174,9 +273,9 @@ def pair_search(
     used = 0
 
     # Start states: each agent, where it starts on its goal, may (stay) or must (vanish) finish.
-    if not _start_ok(h1, unreachable, start1, ct1, block1):
+    if not _start_ok(start1, ct1, block1):
         return 1, INF, 0
-    if not _start_ok(h2, unreachable, start2, ct2, block2) or start1 == start2:
+    if not _start_ok(start2, ct2, block2) or start1 == start2:
         return 1, INF, 0
     opts1 = np.zeros(2, dtype=np.int64)
     opts2 = np.zeros(2, dtype=np.int64)
@@ -185,7 +284,9 @@ def pair_search(
     for i in range(k1):
         for j in range(k2):
             d = opts1[i] | (opts2[j] << 1)
-            f = (0 if d & 1 else max(h1[start1], lb1)) + (0 if d & 2 else max(h2[start2], lb2))
+            f = (0 if d & 1 else togo1[0, start1]) + (0 if d & 2 else togo2[0, start2])
+            if f >= INF:
+                continue  # an unfinished agent that cannot finish from its start
             key = ((start1 * num_cells + start2) * 4 + d) * span
             i0 = _slot(tk, key)
             tk[i0] = key
@@ -220,12 +321,12 @@ def pair_search(
             k1 = 1
             m1[0] = c1
         else:
-            k1 = _moves(nbr, h1, unreachable, c1, t, ct1, block1, max1, m1)
+            k1 = _moves(nbr, togo1, c1, t, ct1, block1, m1)
         if d & 2:
             k2 = 1
             m2[0] = c2
         else:
-            k2 = _moves(nbr, h2, unreachable, c2, t, ct2, block2, max2, m2)
+            k2 = _moves(nbr, togo2, c2, t, ct2, block2, m2)
         gone1 = (not stay) and (d & 1) != 0
         gone2 = (not stay) and (d & 2) != 0
         for i in range(k1):
@@ -256,9 +357,11 @@ def pair_search(
                         ng = g + (0 if d & 1 else 1) + (0 if d & 2 else 1)
                         nf = ng
                         if not nd & 1:
-                            nf += max(h1[n1], lb1 - nt)
+                            nf += togo1[min(nt, r1), n1]
                         if not nd & 2:
-                            nf += max(h2[n2], lb2 - nt)
+                            nf += togo2[min(nt, r2), n2]
+                        if nf >= INF:
+                            continue
                         nkey = ((n1 * num_cells + n2) * 4 + nd) * span + min(nt, t_cap)
                         si = _slot(tk, nkey)
                         if tk[si] == nkey:
@@ -293,8 +396,8 @@ def pair_search(
 
 
 @numba.njit(cache=True, nogil=True)
-def _start_ok(h, unreachable, start, ct, block):
-    if h[start] >= unreachable or block[start] <= 0:
+def _start_ok(start, ct, block):
+    if block[start] <= 0:
         return False
     return not (ct.shape[0] > 0 and (ct[0, start] & 1))
 
@@ -323,35 +426,18 @@ def _finish_options(at_goal, t, stay, min_finish, max_finish, goal_last, goal_fr
 
 
 def warm_up_pair() -> None:
-    """Load (or compile) the kernel once, on a 1 x 3 corridor, with the argument types of a real
-    call (the distance fields' dtype included)."""
-    from primal2.planners.low_level import SpaceTimeAStar
+    """Load (or compile) the kernels once, on a 1 x 3 corridor, with the argument types of a real
+    call (and the distances from a set of cells of the rectangle reasoning's entries)."""
+    from primal2.planners.low_level import SpaceTimeAStar, _distances_from_set
     from primal2.world.grid import Grid
 
     low = SpaceTimeAStar(Grid(np.zeros((1, 3), dtype=bool), name="warm-up"))
     ct = np.zeros((0, 3), dtype=np.uint8)
     block = np.full(3, INF, dtype=np.int64)
-    h0, h2 = low.heuristic(0), low.heuristic(2)
+    _distances_from_set(low.nbr, np.array([0], dtype=np.int64), low.unreachable)
     for stay in (True, False):
+        togo2 = cost_to_go(low.nbr, 2, ct, block, 0, INF, stay)
+        togo0 = cost_to_go(low.nbr, 0, ct, block, 0, INF, stay)
         pair_search(
-            low.nbr,
-            low.unreachable,
-            stay,
-            h2,
-            0,
-            2,
-            ct,
-            block,
-            0,
-            INF,
-            0,
-            h0,
-            2,
-            0,
-            ct,
-            block,
-            0,
-            INF,
-            0,
-            100,
+            low.nbr, stay, togo2, 0, 2, ct, block, 0, INF, togo0, 2, 0, ct, block, 0, INF, 100
         )

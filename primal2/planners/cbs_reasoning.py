@@ -56,7 +56,6 @@ in at least one child, so CBS stays optimal:
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -118,8 +117,8 @@ def standard_branches(c: Conflict, nbr: np.ndarray) -> None:
         c.child1 = (("v", c.a1, c.cell, c.t, c.t),)
         c.child2 = (("v", c.a2, c.cell, c.t, c.t),)
     else:
-        a_fwd = int(np.flatnonzero(nbr[c.cell] == c.cell2)[0])
-        a_back = int(np.flatnonzero(nbr[c.cell2] == c.cell)[0])
+        a_fwd = nbr[c.cell].tolist().index(c.cell2)
+        a_back = nbr[c.cell2].tolist().index(c.cell)
         c.child1 = (("e", c.a1, c.cell, a_fwd, c.t - 1),)
         c.child2 = (("e", c.a2, c.cell2, a_back, c.t - 1),)
 
@@ -297,7 +296,6 @@ def rectangle_branches(
     stay: bool,
     early1: dict[int, np.ndarray] | None = None,
     early2: dict[int, np.ndarray] | None = None,
-    dist_to: Callable[[int], np.ndarray] | None = None,
 ) -> list[Rectangle]:
     """Candidate rectangle branchings of a vertex conflict at ``(v, t)`` (see the module proof).
 
@@ -306,11 +304,11 @@ def rectangle_branches(
         entries1, entries2: entry times ``T <= t`` to try, each an MDD singleton of the path whose
             cell ``p[T]`` is ``t - T`` Manhattan moves from ``v`` (``T = 0``: the start cell).
         exits1, exits2: exit times ``>= t`` to try (e.g. MDD singletons of each path).
-        early1, early2: for each entry time ``T > 0`` of ``entries1`` (``entries2``), the flat
-            cells other than ``p1[T]`` within ``T`` moves of the agent's start (obstacles only),
-            a dict ``T -> (K,) int64``: such entries keep only the barrier cells that no path
-            of the agent reaches on time except through its entry.
-        dist_to: ``cell -> (C,)`` grid distances to ``cell`` (needed with ``early1/early2``).
+        early1, early2: for each entry time ``T > 0`` of ``entries1`` (``entries2``), a dict
+            ``T -> (C,) int64`` of the grid distances (obstacles only) from the nearest of the
+            cells other than ``p1[T]`` within ``T`` moves of the agent's start (all
+            unreachable where there is none): such entries keep only the barrier cells that no
+            path of the agent reaches on time except through its entry.
 
     Returns:
         The branchings whose barriers block both current paths; the barriers are in the agents'
@@ -340,14 +338,30 @@ def rectangle_branches(
                 continue
             entry1 = (s1, t1, early1[t1] if t1 > 0 else _NONE)
             entry2 = (s2, t2, early2[t2] if t2 > 0 else _NONE)
-            for g1 in goals1:
-                for g2 in goals2:
-                    rect = _rectangle(
-                        grid, t, (vr, vc), entry1, entry2, g1, g2, p1, p2, stay, dist_to, seen
-                    )
+            # _rectangle first asks for one sign per axis of the entries' and exits'
+            # displacements; goals that break it with the entries alone are left out here,
+            # before any call (it would return None before it records a geometry).
+            neg_r, pos_r = vr - s1[0] < 0 or vr - s2[0] < 0, vr - s1[0] > 0 or vr - s2[0] > 0
+            neg_c, pos_c = vc - s1[1] < 0 or vc - s2[1] < 0, vc - s1[1] > 0 or vc - s2[1] > 0
+            if (neg_r and pos_r) or (neg_c and pos_c):
+                continue
+            cand1 = [g for g in goals1 if _fits(g, vr, vc, neg_r, pos_r, neg_c, pos_c)]
+            cand2 = [g for g in goals2 if _fits(g, vr, vc, neg_r, pos_r, neg_c, pos_c)]
+            for g1 in cand1:
+                for g2 in cand2:
+                    rect = _rectangle(grid, t, (vr, vc), entry1, entry2, g1, g2, p1, p2, stay, seen)
                     if rect is not None:
                         out.append(rect)
     return out
+
+
+def _fits(g: tuple, vr: int, vc: int, neg_r: bool, pos_r: bool, neg_c: bool, pos_c: bool) -> bool:
+    """Whether an exit ``g`` keeps one sign per axis with entries of these signs (``neg_r``:
+    some entry displacement ``vr - sr`` is negative, ...), as :func:`_frame_sign` asks."""
+    dr, dc = g[0] - vr, g[1] - vc
+    return not (
+        (neg_r and dr > 0) or (pos_r and dr < 0) or (neg_c and dc > 0) or (pos_c and dc < 0)
+    )
 
 
 _NONE = np.zeros(0, dtype=np.int64)
@@ -361,28 +375,23 @@ def _frame_sign(a: int, b: int, c: int, d: int) -> int | None:
     return -1 if neg else 1
 
 
-def _through_entry(bar: tuple, entry: tuple, dist_to) -> tuple:
+def _through_entry(bar: tuple, entry: tuple) -> tuple:
     """The barrier cells ``(cell, t)`` that the agent can only reach at ``t`` through its entry.
 
-    ``entry = (s, T, early)``: a path at ``u`` at ``t(u) = T + |s - u|`` was, at time ``T``, on
-    a cell at most ``|s - u|`` moves from ``u``, one of ``early`` (the cells no further than
-    ``T`` from the start) or ``s``. Where no cell of ``early`` is that close to ``u``, every such
-    path passed ``s`` at ``T`` (the proof's schedule). Grid distances (obstacles only) bound the
-    moves from below, so the test is conservative.
+    ``entry = (s, T, near)``: a path at ``u`` at ``t(u) = T + |s - u|`` was, at time ``T``, on
+    a cell at most ``|s - u|`` moves from ``u``, one of the early cells (those other than ``s``
+    no further than ``T`` from the start) or ``s``. Where no early cell is that close to ``u``
+    (``near[u]``, the grid distance from the nearest of them, is larger), every such path passed
+    ``s`` at ``T`` (the proof's schedule). Grid distances (obstacles only) bound the moves from
+    below, so the test is conservative.
     """
-    _, t_entry, early = entry
-    if t_entry == 0 or early.size == 0:
+    _, t_entry, near = entry
+    if t_entry == 0:
         return bar  # every path is at its start at t = 0
-    keep = []
-    for cell, t in bar:
-        if int(dist_to(cell)[early].min()) > t - t_entry:
-            keep.append((cell, t))
-    return tuple(keep)
+    return tuple((cell, t) for cell, t in bar if near[cell] > t - t_entry)
 
 
-def _rectangle(
-    grid, t, v, entry1, entry2, g1, g2, p1, p2, stay, dist_to, seen: set
-) -> Rectangle | None:
+def _rectangle(grid, t, v, entry1, entry2, g1, g2, p1, p2, stay, seen: set) -> Rectangle | None:
     """The rectangle of two entries and two exits, or None (also where ``seen``, the geometries
     tried so far, already holds its geometry: exits that give the same corner add nothing)."""
     s1, s2 = entry1[0], entry2[0]
@@ -391,10 +400,13 @@ def _rectangle(
     if sr is None or sc is None:
         return None
 
-    def to_frame(p):
-        return (p[0] * sr, p[1] * sc)
-
-    vf, s1f, s2f, g1f, g2f = map(to_frame, (v, s1, s2, g1, g2))
+    # Into the frame where both axes point from the entries to the exits (inline: this runs
+    # for every entry and exit pair).
+    vf = (v[0] * sr, v[1] * sc)
+    s1f = (s1[0] * sr, s1[1] * sc)
+    s2f = (s2[0] * sr, s2[1] * sc)
+    g1f = (g1[0] * sr, g1[1] * sc)
+    g2f = (g2[0] * sr, g2[1] * sc)
     if s1f == s2f:
         return None
     # The agent whose entry is up-right of the other's (no lower, no further left, in the frame)
@@ -429,8 +441,8 @@ def _rectangle(
     bar_v = barrier([(x, c) for c in range(sv[1], y + 1)])
     bar_h = barrier([(r, y) for r in range(sh[0], x + 1)])
     bar1, bar2 = (bar_v, bar_h) if first_vertical else (bar_h, bar_v)
-    bar1 = _through_entry(bar1, entry1, dist_to)
-    bar2 = _through_entry(bar2, entry2, dist_to)
+    bar1 = _through_entry(bar1, entry1)
+    bar2 = _through_entry(bar2, entry2)
 
     def blocks(path, bar):
         return any(position(path, tt, stay) == cell for cell, tt in bar)

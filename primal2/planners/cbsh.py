@@ -12,8 +12,9 @@ uses the CBSH-RCT variant of Li et al. (ICAPS 2020). Every technique is switchab
   cardinal conflict graph), ``dg`` (of the pairwise dependency graph, from joint MDDs) or ``wdg``
   (minimum weighted vertex cover, each dependent pair weighted by the extra cost of its optimal
   two-agent solution: a compiled joint A*, :mod:`primal2.planners._cbs_pair`, exact within
-  ``wdg_joint_expansions`` states, else the larger of its bound and a small CBS's; a node
-  where either proves that a pair has no joint solution is dropped, as it holds none);
+  ``wdg_joint_expansions`` states, else the larger of its bound and a small CBS's, or, under
+  ``wdg_inherit``, of its bound and the pair's bound at the parent node; a node where either
+  search proves that a pair has no joint solution is dropped, as it holds none);
 - ``rectangle``, ``corridor``, ``target``: the symmetry reasoning of
   :mod:`primal2.planners.cbs_reasoning` (``rectangle_mdd``: rectangles entered at MDD
   singletons, RM, rather than only at the starts).
@@ -32,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import itertools
+import operator
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -45,6 +47,7 @@ from primal2.planners._cbs_pair import (
     PAIR_FOUND,
     PAIR_LIMIT,
     PAIR_NONE,
+    cost_to_go,
     pair_search,
     warm_up_pair,
 )
@@ -57,9 +60,19 @@ from primal2.planners.low_level import (
     MDD,
     AgentConstraints,
     SpaceTimeAStar,
+    _distances_from_set,
     pack_paths,
     warm_up,
 )
+
+#: Keys of :meth:`CBSSearch._choose` (C-level attribute reads).
+_PRIORITY = operator.attrgetter("priority")
+_TIME_ORDER = operator.attrgetter("t", "a1", "a2")
+
+
+def _kind_rank(c: Conflict) -> int:
+    return rs.KIND_RANK[c.kind]
+
 
 if TYPE_CHECKING:
     from primal2.env.environment import Environment
@@ -130,6 +143,8 @@ class CBSNode:
         "keys",
         "nid",
         "pair_h",
+        "pair_lb",
+        "pair_lb_own",
         "parent",
         "paths",
     )
@@ -151,6 +166,12 @@ class CBSNode:
         # Heuristic edge weights of agent pairs (they depend on the two constraint sets only,
         # so a child keeps those of the agents it did not replan).
         self.pair_h: dict[tuple[int, int], int] = {}
+        # Lower bounds of pairs' optimal two-agent costs (absolute, not extra costs). A child's
+        # constraint sets hold its parent's, so the parent's bounds bound its pairs too. The
+        # parent's dict is shared (it is complete before its children exist) until the child
+        # writes its own (:meth:`CBSSearch._heuristic`), so unexpanded nodes hold no copy.
+        self.pair_lb: dict[tuple[int, int], int] = {} if parent is None else parent.pair_lb
+        self.pair_lb_own = parent is None
 
 
 class _LRU:
@@ -182,6 +203,7 @@ class SharedCaches:
         self.pair_cost: dict = {}
         self.arrival: dict = {}
         self.cons: dict = {}
+        self.togo = _LRU(mdd_entries)
 
 
 def find_conflicts(
@@ -248,8 +270,9 @@ class CBSSearch:
         self._pack_memo: tuple[list, tuple[np.ndarray, np.ndarray]] = ([], pack_paths([]))
         self._ids = itertools.count()
         self._open: list = []
-        # Cells within T moves of a start, by (start, T) (entries of the rectangle reasoning).
-        self._within: dict[tuple[int, int], np.ndarray] = {}
+        # Distances from the cells within T moves of a start but one, by (start, T, that cell)
+        # (entries of the rectangle reasoning).
+        self._within: dict[tuple[int, int, int], np.ndarray] = {}
 
     # ------------------------------------------------------------------------- constraints
     def _normalize(self, con: tuple, agent: int) -> tuple | None:
@@ -462,7 +485,7 @@ class CBSSearch:
         card2 = self._cardinal(m2, c, node.costs[c.a2])
         c.priority = CARDINAL if (card1 and card2) else SEMI if (card1 or card2) else NON
         c.cardinal_pair = card1 and card2
-        rs.standard_branches(c, self.nbr)
+        # The standard branches wait for _choose: most conflicts are never branched on.
         if opt.corridor and self._corridor(node, c):
             return
         if opt.rectangle and c.is_vertex and c.priority != CARDINAL:
@@ -491,17 +514,23 @@ class CBSSearch:
         return sorted({int(found[0]), int(found[-1])})
 
     def _early(self, agent: int, path: np.ndarray, entries: list[int]) -> dict[int, np.ndarray]:
-        """For each entry time ``T > 0``: the cells other than ``path[T]`` within ``T`` moves of
-        the agent's start, where a path of the agent may be at ``T``."""
+        """For each entry time ``T > 0``: the ``(C,)`` grid distances from the nearest of the
+        cells other than ``path[T]`` within ``T`` moves of the agent's start, where a path of
+        the agent may be at ``T`` (cached: one BFS from them all, where the rectangle reasoning
+        asked for one distance field per barrier cell)."""
         start = int(self.starts[agent])
         out = {}
         for t in entries:
             if t > 0:
-                cells = self._within.get((start, t))
-                if cells is None:
+                ck = (start, t, int(path[t]))
+                near = self._within.get(ck)
+                if near is None:
                     cells = np.flatnonzero(self.low.heuristic(start) <= t)
-                    self._within[(start, t)] = cells
-                out[t] = cells[cells != path[t]]
+                    near = _distances_from_set(
+                        self.nbr, cells[cells != path[t]], self.low.unreachable
+                    )
+                    self._within[ck] = near
+                out[t] = near
         return out
 
     def _arrival(self, node: CBSNode, agent: int, target: int, banned: tuple[int, int]) -> int:
@@ -616,7 +645,6 @@ class CBSSearch:
             self.stay,
             self._early(a1, p1, entries1),
             self._early(a2, p2, entries2),
-            self.low.heuristic,
         )
         best = None
         for r in rects:
@@ -656,12 +684,14 @@ class CBSSearch:
         kind = self.opt.heuristic
         if kind == "none" or not node.conflicts:
             return 0
-        pairs: dict[tuple[int, int], bool] = {}
-        for c in node.conflicts:
-            pair = (c.a1, c.a2) if c.a1 < c.a2 else (c.a2, c.a1)
-            pairs[pair] = pairs.get(pair, False) or c.cardinal_pair
+        # The pairs in order of first conflict (``a1 < a2`` in every conflict), built in C: a
+        # node holds a few hundred conflicts on a few dozen pairs.
+        conflicts = node.conflicts
+        pairs = dict.fromkeys([(c.a1, c.a2) for c in conflicts])
+        cardinal = {(c.a1, c.a2) for c in conflicts if c.cardinal_pair}
         edges: dict[tuple[int, int], int] = {}
-        for (a, b), card in pairs.items():
+        for a, b in pairs:
+            card = (a, b) in cardinal
             if kind == "cg":
                 if card:
                     edges[(a, b)] = 1
@@ -675,6 +705,11 @@ class CBSSearch:
                 else:
                     w = max(1, self._pair_weight(node, a, b))
                 node.pair_h[(a, b)] = w
+                if w < INF:
+                    if not node.pair_lb_own:
+                        node.pair_lb = dict(node.pair_lb)
+                        node.pair_lb_own = True
+                    node.pair_lb[(a, b)] = node.costs[a] + node.costs[b] + w
             if w >= INF:
                 return INF
             if w:
@@ -707,6 +742,8 @@ class CBSSearch:
         return v
 
     def _pair_weight(self, node: CBSNode, a: int, b: int) -> int:
+        """The WDG edge weight of ``a`` and ``b`` at ``node``: the pair's extra cost over their
+        two single-agent optima, or a lower bound of it (:data:`INF`: no joint solution)."""
         ka, kb = self.key(node, a), self.key(node, b)
         ck = (
             int(self.starts[a]),
@@ -718,14 +755,22 @@ class CBSSearch:
             self.stay,
         )
         v = self.caches.pair_cost.get(ck)
+        inherit = self.opt.wdg_inherit and self.opt.wdg_joint_expansions > 0
+        floor = node.pair_lb.get((a, b), 0) if inherit else 0
         if v is None:
-            v = self._pair_optimum(node, a, b, ka, kb)
+            v = max(floor, self._pair_optimum(node, a, b, ka, kb, floor))
+            self.caches.pair_cost[ck] = v
+        elif v < floor:
+            # Both bound the optimum under these very sets (another node's ancestors gave less).
+            v = floor
             self.caches.pair_cost[ck] = v
         if v >= INF:
             return INF
         return int(v - node.costs[a] - node.costs[b])
 
-    def _pair_optimum(self, node: CBSNode, a: int, b: int, ka: frozenset, kb: frozenset) -> int:
+    def _pair_optimum(
+        self, node: CBSNode, a: int, b: int, ka: frozenset, kb: frozenset, floor: int = 0
+    ) -> int:
         """The optimal two-agent cost of ``a`` and ``b`` under ``ka`` and ``kb``, or a lower
         bound of it (:data:`INF`: no joint solution).
 
@@ -733,28 +778,28 @@ class CBSSearch:
         ``wdg_joint_expansions`` states: exact where it finds a joint solution); past its limit,
         the larger of its bound and that of a two-agent CBSH of ``wdg_node_limit`` expansions
         (both bounds are admissible, so is their maximum; ``wdg_node_limit=0``: its bound
-        alone). Where either proves that the pair has no joint solution, :data:`INF` (the node
-        is then dropped, :meth:`_heuristic`).
+        alone). ``floor`` is a known lower bound (an ancestor's, ``wdg_inherit``): with one, the
+        CBSH is skipped under ``wdg_inherit``. Where either search proves that the pair has no
+        joint solution, :data:`INF` (the node is then dropped, :meth:`_heuristic`).
         """
         bound = 0
         limit = self.opt.wdg_joint_expansions
         if limit > 0:
-            status, value = self._joint_pair(a, b, ka, kb, limit, node.costs[a], node.costs[b])
+            status, value = self._joint_pair(a, b, ka, kb, limit)
             if status == PAIR_FOUND or status == PAIR_NONE:
                 return value
             if status == PAIR_LIMIT:
                 bound = value
-        if self.opt.wdg_node_limit == 0:
+        if self.opt.wdg_node_limit == 0 or (self.opt.wdg_inherit and floor > 0):
             # No CBSH: the joint bound (the heuristic makes a weight of it at least 1, which a
-            # dependent or cardinal pair costs).
-            return bound
-        return max(bound, self._pair_cbs(node, a, b, ka, kb))
+            # dependent or cardinal pair costs), or the ancestor's.
+            return max(bound, floor)
+        return max(bound, floor, self._pair_cbs(node, a, b, ka, kb))
 
     def _joint_pair(
-        self, a: int, b: int, ka: frozenset, kb: frozenset, limit: int, lb_a: int, lb_b: int
+        self, a: int, b: int, ka: frozenset, kb: frozenset, limit: int
     ) -> tuple[int, int]:
-        """``(status, value)`` of :func:`pair_search` for agents ``a`` and ``b`` (``lb_a``,
-        ``lb_b``: their single-agent optima under ``ka`` and ``kb``)."""
+        """``(status, value)`` of :func:`pair_search` for agents ``a`` and ``b``."""
         ca, cb = self.agent_constraints(ka), self.agent_constraints(kb)
         ct_a, block_a = ca.tables(self.low.num_cells)
         ct_b, block_b = cb.tables(self.low.num_cells)
@@ -766,29 +811,40 @@ class CBSSearch:
         )
         status, value, expanded = pair_search(
             self.nbr,
-            self.low.unreachable,
             self.stay,
-            self.low.heuristic(ga),
+            self._cost_to_go(ga, ka),
             sa,
             ga,
             ct_a,
             block_a,
             ca.min_finish,
             ca.max_finish,
-            int(lb_a),
-            self.low.heuristic(gb),
+            self._cost_to_go(gb, kb),
             sb,
             gb,
             ct_b,
             block_b,
             cb.min_finish,
             cb.max_finish,
-            int(lb_b),
             limit,
         )
         self.stats.pair_searches += 1
         self.stats.pair_expanded += int(expanded)
         return int(status), int(value)
+
+    def _cost_to_go(self, goal: int, key: frozenset) -> np.ndarray:
+        """:func:`primal2.planners._cbs_pair.cost_to_go` of an agent with this goal under ``key``
+        (cached: it depends on nothing else)."""
+        ck = (goal, key, self.stay)
+        togo = self.caches.togo.get(ck)
+        if togo is None:
+            cons = self.agent_constraints(key)
+            ct, block = cons.tables(self.low.num_cells)
+            togo = cost_to_go(
+                self.nbr, goal, ct, block, cons.min_finish, cons.max_finish, self.stay
+            )
+            self.caches.togo.put(ck, togo)
+        return togo
 
     def _pair_cbs(self, node: CBSNode, a: int, b: int, ka: frozenset, kb: frozenset) -> int:
         """The lower bound (or optimum) of a two-agent CBSH of ``wdg_node_limit`` expansions."""
@@ -817,8 +873,20 @@ class CBSSearch:
 
     # ------------------------------------------------------------------------- search
     def _choose(self, node: CBSNode) -> Conflict:
-        key = self.opt.prioritize_conflicts
-        c = min(node.conflicts, key=lambda c: c.sort_key(key))
+        """The conflict of least :meth:`Conflict.sort_key` (the first of them in the node's
+        order). With priorities, the key's fields are compared one at a time, each among the
+        conflicts least in the ones before (lexicographic, order kept): the same conflict,
+        without a Python key per conflict."""
+        conflicts = node.conflicts
+        if self.opt.prioritize_conflicts:
+            best = min(map(_PRIORITY, conflicts))
+            top = [c for c in conflicts if c.priority == best]
+            if len(top) > 1:
+                kind = min(top, key=_kind_rank).kind
+                top = [c for c in top if c.kind == kind]
+            c = top[0] if len(top) == 1 else min(top, key=_TIME_ORDER)
+        else:
+            c = min(conflicts, key=_TIME_ORDER)
         if not c.child1:
             c.priority = NON if c.priority == rs.UNKNOWN else c.priority
             rs.standard_branches(c, self.nbr)

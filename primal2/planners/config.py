@@ -99,6 +99,9 @@ class CBSHConfig(PlannerConfig):
     wdg_joint_expansions: int = 5000
     """states the compiled joint A* of a WDG edge weight expands for the pair's exact optimum
     before it falls back to the two-agent CBSH (0: that CBSH only, the former weights)"""
+    wdg_inherit: bool = True
+    """where the joint A* gives up on a pair whose bound a parent node already knows, take the
+    larger of the two bounds instead of running the two-agent CBSH"""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -276,6 +276,35 @@ def _distances_without_move(nbr, target, banned_cell, banned_action, unreachable
     return dist
 
 
+@numba.njit(cache=True, nogil=True)
+def _distances_from_set(nbr, sources, unreachable):
+    """``(C,)`` int64 BFS distances from the nearest of ``sources`` (``(K,)`` flat cells), the
+    minimum of their distance fields (the grid is undirected); ``unreachable`` where none
+    reaches (everywhere, with no sources)."""
+    num_cells = nbr.shape[0]
+    dist = np.full(num_cells, unreachable, dtype=np.int64)
+    queue = np.empty(num_cells, dtype=np.int64)
+    tail = 0
+    for i in range(sources.shape[0]):
+        s = sources[i]
+        if dist[s] != 0:
+            dist[s] = 0
+            queue[tail] = s
+            tail += 1
+    head = 0
+    while head < tail:
+        v = queue[head]
+        head += 1
+        for a in range(1, 5):
+            u = nbr[v, a]
+            if u < 0 or dist[u] != unreachable:
+                continue
+            dist[u] = dist[v] + 1
+            queue[tail] = u
+            tail += 1
+    return dist
+
+
 # ------------------------------------------------------------------------------------ heap
 @numba.njit(cache=True, nogil=True)
 def _heap_push(keys, vals, size, key, val):
