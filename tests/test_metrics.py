@@ -323,5 +323,7 @@ def test_collision_rate_counts_only_the_steps_an_agent_acts():
     assert s.collision_rate == pytest.approx(3 / 15)
     assert score_episode("lifelong", 10, 0, np.full(4, -1), collisions=6).collision_rate == 0.15
     assert score_episode("lifelong", 10, 0, np.full(4, -1)).collision_rate is None
+    # timed out before its first step: no rate, as no throughput
+    assert score_episode("lifelong", 0, 0, np.full(4, -1), collisions=0).collision_rate is None
     st = aggregate([{"collision_rate": 0.1}, {"collision_rate": 0.3}, {"collision_rate": None}])
     assert st.collision_rate == pytest.approx(0.2)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import warnings
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,7 @@ from primal2.eval.report import (
     load_results,
     mean_over_worlds,
     parse_bins,
+    plot_figures,
     relative_rows,
     relative_summary,
     table1_rows,
@@ -287,3 +289,12 @@ def test_report_errors(tmp_path):
         load_results(tmp_path)
     with pytest.raises(ConfigError, match="lo-hi"):
         parse_bins(["4to64"])
+
+
+def test_plots_of_cells_that_all_timed_out_warn_of_nothing(tmp_path):
+    records = [r for r in load_results(FIXTURE) if r["metrics"]["timed_out"]]
+    assert records and all(r["params"]["mode"] == "lifelong" for r in records)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # matplotlib's "No artists with labels" among them
+        paths = plot_figures(records, tmp_path)
+    assert paths and all(p.stat().st_size > 0 for p in paths)

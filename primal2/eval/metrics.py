@@ -107,7 +107,8 @@ class EpisodeScore:
         failed: the planner proved its instance unsolvable.
         mean_step_seconds: planning time per step, mean.
         max_step_seconds: planning time per step, max.
-        collision_rate: moves that collided per active agent-step (None when not counted).
+        collision_rate: moves that collided per active agent-step (None when not counted, or
+            when no agent acted: an episode that timed out before its first step).
     """
 
     mode: str
@@ -186,9 +187,9 @@ def score_episode(
         mean_step_seconds=float(secs.mean()) if secs.size else 0.0,
         max_step_seconds=float(secs.max()) if secs.size else 0.0,
     )
-    if collisions is not None:
-        agent_steps = active_agent_steps(mode, steps, arrival_time)
-        score.collision_rate = collisions / agent_steps if agent_steps else 0.0
+    agent_steps = active_agent_steps(mode, steps, arrival_time)
+    if collisions is not None and agent_steps:
+        score.collision_rate = collisions / agent_steps
     if mode == Mode.lifelong:
         return score
     arrived = arrival_time >= 0

@@ -391,7 +391,8 @@ def _team_axis(ax, sizes: list[int]) -> None:
     ax.tick_params(axis="x", labelsize=8, labelrotation=45 if len(sizes) > 7 else 0)
     ax.set_xlabel("team size")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:  # a panel where every episode timed out has no line
+        ax.legend(fontsize=7)
 
 
 def _plot_mean(fig, worlds: dict, mode: str) -> None:
