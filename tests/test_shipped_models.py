@@ -17,8 +17,20 @@ from primal2.policy.checkpoint import load_checkpoint
 from primal2.world.maze import generate_maze
 
 #: Each shipped model's observation (the option of observation=) and its planner option.
-OBSERVATION = {"lifelong": "primal2", "oneshot": "primal2", "primal": "primal1", "free": "primal2"}
-MODE = {"lifelong": "lifelong", "oneshot": "oneshot", "primal": "lifelong", "free": "lifelong"}
+OBSERVATION = {
+    "lifelong": "primal2",
+    "oneshot": "primal2",
+    "primal": "primal1",
+    "free": "primal2",
+    "free_a3c": "primal2",
+}
+MODE = {
+    "lifelong": "lifelong",
+    "oneshot": "oneshot",
+    "primal": "lifelong",
+    "free": "lifelong",
+    "free_a3c": "lifelong",
+}
 
 
 def observation_of(name: str) -> ObservationConfig:
@@ -62,6 +74,7 @@ def test_shipped_model_loads_small_and_runnable(name):
         ("primal", "primal"),
         ("primal2_free", "free"),
         ("primal2_shield", "free"),
+        ("primal2_free_a3c", "free_a3c"),
     ],
 )
 def test_planner_options_select_the_shipped_models(option, name):
@@ -82,8 +95,9 @@ def test_planner_primal_runs_without_corridor_conventions():
     ).conventions.no_reversing
 
 
-def test_planner_primal2_free_runs_without_any_move_rule():
-    c = compose_config("planner=primal2_free").conventions
+@pytest.mark.parametrize("option", ["primal2_free", "primal2_free_a3c"])
+def test_planner_primal2_free_runs_without_any_move_rule(option):
+    c = compose_config(f"planner={option}").conventions
     assert (c.corridor_blocking, c.no_reversing, c.no_return, c.no_following) == (False,) * 4
     assert compose_config("planner=primal2").conventions.no_following
 

@@ -7,7 +7,9 @@
 - ``primal``: PRIMAL (v1) as a configuration (``observation=primal1``, ``+conventions=none``),
   the default of ``planner=primal``;
 - ``free``: the lifelong model fine-tuned without move rules (``conventions=free``), the
-  default of ``planner=primal2_free``.
+  default of ``planner=primal2_free``;
+- ``free_a3c``: ``free`` fine-tuned further by A3C under the same rules, the default of
+  ``planner=primal2_free_a3c``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ SHIPPED: dict[str, str] = {
     "oneshot": "primal2_oneshot.pt",
     "primal": "primal_lifelong.pt",
     "free": "primal2_free.pt",
+    "free_a3c": "primal2_free_a3c.pt",
 }
 
 
