@@ -368,7 +368,7 @@ def test_triple_table_is_the_three_agent_optimum_from_every_joint_start():
     grid = Grid.from_strings(["@@@@@@@@", "@......@", "@@@.@@@@", "@@@@@@@@"])
     starts, goals = [(1, 1), (1, 3), (1, 6)], [(1, 6), (1, 1), (1, 5)]
     state, arrays, _, _ = _classic_search_state(grid, starts, goals, triples=1)
-    assert _mstar._build_triple(state, np.arange(3, dtype=np.int32))
+    assert _mstar._build_triple(state, np.arange(3, dtype=np.int32), -1, -1)
     free = grid.free_flat
     v = free.size + 2
     tab = arrays[_mstar.A_TTAB][: v**3]
@@ -387,6 +387,53 @@ def test_triple_table_is_the_three_agent_optimum_from_every_joint_start():
     del arrays
 
 
+def test_triple_table_over_a_region_is_a_lower_bound_and_exact_inside():
+    # A triple table built over the cells the planner's nodes hold (within a slack) is -1 outside
+    # that region, where it reads the pairs' bound; every entry, read through _triple_cost, is a
+    # lower bound of the brute-force optimum, and with a slack that covers the maze it is the
+    # full table.
+    from primal2.planners import _mstar
+
+    grid = Grid.from_strings(["@@@@@@@@@", "@.......@", "@@@.@@@@@", "@@@@@@@@@"])
+    starts, goals = [(1, 1), (1, 3), (1, 7)], [(1, 7), (1, 1), (1, 6)]
+    free = grid.free_flat
+    v = free.size + 2
+    ag = np.arange(3, dtype=np.int32)
+    state, arrays, s_flat, _ = _classic_search_state(grid, starts, goals, tables=3, triples=2)
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        assert _mstar._build_pair(state, a, b)
+    pairs, _ = _mstar._node_h(state, 0, 0, s_flat.astype(np.int32))
+    assert _mstar._get_node(state, 0, 0, s_flat.astype(np.int32), 3) >= 0
+    assert _mstar._build_triple(state, ag, 0, 1)
+    assert _mstar._build_triple(state, ag, 0, 20)
+    ttab = arrays[_mstar.A_TTAB]
+    region, wide = ttab[: v**3], ttab[v**3 : 2 * v**3]
+    outside = int((region < 0).sum())
+    assert 0 < outside < v**3 and (wide >= 0).all()
+    state2, arrays2, _, _ = _classic_search_state(grid, starts, goals, triples=1)
+    assert _mstar._build_triple(state2, ag, -1, -1)
+    assert np.array_equal(wide, arrays2[_mstar.A_TTAB][: v**3])
+    exact = 0
+    for ca in free:
+        for cb in free:
+            for cc in free:
+                if len({ca, cb, cc}) < 3:
+                    continue
+                opt, _ = joint_astar(grid, grid.unflat(np.array([ca, cb, cc])), np.array(goals))
+                got = _mstar._triple_cost(state, region, ag, ca, cb, cc, _mstar.CLASSIC)
+                if opt is None:
+                    continue
+                assert got <= opt, (ca, cb, cc)
+                exact += got == opt
+    assert exact > 0
+    # At the start (whose optimal plan leaves this small region) it is still no weaker than the
+    # pairs' bound, which it falls back to outside.
+    key = s_flat.astype(np.int32)
+    start = _mstar._triple_cost(state, region, ag, *key, _mstar.CLASSIC)
+    assert pairs <= start <= joint_astar(grid, starts, goals)[0]
+    del arrays, arrays2
+
+
 def test_triple_heuristic_sees_what_the_pairs_miss():
     # Three agents in a corridor with one pocket: each pair alone needs the pocket once, but all
     # three must take turns in it. The pairs' bound falls short of the optimum; the triple table
@@ -402,7 +449,7 @@ def test_triple_heuristic_sees_what_the_pairs_miss():
         assert _mstar._build_pair(state, a, b)
     pairs, dead = _mstar._node_h(state, 0, 0, key)
     assert dead == 0 and pairs < opt
-    assert _mstar._build_triple(state, np.arange(3, dtype=np.int32))
+    assert _mstar._build_triple(state, np.arange(3, dtype=np.int32), -1, -1)
     assert _mstar._node_h(state, 0, 0, key) == (opt, 0)
     # Agent 0 has made the first move of the joint step (key: its new cell, then its origin).
     nbr = grid.neighbors[key[0]]

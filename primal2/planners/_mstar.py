@@ -93,8 +93,9 @@ A_NBR = 0  # (HW, 5) int32: the cell each action leads to, -1 if blocked (column
 A_DIST = 1  # (M, HW) int32: each agent's BFS distance to its goal, INF if unreachable
 A_GOAL = 2  # (M,) int32: goal cells
 A_PF = 3  # (2,) float64: inflation, time budget in seconds (then the deadline on _clock)
-A_PI = 4  # (10,) int64: recursive, OD, collision-set memory, M, model, pmax, pair-table V,
-# trigger, CLASSIC shortcut flags, triple-table trigger (-1: none; absent in a (9,) array)
+A_PI = 4  # (11,) int64: recursive, OD, collision-set memory, M, model, pmax, pair-table V,
+# trigger, CLASSIC shortcut flags, triple-table trigger (-1: none; absent in a (9,) array),
+# triple-table slack (-1: every cell; absent in a (10,) array)
 A_N32 = 5  # (NC, 8) int32 node fields, see F_*
 A_N64 = 6  # (NC, 6) int64 node fields, see L_*
 A_CPOOL = 7  # (KC,) int32 node keys (vertices, then the movers' origins)
@@ -229,7 +230,7 @@ def allocate(
         goal: ``(M,)`` int32 goal cells.
         fparams: ``(2,)`` float64: the inflation ε >= 1 of the open-list key ``g + ε·h``, and the
             time budget in seconds (may be ``inf``).
-        iparams: ``(9,)`` int64: recursive, operator decomposition, collision-set memory, M, the
+        iparams: ``(11,)`` int64: recursive, operator decomposition, collision-set memory, M, the
             cost model (:data:`CLASSIC`, :data:`VANISH`, :data:`FREE_WAIT`, :data:`COMMIT`),
             ``pmax`` (:data:`CLASSIC`'s longest wait on a goal), ``V`` (the vertices of one agent
             in a pair table, ``F + 2``; 0: no pair tables), the expansions of a planner
@@ -237,7 +238,8 @@ def allocate(
             :data:`CLASSIC` shortcuts (1: prune dominated children, see :func:`_child`; 2: replay
             solved paths, see :func:`_reuse`; an ``(8,)`` array has neither), and the
             expansions of a three-agent planner after which it builds its triple table (-1:
-            none; a ``(9,)`` array has none).
+            none; a ``(9,)`` array has none), and the slack of the triple table's region (see
+            :func:`_build_triple`; -1, or a ``(10,)`` array: every cell).
         caps: ``(5,)`` int64 capacities of the pools (see ``POOL_*``).
         free: ``(F,)`` the free cells (flat), for the pair tables.
         tables: the room for pair tables (of ``V * V`` entries each), or the ``(ptab, pslot)``
@@ -1157,10 +1159,41 @@ def _triple_slot(T, ag):
 
 
 @numba.njit(cache=True)
-def _triple_cost(T, tab, ua, ub, uc, model):
-    """A lower bound, from the triple table ``tab`` (``V**3``), of the cost to go of three agents
-    at vertices ``ua``, ``ub``, ``uc``: the least over the choices of :func:`_pair_index` (each
-    parked agent stays for good, or leaves later and pays its counted waits)."""
+def _triple_outside(T, ag, ia, ib, ic):
+    """The bound of a triple table's entry outside its region (see :func:`_build_triple`): the
+    agents' distances, raised by the largest pair-table excess of the three pairs (``ag``
+    sorted; table indices ``ia``, ``ib``, ``ic``), :data:`INF` if a pair cannot reach its goals."""
+    pi = _i64(T, A_PI)
+    m, v = pi[3], pi[6]
+    free, dist = _i32(T, A_FREE), _dist(T)
+    f = free.shape[0]
+    idx = (ia, ib, ic)
+    d = np.zeros(3, dtype=np.int64)
+    for t in range(3):
+        if idx[t] < f:
+            d[t] = dist[ag[t], free[idx[t]]]
+    total = d[0] + d[1] + d[2]
+    best = total
+    pslot, ptab = _i32(T, A_PSLOT), _i32(T, A_PTAB)
+    for x, y, z in ((0, 1, 2), (0, 2, 1), (1, 2, 0)):
+        sl = pslot[ag[x] * m + ag[y]]
+        if sl < 0:
+            continue
+        c = np.int64(ptab[sl * v * v + idx[x] * v + idx[y]])
+        if c >= INF:
+            return np.int64(INF)
+        if c + d[z] > best:
+            best = c + d[z]
+    return best
+
+
+@numba.njit(cache=True)
+def _triple_cost(T, tab, ag, ua, ub, uc, model):
+    """A lower bound, from the triple table ``tab`` (``V**3``) of the sorted agents ``ag``, of the
+    cost to go of the three at vertices ``ua``, ``ub``, ``uc``: the least over the choices of
+    :func:`_pair_index` (each parked agent stays for good, or leaves later and pays its counted
+    waits). An entry outside the table's region reads the pairs' bound (see
+    :func:`_build_triple`)."""
     v = _i64(T, A_PI)[6]
     idx = np.empty((3, 2), dtype=np.int64)
     due = np.empty((3, 2), dtype=np.int64)
@@ -1178,6 +1211,8 @@ def _triple_cost(T, tab, ua, ub, uc, model):
                 if idx[2, cc] < 0:
                     continue
                 c = np.int64(tab[(idx[0, ca] * v + idx[1, cb]) * v + idx[2, cc]])
+                if c < 0:
+                    c = _triple_outside(T, ag, idx[0, ca], idx[1, cb], idx[2, cc])
                 if c < INF:
                     c += due[0, ca] + due[1, cb] + due[2, cc]
                     if c < best:
@@ -1202,7 +1237,7 @@ def _triple_h(T, s, ag, r, key):
     hw = nbr.shape[0]
     tab = _i32(T, A_TTAB)[s * v * v * v : (s + 1) * v * v * v]
     if r == 0:
-        return _triple_cost(T, tab, key[0], key[1], key[2], model)
+        return _triple_cost(T, tab, ag, key[0], key[1], key[2], model)
     opts = np.empty((3, 8), dtype=np.int32)
     step = np.zeros((3, 8), dtype=np.int64)
     nopt = np.ones(3, dtype=np.int64)
@@ -1217,7 +1252,7 @@ def _triple_h(T, s, ag, r, key):
     for oa in range(nopt[0]):
         for ob in range(nopt[1]):
             for oc in range(nopt[2]):
-                c = _triple_cost(T, tab, opts[0, oa], opts[1, ob], opts[2, oc], model)
+                c = _triple_cost(T, tab, ag, opts[0, oa], opts[1, ob], opts[2, oc], model)
                 if c < INF:
                     c += step[0, oa] + step[1, ob] + step[2, oc]
                     if c < best:
@@ -1226,12 +1261,23 @@ def _triple_h(T, s, ag, r, key):
 
 
 @numba.njit(cache=True)
-def _build_triple(T, ag):
+def _build_triple(T, ag, p, slack):
     """Build the triple table of the three sorted agents ``ag`` in the next free slot; False if
-    there is none. Entry ``(ia * V + ib) * V + ic`` is the least cost, under the table model, for
-    the three to stand on their goals from vertices ``ia``, ``ib``, ``ic`` (see :func:`_vidx`),
-    :data:`INF` if they cannot (or the joint vertex is a collision): :func:`_build_pair`'s
-    backward Dijkstra over three agents, a joint step costing 0 to 3 (four FIFO buckets)."""
+    there is none. Entry ``(ia * V + ib) * V + ic`` bounds from below the least cost, under the
+    table model, for the three to stand on their goals from vertices ``ia``, ``ib``, ``ic`` (see
+    :func:`_vidx`), :data:`INF` if they cannot (or the joint vertex is a collision):
+    :func:`_build_pair`'s backward Dijkstra over three agents, a joint step costing 0 to 3.
+
+    The Dijkstra runs over a region only: each agent's cells that it holds in a node of
+    planner ``p`` so far (the three-agent planner that builds the table, whose searches will
+    stay there), its goal, and the cells within ``slack`` steps of those (``p < 0`` or
+    ``slack < 0``: every cell, the exact table). An entry outside the region is -1 and reads
+    :func:`_triple_outside`, the pairs' bound. Inside, a step out of the region costs the step
+    plus that bound, so each entry is the optimum of a problem whose plans end where they first
+    leave the region, paying a lower bound of the rest: at most the true optimum (a plan that
+    stays inside pays its cost), and exact where an optimal plan stays inside. The sources are
+    the goals (0) and the states with a step out (its cost), in order of cost: a sorted list
+    merged with four FIFO buckets (Dial's algorithm)."""
     pi = _i64(T, A_PI)
     m = pi[3]
     model = _table_model(pi[4])
@@ -1249,11 +1295,17 @@ def _build_triple(T, ag):
     code = np.empty((3, v), dtype=np.int32)
     cell = np.empty((3, v), dtype=np.int32)
     home = np.zeros((3, v), dtype=np.bool_)
+    inr = np.ones((3, v), dtype=np.bool_)
+    # Per agent, the steps between two vertices of the region in compressed rows by target
+    # (backward: source index, the vertex the step leads to, its cost), and whether a vertex has
+    # a step out of the region.
     rstart = np.zeros((3, v + 1), dtype=np.int32)
     rsrc = np.empty((3, 6 * v), dtype=np.int32)
     rto = np.empty((3, 6 * v), dtype=np.int32)
     rw = np.empty((3, 6 * v), dtype=np.int32)
+    exits = np.zeros((3, v), dtype=np.bool_)
     out = np.empty(8, dtype=np.int32)
+    queue1 = np.empty(hw, dtype=np.int64)
     for s in range(3):
         a = ag[s]
         g = goal[a]
@@ -1264,41 +1316,180 @@ def _build_triple(T, ag):
         for i in range(v):
             cell[s, i] = _cell(code[s, i], hw, g)
             home[s, i] = _at_goal(code[s, i], g, hw, model)
+    if slack >= 0 and p >= 0:
+        # Each agent's region: the cells it holds in the planner's nodes so far, and those
+        # within ``slack`` steps of them.
+        n32, n64, cpool = _n32(T), _n64(T), _i32(T, A_CPOOL)
+        mark = np.full((3, hw), INF, dtype=np.int64)
+        for x in range(_i64(T, A_CNT)[K_NODES]):
+            if n32[x, F_PLANNER] != p:
+                continue
+            off = n64[x, L_OFF]
+            for s in range(3):
+                c = _cell(cpool[off + s], hw, goal[ag[s]])
+                if c >= 0:
+                    mark[s, c] = 0
+        for s in range(3):
+            qn = 0
+            for c in range(hw):
+                if mark[s, c] == 0:
+                    queue1[qn] = c
+                    qn += 1
+            qh = 0
+            while qh < qn:
+                u = queue1[qh]
+                qh += 1
+                if mark[s, u] >= slack:
+                    continue
+                for x in range(1, 5):
+                    w = nbr[u, x]
+                    if w >= 0 and mark[s, w] == INF:
+                        mark[s, w] = mark[s, u] + 1
+                        queue1[qn] = w
+                        qn += 1
+            for i in range(f):
+                inr[s, i] = mark[s, free[i]] < INF
+            inr[s, _i32(T, A_FIDX)[goal[ag[s]]]] = True
+    for s in range(3):
+        a = ag[s]
+        g = goal[a]
         for i in range(nv):
+            if not inr[s, i]:
+                continue
             for x in range(_options(nbr, goal, a, code[s, i], out, model, 0)):
-                rstart[s, _vidx(T, out[x], model) + 1] += 1
+                j = _vidx(T, out[x], model)
+                if inr[s, j]:
+                    rstart[s, j + 1] += 1
+                else:
+                    exits[s, i] = True
         for j in range(v):
             rstart[s, j + 1] += rstart[s, j]
         fill = rstart[s, :v].copy()
         for i in range(nv):
             u = code[s, i]
+            if not inr[s, i]:
+                continue
             for x in range(_options(nbr, goal, a, u, out, model, 0)):
                 j = _vidx(T, out[x], model)
+                if not inr[s, j]:
+                    continue
                 e = fill[j]
                 rsrc[s, e] = i
                 rto[s, e] = out[x]
                 rw[s, e] = _cost(u, out[x], g, hw, model)
                 fill[j] = e + 1
     tab = tab_all[slot * v3 : (slot + 1) * v3]
-    tab[:] = INF
-    queue = np.empty((4, v3), dtype=np.int32)
+    whole = True
+    for s in range(3):
+        for i in range(nv):
+            whole = whole and inr[s, i]
+    # Outside the region (none if it is the whole maze), -1: read the pairs' bound.
+    tab[:] = INF if whole else -1
+    nreg = np.zeros(3, dtype=np.int64)
+    reg = np.empty((3, v), dtype=np.int64)
+    for s in range(3):
+        for i in range(nv):
+            if inr[s, i]:
+                reg[s, nreg[s]] = i
+                nreg[s] += 1
+    queue = np.empty((4, nreg[0] * nreg[1] * nreg[2] + 1), dtype=np.int32)
     qlen = np.zeros(4, dtype=np.int64)
-    for ia in range(nv):
-        for ib in range(nv):
+    # The states with a step out of the region, and their cost through it (sorted below).
+    xval = np.empty(16, dtype=np.int64)
+    xidx = np.empty(16, dtype=np.int64)
+    nx = 0
+    oa = np.empty((3, 8), dtype=np.int32)
+    ow = np.empty((3, 8), dtype=np.int64)
+    no = np.empty(3, dtype=np.int64)
+    for ra in range(nreg[0]):
+        ia = reg[0, ra]
+        for rb in range(nreg[1]):
+            ib = reg[1, rb]
             if cell[0, ia] >= 0 and cell[0, ia] == cell[1, ib]:
                 continue
-            for ic in range(nv):
+            for rc in range(nreg[2]):
+                ic = reg[2, rc]
                 if cell[2, ic] >= 0 and (cell[2, ic] == cell[0, ia] or cell[2, ic] == cell[1, ib]):
                     continue
+                t = (ia * v + ib) * v + ic
                 if home[0, ia] and home[1, ib] and home[2, ic]:
-                    t = (ia * v + ib) * v + ic
                     tab[t] = 0
                     queue[0, qlen[0]] = t
                     qlen[0] += 1
+                    continue
+                tab[t] = INF
+                if not (exits[0, ia] or exits[1, ib] or exits[2, ic]):
+                    continue
+                # The cheapest joint step out of the region, plus the pairs' bound after it.
+                idx = (ia, ib, ic)
+                for s in range(3):
+                    u = code[s, idx[s]]
+                    no[s] = _options(nbr, goal, ag[s], u, oa[s], model, 0)
+                    for x in range(no[s]):
+                        ow[s, x] = _cost(u, oa[s, x], goal[ag[s]], hw, model)
+                best = np.int64(INF)
+                for xa in range(no[0]):
+                    ja = _vidx(T, oa[0, xa], model)
+                    for xb in range(no[1]):
+                        jb = _vidx(T, oa[1, xb], model)
+                        if _collide(
+                            code[0, ia],
+                            oa[0, xa],
+                            goal[ag[0]],
+                            code[1, ib],
+                            oa[1, xb],
+                            goal[ag[1]],
+                            hw,
+                        ):
+                            continue
+                        for xc in range(no[2]):
+                            jc = _vidx(T, oa[2, xc], model)
+                            if inr[0, ja] and inr[1, jb] and inr[2, jc]:
+                                continue
+                            if _collide(
+                                code[0, ia],
+                                oa[0, xa],
+                                goal[ag[0]],
+                                code[2, ic],
+                                oa[2, xc],
+                                goal[ag[2]],
+                                hw,
+                            ) or _collide(
+                                code[1, ib],
+                                oa[1, xb],
+                                goal[ag[1]],
+                                code[2, ic],
+                                oa[2, xc],
+                                goal[ag[2]],
+                                hw,
+                            ):
+                                continue
+                            c = _triple_outside(T, ag, ja, jb, jc)
+                            if c < INF:
+                                c += ow[0, xa] + ow[1, xb] + ow[2, xc]
+                                if c < best:
+                                    best = c
+                if best < INF:
+                    tab[t] = best
+                    if nx == xval.shape[0]:
+                        xval = np.concatenate((xval, np.empty(nx, dtype=np.int64)))
+                        xidx = np.concatenate((xidx, np.empty(nx, dtype=np.int64)))
+                    xval[nx] = best
+                    xidx[nx] = t
+                    nx += 1
+    order = np.argsort(xval[:nx], kind="mergesort")
+    nxt = 0
     dcur = 0
     empty = 0
-    while empty < 4:
+    while empty < 4 or nxt < nx:
         q = dcur % 4
+        # The states whose step out of the region costs dcur join the bucket being read.
+        while nxt < nx and xval[order[nxt]] <= dcur:
+            t = xidx[order[nxt]]
+            nxt += 1
+            if tab[t] == dcur:
+                queue[q, qlen[q]] = t
+                qlen[q] += 1
         if qlen[q] == 0:
             empty += 1
             dcur += 1
@@ -1380,7 +1571,8 @@ def _build_pairs_of(T, p):
 
 @numba.njit(cache=True, inline="always")
 def _maybe_build_pairs(T, p):
-    """Build planner ``p``'s pair tables once it has expanded more nodes than a table costs."""
+    """Build planner ``p``'s pair tables once it has expanded more nodes than a table costs, and
+    a three-agent planner's triple table once it has expanded the triple trigger."""
     p32, pi = _p32(T), _i64(T, A_PI)
     if pi[6] > 0 and p32[p, Q_PAIRS] & 1 == 0 and p32[p, Q_K] >= 2 and p32[p, Q_EXPANDED] >= pi[7]:
         _build_pairs(T, p)
@@ -1392,7 +1584,8 @@ def _maybe_build_pairs(T, p):
     ):
         p32[p, Q_PAIRS] |= 2
         t0 = _clock()
-        _build_triple(T, _agents(T, p))
+        slack = pi[10] if T[2 * A_PI + 1] > 10 else -1
+        _build_triple(T, _agents(T, p), p, slack)
         _i64(T, A_CNT)[K_PAIR_NS] += np.int64((_clock() - t0) * 1e9)
 
 

@@ -79,12 +79,18 @@ PAIR_BYTES = 64 << 20
 #: them earlier (0.1) made the benchmark grid slower: the search is sensitive to when they come.
 PAIR_TRIGGER = 0.5
 #: Triple tables: the most vertices per agent (free cells + 2) for which a three-agent planner
-#: builds the exact cost to go of its agents (V^3 entries, 0.34 s of CPU to build at V = 115),
+#: builds the cost to go of its agents (V^3 entries, 0.34 s of CPU to build in full at V = 115),
 #: the memory they may take, and the expansions of the planner after which it builds its table,
 #: as a fraction of V^3.
 TRIPLE_MAX_V = 128
 TRIPLE_BYTES = 48 << 20
-TRIPLE_TRIGGER = 0.1
+TRIPLE_TRIGGER = 0.03
+#: The region of a triple table: each agent's cells within this many steps of those it has held
+#: in the planner's searches so far (-1: every cell). Outside it the table reads the pairs'
+#: bound; inside it is exact where an optimal plan stays inside, a lower bound elsewhere (see
+#: :func:`primal2.planners._mstar._build_triple`). Where the full table took 0.34 s (V = 115), the
+#: region's takes a few tens of ms, with the same search at the same trigger.
+TRIPLE_SLACK = 4
 #: The race's third contestant (``costs="classic"``, ε > 1): a ``parked`` search ordered by
 #: ``g + w·h`` with ``w`` this many times ε. It is greedier, and where the heuristic misses much
 #: (agents that must make way in dense mazes) it often finds a plan with far fewer expansions.
@@ -160,9 +166,10 @@ def solve(
             :func:`primal2.planners._mstar._reuse`; false: the former search).
         triple_tables: (with the pair tables, the true sum of costs, mazes of up to
             ``TRIPLE_MAX_V - 2`` free cells) a planner of three agents that has expanded
-            ``TRIPLE_TRIGGER · V^3`` nodes builds their exact three-agent costs to go, and every
-            planner holding the three adds them to its heuristic, where the pair terms miss what
-            the third agent costs the other two (false: pairs only).
+            ``TRIPLE_TRIGGER · V^3`` nodes builds their three-agent costs to go (exact over the
+            cells its searches have used, within ``TRIPLE_SLACK`` steps; a lower bound
+            elsewhere), and every planner holding the three adds them to its heuristic, where
+            the pair terms miss what the third agent costs the other two (false: pairs only).
         greedy_factor: (``costs="classic"``, ε > 1) the race's third contestant, a ``parked``
             search ordered by ``g + greedy_factor·ε·h``, is run beside the two ε searches; its
             plan, of cost ``C``, is taken only if ``C <= ε·L`` for an admissible lower bound
@@ -293,6 +300,7 @@ def solve(
                 pair_trigger,
                 prune_dominated | reuse_solved << 1,
                 triple_trigger,
+                TRIPLE_SLACK,
             ],
             np.int64,
         )
