@@ -1008,6 +1008,54 @@ def _pair_cost(T, tab, ua, ub, model):
 
 
 @numba.njit(cache=True)
+def _agent_rows(T, s, a, model, nv, inr, code, cell, home, rstart, rsrc, rto, rw, exits, out):
+    """Row ``s`` of a group table's per-agent arrays, for agent ``a`` (:func:`_build_pair`,
+    :func:`_build_triple`): the vertex code, cell and goal flag of each table index (``code``,
+    ``cell``, ``home``: ``(k, V)``), and the steps between two vertices of the region ``inr[s]``
+    (``(k, V)`` bool; all true: every vertex) in compressed rows by target (backward:
+    ``rstart`` ``(k, V + 1)``, then source index, the vertex the step leads to and its cost in
+    ``rsrc``, ``rto``, ``rw`` ``(k, 6 V)``); ``exits[s, i]``: vertex ``i`` of the region has a
+    step out of it. ``nv``: the table's vertices under ``model``; ``out``: scratch ``(8,)``."""
+    nbr, goal, free = _nbr(T), _i32(T, A_GOAL), _i32(T, A_FREE)
+    hw = nbr.shape[0]
+    f = free.shape[0]
+    v = code.shape[1]
+    g = goal[a]
+    for i in range(f):
+        code[s, i] = free[i]
+    code[s, f] = hw + g
+    code[s, f + 1] = -1
+    for i in range(v):
+        cell[s, i] = _cell(code[s, i], hw, g)
+        home[s, i] = _at_goal(code[s, i], g, hw, model)
+    for i in range(nv):
+        if not inr[s, i]:
+            continue
+        for x in range(_options(nbr, goal, a, code[s, i], out, model, 0)):
+            j = _vidx(T, out[x], model)
+            if inr[s, j]:
+                rstart[s, j + 1] += 1
+            else:
+                exits[s, i] = True
+    for j in range(v):
+        rstart[s, j + 1] += rstart[s, j]
+    fill = rstart[s, :v].copy()
+    for i in range(nv):
+        if not inr[s, i]:
+            continue
+        u = code[s, i]
+        for x in range(_options(nbr, goal, a, u, out, model, 0)):
+            j = _vidx(T, out[x], model)
+            if not inr[s, j]:
+                continue
+            e = fill[j]
+            rsrc[s, e] = i
+            rto[s, e] = out[x]
+            rw[s, e] = _cost(u, out[x], g, hw, model)
+            fill[j] = e + 1
+
+
+@numba.njit(cache=True)
 def _build_pair(T, a, b):
     """Build the pair table of agents ``a < b`` in the next free slot; False if there is none.
 
@@ -1032,8 +1080,6 @@ def _build_pair(T, a, b):
     hw = nbr.shape[0]
     f = free.shape[0]
     ags = (a, b)
-    # Per agent: the vertex code, cell and goal flag of each table index, and its predecessors
-    # in compressed rows (index, the vertex the step leads to, its cost).
     nv = f if model == FREE_WAIT else (f + 1 if model == COMMIT else f + 2)
     code = np.empty((2, v), dtype=np.int32)
     cell = np.empty((2, v), dtype=np.int32)
@@ -1042,32 +1088,13 @@ def _build_pair(T, a, b):
     rsrc = np.empty((2, 6 * v), dtype=np.int32)
     rto = np.empty((2, 6 * v), dtype=np.int32)
     rw = np.empty((2, 6 * v), dtype=np.int32)
+    everywhere = np.ones((2, v), dtype=np.bool_)
+    exits = np.zeros((2, v), dtype=np.bool_)
     out = np.empty(8, dtype=np.int32)
     for s in range(2):
-        ag = ags[s]
-        g = goal[ag]
-        for i in range(f):
-            code[s, i] = free[i]
-        code[s, f] = hw + g
-        code[s, f + 1] = -1
-        for i in range(v):
-            cell[s, i] = _cell(code[s, i], hw, g)
-            home[s, i] = _at_goal(code[s, i], g, hw, model)
-        for i in range(nv):
-            for x in range(_options(nbr, goal, ag, code[s, i], out, model, 0)):
-                rstart[s, _vidx(T, out[x], model) + 1] += 1
-        for j in range(v):
-            rstart[s, j + 1] += rstart[s, j]
-        fill = rstart[s, :v].copy()
-        for i in range(nv):
-            u = code[s, i]
-            for x in range(_options(nbr, goal, ag, u, out, model, 0)):
-                j = _vidx(T, out[x], model)
-                e = fill[j]
-                rsrc[s, e] = i
-                rto[s, e] = out[x]
-                rw[s, e] = _cost(u, out[x], g, hw, model)
-                fill[j] = e + 1
+        _agent_rows(
+            T, s, ags[s], model, nv, everywhere, code, cell, home, rstart, rsrc, rto, rw, exits, out
+        )
     ga, gb = goal[a], goal[b]
     tab = tab_all[slot * vv : (slot + 1) * vv]
     tab[:] = INF
@@ -1306,16 +1333,6 @@ def _build_triple(T, ag, p, slack):
     exits = np.zeros((3, v), dtype=np.bool_)
     out = np.empty(8, dtype=np.int32)
     queue1 = np.empty(hw, dtype=np.int64)
-    for s in range(3):
-        a = ag[s]
-        g = goal[a]
-        for i in range(f):
-            code[s, i] = free[i]
-        code[s, f] = hw + g
-        code[s, f + 1] = -1
-        for i in range(v):
-            cell[s, i] = _cell(code[s, i], hw, g)
-            home[s, i] = _at_goal(code[s, i], g, hw, model)
     if slack >= 0 and p >= 0:
         # Each agent's region: the cells it holds in the planner's nodes so far, and those
         # within ``slack`` steps of them.
@@ -1351,33 +1368,9 @@ def _build_triple(T, ag, p, slack):
                 inr[s, i] = mark[s, free[i]] < INF
             inr[s, _i32(T, A_FIDX)[goal[ag[s]]]] = True
     for s in range(3):
-        a = ag[s]
-        g = goal[a]
-        for i in range(nv):
-            if not inr[s, i]:
-                continue
-            for x in range(_options(nbr, goal, a, code[s, i], out, model, 0)):
-                j = _vidx(T, out[x], model)
-                if inr[s, j]:
-                    rstart[s, j + 1] += 1
-                else:
-                    exits[s, i] = True
-        for j in range(v):
-            rstart[s, j + 1] += rstart[s, j]
-        fill = rstart[s, :v].copy()
-        for i in range(nv):
-            u = code[s, i]
-            if not inr[s, i]:
-                continue
-            for x in range(_options(nbr, goal, a, u, out, model, 0)):
-                j = _vidx(T, out[x], model)
-                if not inr[s, j]:
-                    continue
-                e = fill[j]
-                rsrc[s, e] = i
-                rto[s, e] = out[x]
-                rw[s, e] = _cost(u, out[x], g, hw, model)
-                fill[j] = e + 1
+        _agent_rows(
+            T, s, ag[s], model, nv, inr, code, cell, home, rstart, rsrc, rto, rw, exits, out
+        )
     tab = tab_all[slot * v3 : (slot + 1) * v3]
     whole = True
     for s in range(3):
