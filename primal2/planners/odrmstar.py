@@ -81,10 +81,11 @@ PAIR_TRIGGER = 0.5
 #: Triple tables: the most vertices per agent (free cells + 2) for which a three-agent planner
 #: builds the cost to go of its agents (V^3 entries, 0.34 s of CPU to build in full at V = 115),
 #: the memory they may take, and the expansions of the planner after which it builds its table,
-#: as a fraction of V^3.
+#: as a fraction of V^3 (0.03 and 0.003 against 0.01 on the benchmark grid: 13/0.4/2 at 0.5 s
+#: instead of 0.16 s, and four timeouts of 13 x 13 mazes, each building six tables).
 TRIPLE_MAX_V = 128
 TRIPLE_BYTES = 48 << 20
-TRIPLE_TRIGGER = 0.03
+TRIPLE_TRIGGER = 0.01
 #: The region of a triple table: each agent's cells within this many steps of those it has held
 #: in the planner's searches so far (-1: every cell). Outside it the table reads the pairs'
 #: bound; inside it is exact where an optimal plan stays inside, a lower bound elsewhere (see
