@@ -360,6 +360,23 @@ def test_pair_table_is_the_two_agent_optimum_from_every_joint_start():
     del arrays
 
 
+def _full_triple(arrays, s, v):
+    """Triple table ``s`` of a search's arrays over every joint vertex, ``(V**3,)``: its entry
+    ``(ia * V + ib) * V + ic``, -1 outside its region."""
+    from primal2.planners import _mstar
+
+    q = _mstar.TK * s
+    off, sizes = int(arrays[_mstar.A_TKEY][q + 1]), arrays[_mstar.A_TKEY][q + 2 : q + 5]
+    pool = arrays[_mstar.A_TTAB]
+    ridx = pool[off - 3 * v : off].reshape(3, v).astype(np.int64)
+    tab = pool[off : off + int(np.prod(sizes))].reshape(*(int(r) for r in sizes))
+    ia, ib, ic = np.meshgrid(ridx[0], ridx[1], ridx[2], indexing="ij")
+    inside = (ia >= 0) & (ib >= 0) & (ic >= 0)
+    full = np.full((v, v, v), -1, dtype=np.int64)
+    full[inside] = tab[ia[inside], ib[inside], ic[inside]]
+    return full.ravel()
+
+
 def test_triple_table_is_the_three_agent_optimum_from_every_joint_start():
     # The pair tables' backward Dijkstra over three agents: each entry must be the brute-force
     # optimum of the three alone from those cells.
@@ -371,7 +388,7 @@ def test_triple_table_is_the_three_agent_optimum_from_every_joint_start():
     assert _mstar._build_triple(state, np.arange(3, dtype=np.int32), -1, -1)
     free = grid.free_flat
     v = free.size + 2
-    tab = arrays[_mstar.A_TTAB][: v**3]
+    tab = _full_triple(arrays, 0, v)
     checked = 0
     for ia, ca in enumerate(free):
         for ib, cb in enumerate(free):
@@ -406,13 +423,17 @@ def test_triple_table_over_a_region_is_a_lower_bound_and_exact_inside():
     assert _mstar._get_node(state, 0, 0, s_flat.astype(np.int32), 3) >= 0
     assert _mstar._build_triple(state, ag, 0, 1)
     assert _mstar._build_triple(state, ag, 0, 20)
-    ttab = arrays[_mstar.A_TTAB]
-    region, wide = ttab[: v**3], ttab[v**3 : 2 * v**3]
+    region, wide = _full_triple(arrays, 0, v), _full_triple(arrays, 1, v)
     outside = int((region < 0).sum())
-    assert 0 < outside < v**3 and (wide >= 0).all()
+    # The table's vertices under CLASSIC's table model (COMMIT): the free cells and the goal.
+    nv = free.size + 1
+    assert 0 < outside < v**3 and (wide.reshape(v, v, v)[:nv, :nv, :nv] >= 0).all()
+    # The region's table stores its joint vertices only.
+    tkey = arrays[_mstar.A_TKEY]
+    assert tkey[2] * tkey[3] * tkey[4] < nv**3 == tkey[_mstar.TK + 2] ** 3
     state2, arrays2, _, _ = _classic_search_state(grid, starts, goals, triples=1)
     assert _mstar._build_triple(state2, ag, -1, -1)
-    assert np.array_equal(wide, arrays2[_mstar.A_TTAB][: v**3])
+    assert np.array_equal(wide, _full_triple(arrays2, 0, v))
     exact = 0
     for ca in free:
         for cb in free:
@@ -420,7 +441,7 @@ def test_triple_table_over_a_region_is_a_lower_bound_and_exact_inside():
                 if len({ca, cb, cc}) < 3:
                     continue
                 opt, _ = joint_astar(grid, grid.unflat(np.array([ca, cb, cc])), np.array(goals))
-                got = _mstar._triple_cost(state, region, ag, ca, cb, cc, _mstar.CLASSIC)
+                got = _mstar._triple_cost(state, 0, ag, ca, cb, cc, _mstar.CLASSIC)
                 if opt is None:
                     continue
                 assert got <= opt, (ca, cb, cc)
@@ -429,7 +450,7 @@ def test_triple_table_over_a_region_is_a_lower_bound_and_exact_inside():
     # At the start (whose optimal plan leaves this small region) it is still no weaker than the
     # pairs' bound, which it falls back to outside.
     key = s_flat.astype(np.int32)
-    start = _mstar._triple_cost(state, region, ag, *key, _mstar.CLASSIC)
+    start = _mstar._triple_cost(state, 0, ag, *key, _mstar.CLASSIC)
     assert pairs <= start <= joint_astar(grid, starts, goals)[0]
     del arrays, arrays2
 
@@ -512,10 +533,14 @@ def test_the_race_takes_a_greedy_plan_only_within_eps_of_its_bound():
 
 @pytest.mark.slow
 def test_without_the_greedy_contestant_the_corridor_maze_runs_out_of_nodes():
+    # The greedy contestant answers this corridor maze within 2,000 nodes; the two ε searches
+    # alone need some 160,000 (with the triple tables; without them, more than 2^18).
     grid = generate_maze(10, 0.6, 10, seed=14)
     starts, goals = place_agents(grid, 8, 14)
     with pytest.raises(SolverTimeout):
-        solve(grid, starts, goals, 2.0, max_nodes=1 << 18, greedy_factor=1.0)
+        solve(grid, starts, goals, 2.0, max_nodes=1 << 16, greedy_factor=1.0)
+    paths = solve(grid, starts, goals, 2.0, max_nodes=1 << 16, stats=(stats := {}))
+    assert stats["model"] == "greedy" and plan_violations(grid, paths, starts, goals) == []
 
 
 def test_greedy_plans_stay_within_eps_of_the_optimum(monkeypatch):

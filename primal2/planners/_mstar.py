@@ -129,8 +129,10 @@ A_PSLOT = 33  # (M * M + 1,) int32 the pair table of agents (a, b), a < b, at a 
 # then the number of tables built
 A_CANON = 34  # a map: canonical key hash -> a node of the current search (see _child)
 A_SOLVED = 35  # a map: canonical key hash -> a standard node on a solved path (see _reuse)
-A_TTAB = 36  # (S3 * V**3,) int32 triple tables, see _build_triple
-A_TKEY = 37  # (S3 + 1,) int64 the agents (a * M + b) * M + c of each triple table, then how many
+A_TTAB = 36  # int32 pool of the triple tables, each its (3, V) region indices and then its
+# R0 * R1 * R2 entries, see _build_triple
+A_TKEY = 37  # (5 * S3 + 1,) int64 per triple table: the agents (a * M + b) * M + c, the offset of
+# its entries in A_TTAB and its region sizes R0, R1, R2; then how many tables were built
 NUM_SLOTS = 38
 
 # node int32 fields
@@ -245,8 +247,8 @@ def allocate(
         tables: the room for pair tables (of ``V * V`` entries each), or the ``(ptab, pslot)``
             or ``(ptab, pslot, ttab, tkey)`` arrays of an earlier search of the same instance,
             to reuse the tables it built.
-        triples: the room for triple tables (of ``V**3`` entries each) where ``tables`` is a
-            number.
+        triples: the room for triple tables where ``tables`` is a number: how many, each of at
+            most ``min(V**3, TRIPLE_MAX_ENTRIES)`` entries (see :func:`_build_triple`).
 
     Returns:
         ``(T, arrays)``: keep ``arrays`` alive while ``T`` is in use.
@@ -309,8 +311,9 @@ def allocate(
         arrays[A_PSLOT][-1] = 0
     if arrays[A_TTAB] is None:
         # np.empty only reserves the pages: an instance that never builds a table never fills them.
-        arrays[A_TTAB] = np.empty(max(1, triples * v**3), dtype=np.int32)
-        arrays[A_TKEY] = np.zeros(triples + 1, dtype=np.int64)
+        per = min(v**3, TRIPLE_MAX_ENTRIES) + 3 * v
+        arrays[A_TTAB] = np.empty(max(1, triples * per), dtype=np.int32)
+        arrays[A_TKEY] = np.zeros(TK * triples + 1, dtype=np.int64)
     state: list[int] = []
     for a in arrays:
         state += [a.ctypes.data, a.shape[0]]
@@ -1155,11 +1158,19 @@ def _build_pair(T, a, b):
 
 
 # ------------------------------------------------------------------ triple tables
-# A three-agent planner in a small maze (V <= 128) that has searched long builds the exact cost to
-# go of its three agents alone, for every joint vertex (V**3 entries, the pair tables' backward
-# Dijkstra over three agents). Every planner that holds the three adds it to its heuristic (see
+# A three-agent planner that has searched long builds the cost to go of its three agents alone
+# over a region of joint vertices (R0 * R1 * R2 entries, the pair tables' backward Dijkstra over
+# three agents). Every planner that holds the three adds it to its heuristic (see
 # _node_h): the pair terms miss what the third agent costs the other two, as where three goals
 # lie in one corridor and must be filled in one order.
+#: The fields of a triple table in A_TKEY: agents, entry offset, region sizes.
+TK = 5
+#: The most entries of one triple table (its region's R0 * R1 * R2; the full table at V = 64):
+#: a larger region is not built (the build is linear in its entries; 2^19 and 2^21 made the
+#: benchmark grid's slowest instances slower, 17/0.3/13 at 560 ms against 258 ms).
+TRIPLE_MAX_ENTRIES = 1 << 18
+
+
 @numba.njit(cache=True, inline="always")
 def _ntriples(T):
     """The number of triple tables built."""
@@ -1180,7 +1191,7 @@ def _triple_slot(T, ag):
     want = (np.int64(ag[0]) * m + ag[1]) * m + ag[2]
     tkey = _i64(T, A_TKEY)
     for s in range(_ntriples(T)):
-        if tkey[s] == want:
+        if tkey[TK * s] == want:
             return s
     return -1
 
@@ -1215,13 +1226,17 @@ def _triple_outside(T, ag, ia, ib, ic):
 
 
 @numba.njit(cache=True)
-def _triple_cost(T, tab, ag, ua, ub, uc, model):
-    """A lower bound, from the triple table ``tab`` (``V**3``) of the sorted agents ``ag``, of the
-    cost to go of the three at vertices ``ua``, ``ub``, ``uc``: the least over the choices of
+def _triple_cost(T, s, ag, ua, ub, uc, model):
+    """A lower bound, from triple table ``s`` of the sorted agents ``ag``, of the cost to go of
+    the three at vertices ``ua``, ``ub``, ``uc``: the least over the choices of
     :func:`_pair_index` (each parked agent stays for good, or leaves later and pays its counted
     waits). An entry outside the table's region reads the pairs' bound (see
     :func:`_build_triple`)."""
     v = _i64(T, A_PI)[6]
+    tk = _i64(T, A_TKEY)
+    off, r1, r2 = tk[TK * s + 1], tk[TK * s + 3], tk[TK * s + 4]
+    pool = _i32(T, A_TTAB)
+    ridx = pool[off - 3 * v : off]
     idx = np.empty((3, 2), dtype=np.int64)
     due = np.empty((3, 2), dtype=np.int64)
     for t, u in enumerate((ua, ub, uc)):
@@ -1237,7 +1252,12 @@ def _triple_cost(T, tab, ag, ua, ub, uc, model):
             for cc in range(2):
                 if idx[2, cc] < 0:
                     continue
-                c = np.int64(tab[(idx[0, ca] * v + idx[1, cb]) * v + idx[2, cc]])
+                ra = ridx[idx[0, ca]]
+                rb = ridx[v + idx[1, cb]]
+                rc = ridx[2 * v + idx[2, cc]]
+                c = np.int64(-1)
+                if ra >= 0 and rb >= 0 and rc >= 0:
+                    c = np.int64(pool[off + (ra * r1 + rb) * r2 + rc])
                 if c < 0:
                     c = _triple_outside(T, ag, idx[0, ca], idx[1, cb], idx[2, cc])
                 if c < INF:
@@ -1259,12 +1279,11 @@ def _triple_h(T, s, ag, r, key):
     solution from the node completes the step with one of those options and then costs at least
     the table's bound, so this is admissible."""
     pi = _i64(T, A_PI)
-    model, pmax, v = pi[4], pi[5], pi[6]
+    model, pmax = pi[4], pi[5]
     nbr, goal = _nbr(T), _i32(T, A_GOAL)
     hw = nbr.shape[0]
-    tab = _i32(T, A_TTAB)[s * v * v * v : (s + 1) * v * v * v]
     if r == 0:
-        return _triple_cost(T, tab, ag, key[0], key[1], key[2], model)
+        return _triple_cost(T, s, ag, key[0], key[1], key[2], model)
     opts = np.empty((3, 8), dtype=np.int32)
     step = np.zeros((3, 8), dtype=np.int64)
     nopt = np.ones(3, dtype=np.int64)
@@ -1279,7 +1298,7 @@ def _triple_h(T, s, ag, r, key):
     for oa in range(nopt[0]):
         for ob in range(nopt[1]):
             for oc in range(nopt[2]):
-                c = _triple_cost(T, tab, ag, opts[0, oa], opts[1, ob], opts[2, oc], model)
+                c = _triple_cost(T, s, ag, opts[0, oa], opts[1, ob], opts[2, oc], model)
                 if c < INF:
                     c += step[0, oa] + step[1, ob] + step[2, oc]
                     if c < best:
@@ -1290,10 +1309,14 @@ def _triple_h(T, s, ag, r, key):
 @numba.njit(cache=True)
 def _build_triple(T, ag, p, slack):
     """Build the triple table of the three sorted agents ``ag`` in the next free slot; False if
-    there is none. Entry ``(ia * V + ib) * V + ic`` bounds from below the least cost, under the
-    table model, for the three to stand on their goals from vertices ``ia``, ``ib``, ``ic`` (see
-    :func:`_vidx`), :data:`INF` if they cannot (or the joint vertex is a collision):
-    :func:`_build_pair`'s backward Dijkstra over three agents, a joint step costing 0 to 3.
+    there is none, or no room for it in the pool (or its region has more than
+    :data:`TRIPLE_MAX_ENTRIES` joint vertices). Its entry for vertices ``ia``, ``ib``, ``ic``
+    (see :func:`_vidx`) bounds from below the least cost, under the table model, for the three
+    to stand on their goals from there, :data:`INF` if they cannot (or the joint vertex is a
+    collision): :func:`_build_pair`'s backward Dijkstra over three agents, a joint step costing
+    0 to 3. The table stores the region's joint vertices only: in the pool, its ``(3, V)``
+    region indices (each agent's vertex's index among its region's ``R`` vertices, -1 outside),
+    then entry ``(ra * R1 + rb) * R2 + rc`` of the region indices (see :func:`_triple_cost`).
 
     The Dijkstra runs over a region only: each agent's cells that it holds in a node of
     planner ``p`` so far (the three-agent planner that builds the table, whose searches will
@@ -1309,12 +1332,16 @@ def _build_triple(T, ag, p, slack):
     m = pi[3]
     model = _table_model(pi[4])
     v = pi[6]
-    v3 = v * v * v
     tkey = _i64(T, A_TKEY)
     slot = _ntriples(T)
-    tab_all = _i32(T, A_TTAB)
-    if slot >= tkey.shape[0] - 1 or (slot + 1) * v3 > tab_all.shape[0]:
+    pool = _i32(T, A_TTAB)
+    if slot >= (tkey.shape[0] - 1) // TK:
         return False
+    # The table's entries follow the previous table's, after its own region indices.
+    toff = 3 * v
+    if slot > 0:
+        q = TK * (slot - 1)
+        toff += tkey[q + 1] + tkey[q + 2] * tkey[q + 3] * tkey[q + 4]
     nbr, goal, free = _nbr(T), _i32(T, A_GOAL), _i32(T, A_FREE)
     hw = nbr.shape[0]
     f = free.shape[0]
@@ -1371,13 +1398,10 @@ def _build_triple(T, ag, p, slack):
         _agent_rows(
             T, s, ag[s], model, nv, inr, code, cell, home, rstart, rsrc, rto, rw, exits, out
         )
-    tab = tab_all[slot * v3 : (slot + 1) * v3]
     whole = True
     for s in range(3):
         for i in range(nv):
             whole = whole and inr[s, i]
-    # Outside the region (none if it is the whole maze), -1: read the pairs' bound.
-    tab[:] = INF if whole else -1
     nreg = np.zeros(3, dtype=np.int64)
     reg = np.empty((3, v), dtype=np.int64)
     for s in range(3):
@@ -1385,6 +1409,18 @@ def _build_triple(T, ag, p, slack):
             if inr[s, i]:
                 reg[s, nreg[s]] = i
                 nreg[s] += 1
+    r1, r2 = nreg[1], nreg[2]
+    vol = nreg[0] * r1 * r2
+    if vol > TRIPLE_MAX_ENTRIES or toff + vol > pool.shape[0]:
+        return False
+    ridx = pool[toff - 3 * v : toff]
+    ridx[:] = -1
+    for s in range(3):
+        for r in range(nreg[s]):
+            ridx[s * v + reg[s, r]] = r
+    tab = pool[toff : toff + vol]
+    # Collisions: INF over the whole maze, -1 (the pairs' bound) over a region, as outside it.
+    tab[:] = INF if whole else -1
     queue = np.empty((4, nreg[0] * nreg[1] * nreg[2] + 1), dtype=np.int32)
     qlen = np.zeros(4, dtype=np.int64)
     # The states with a step out of the region, and their cost through it (sorted below).
@@ -1404,7 +1440,7 @@ def _build_triple(T, ag, p, slack):
                 ic = reg[2, rc]
                 if cell[2, ic] >= 0 and (cell[2, ic] == cell[0, ia] or cell[2, ic] == cell[1, ib]):
                     continue
-                t = (ia * v + ib) * v + ic
+                t = (ra * r1 + rb) * r2 + rc
                 if home[0, ia] and home[1, ib] and home[2, ic]:
                     tab[t] = 0
                     queue[0, qlen[0]] = t
@@ -1495,9 +1531,9 @@ def _build_triple(T, ag, p, slack):
             t += 1
             if tab[tgt] != dcur:
                 continue
-            ja = tgt // (v * v)
-            jb = (tgt // v) % v
-            jc = tgt % v
+            ja = reg[0, tgt // (r1 * r2)]
+            jb = reg[1, (tgt // r2) % r1]
+            jc = reg[2, tgt % r2]
             # A state in the queue has three distinct cells, so the step into it has no vertex
             # conflict: only the origins' cells and swaps are checked (see _collide).
             ta, tb, tc = cell[0, ja], cell[1, jb], cell[2, jc]
@@ -1512,7 +1548,7 @@ def _build_triple(T, ag, p, slack):
                     if ta >= 0 and tb >= 0 and ta == cb and tb == ca:
                         continue
                     wab = dcur + rw[0, ea] + rw[1, eb]
-                    base = (ia * v + ib) * v
+                    base = (np.int64(ridx[ia]) * r1 + ridx[v + ib]) * r2
                     hab = home[0, ia] and home[1, ib]
                     for ec in range(rstart[2, jc], rstart[2, jc + 1]):
                         ic = rsrc[2, ec]
@@ -1522,7 +1558,7 @@ def _build_triple(T, ag, p, slack):
                         if hab and home[2, ic]:
                             continue  # a goal vertex: the search ends there
                         nd = wab + rw[2, ec]
-                        sidx = base + ic
+                        sidx = base + ridx[2 * v + ic]
                         if nd >= tab[sidx]:
                             continue
                         if tc >= 0 and (
@@ -1536,7 +1572,10 @@ def _build_triple(T, ag, p, slack):
                         qlen[qb] += 1
         qlen[q] = 0
         dcur += 1
-    tkey[slot] = (np.int64(ag[0]) * m + ag[1]) * m + ag[2]
+    q = TK * slot
+    tkey[q] = (np.int64(ag[0]) * m + ag[1]) * m + ag[2]
+    tkey[q + 1] = toff
+    tkey[q + 2], tkey[q + 3], tkey[q + 4] = nreg[0], r1, r2
     tkey[tkey.shape[0] - 1] = slot + 1
     return True
 
@@ -1603,7 +1642,7 @@ def _node_h(T, p, r, key):
     sub = np.empty(3, dtype=np.int32)
     sk = np.empty(3, dtype=np.int32)
     for s in range(_ntriples(T)):
-        t = tkey[s]
+        t = tkey[TK * s]
         want = (t // (m * m), (t // m) % m, t % m)
         n = 0
         for j in range(k):

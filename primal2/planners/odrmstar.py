@@ -79,13 +79,15 @@ PAIR_BYTES = 64 << 20
 #: them earlier (0.1) made the benchmark grid slower: the search is sensitive to when they come.
 PAIR_TRIGGER = 0.5
 #: Triple tables: the most vertices per agent (free cells + 2) for which a three-agent planner
-#: builds the cost to go of its agents (V^3 entries, 0.34 s of CPU to build in full at V = 115),
-#: the memory they may take, and the expansions of the planner after which it builds its table,
-#: as a fraction of V^3 (0.03 and 0.003 against 0.01 on the benchmark grid: 13/0.4/2 at 0.5 s
-#: instead of 0.16 s, and four timeouts of 13 x 13 mazes, each building six tables).
-TRIPLE_MAX_V = 128
+#: builds the cost to go of its agents over a region (its R0 * R1 * R2 joint vertices, at most
+#: ``_mstar.TRIPLE_MAX_ENTRIES``; 0.34 s of CPU to build in full at V = 115), the memory they may
+#: take, and the expansions of the planner after which it builds its table, as a fraction of
+#: min(V, TRIPLE_TRIGGER_V)^3 (0.03 and 0.003 against 0.01 on the benchmark grid: 13/0.4/2 at
+#: 0.5 s instead of 0.16 s, and four timeouts of 13 x 13 mazes, each building six tables).
+TRIPLE_MAX_V = 720
 TRIPLE_BYTES = 48 << 20
 TRIPLE_TRIGGER = 0.01
+TRIPLE_TRIGGER_V = 128
 #: The region of a triple table: each agent's cells within this many steps of those it has held
 #: in the planner's searches so far (-1: every cell). Outside it the table reads the pairs'
 #: bound; inside it is exact where an optimal plan stays inside, a lower bound elsewhere (see
@@ -167,9 +169,9 @@ def solve(
             :func:`primal2.planners._mstar._reuse`; false: the former search).
         triple_tables: (with the pair tables, the true sum of costs, mazes of up to
             ``TRIPLE_MAX_V - 2`` free cells) a planner of three agents that has expanded
-            ``TRIPLE_TRIGGER · V^3`` nodes builds their three-agent costs to go (exact over the
-            cells its searches have used, within ``TRIPLE_SLACK`` steps; a lower bound
-            elsewhere), and every planner holding the three adds them to its heuristic, where
+            ``TRIPLE_TRIGGER · min(V, TRIPLE_TRIGGER_V)^3`` nodes builds their three-agent costs
+            to go (exact over the cells its searches have used, within ``TRIPLE_SLACK`` steps;
+            a lower bound elsewhere), and every planner holding the three adds them to its heuristic, where
             the pair terms miss what the third agent costs the other two (false: pairs only).
         greedy_factor: (``costs="classic"``, ε > 1) the race's third contestant, a ``parked``
             search ordered by ``g + greedy_factor·ε·h``, is run beside the two ε searches; its
@@ -267,11 +269,12 @@ def solve(
         ntab = 0
     pair_trigger = int(PAIR_TRIGGER * v * v)
     # Triple tables, where pair tables are on and the maze is small.
-    ntri = min(m * (m - 1) * (m - 2) // 6, TRIPLE_BYTES // (4 * v**3)) if ntab and m >= 3 else 0
+    per = min(v**3, _mstar.TRIPLE_MAX_ENTRIES) + 3 * v
+    ntri = min(m * (m - 1) * (m - 2) // 6, TRIPLE_BYTES // (4 * per)) if ntab and m >= 3 else 0
     # The true sum of costs only (the vanish costs of lifelong and one-shot calls keep the pairs).
     if v > TRIPLE_MAX_V or not triple_tables or costs not in ("classic", "parked", "commit"):
         ntri = 0
-    triple_trigger = int(TRIPLE_TRIGGER * v**3) if ntri else -1
+    triple_trigger = int(TRIPLE_TRIGGER * min(v, TRIPLE_TRIGGER_V) ** 3) if ntri else -1
     # The tables depend on the instance only: every search of the race shares them.
     tables: int | tuple = ntab
     attempts = grown = tries = 0
