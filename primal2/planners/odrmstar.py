@@ -26,11 +26,11 @@ lifelong tests, ε = 10 one-shot, 60 s per call). Subdimensional expansion (Wagn
 Costs (see :mod:`primal2.planners._mstar`): in ``classic`` mode the true sum of costs, 1 per move
 or wait until an agent's last arrival. An agent on its goal may commit to it, and then stays for
 good and waits for free; until it commits its waits there are charged, so an agent can still
-step aside for another one and come back (the original od_mstar3 counted every wait on the goal as free;
-``costs="free_wait"`` of :func:`solve` reproduces that, for comparisons). In ``lifelong`` and
-``oneshot`` modes an agent finishes on arrival and then leaves the world, which is exactly what
-the executed part of a lifelong plan needs (the driver replans at the first arrival) and is the
-paper's one-shot variant; several agents may then share a goal.
+step aside for another one and come back (the original od_mstar3 counted every wait on the goal
+as free; ``costs="free_wait"`` of :func:`solve` reproduces that, for comparisons). In
+``lifelong`` and ``oneshot`` modes an agent finishes on arrival and then leaves the world, which
+is exactly what the executed part of a lifelong plan needs (the driver replans at the first
+arrival) and is the paper's one-shot variant; several agents may then share a goal.
 
 The search is compiled (numba, :mod:`primal2.planners._mstar`). ``planner.recursive=false`` gives
 plain (OD)M*, ``planner.operator_decomposition=false`` the joint expansion (the ablations of
@@ -171,8 +171,9 @@ def solve(
             ``TRIPLE_MAX_V - 2`` free cells) a planner of three agents that has expanded
             ``TRIPLE_TRIGGER · min(V, TRIPLE_TRIGGER_V)^3`` nodes builds their three-agent costs
             to go (exact over the cells its searches have used, within ``TRIPLE_SLACK`` steps;
-            a lower bound elsewhere), and every planner holding the three adds them to its heuristic, where
-            the pair terms miss what the third agent costs the other two (false: pairs only).
+            a lower bound elsewhere; at most ``_mstar.TRIPLE_MAX_ENTRIES`` joint vertices), and
+            every planner holding the three adds them to its heuristic, where the pair terms
+            miss what the third agent costs the other two (false: pairs only).
         greedy_factor: (``costs="classic"``, ε > 1) the race's third contestant, a ``parked``
             search ordered by ``g + greedy_factor·ε·h``, is run beside the two ε searches; its
             plan, of cost ``C``, is taken only if ``C <= ε·L`` for an admissible lower bound
