@@ -499,6 +499,24 @@ def test_plans_with_triple_tables_from_the_first_search_stay_within_eps(costs, m
     assert built > 0
 
 
+def test_a_maze_of_more_than_128_vertices_builds_a_region_triple_table():
+    # 20 x 20 maze, density 0.7, seed 1 (V = 266): a three-agent planner builds a table over
+    # its region (at most TRIPLE_MAX_ENTRIES joint vertices, not V^3), and the call expands a
+    # quarter of what it does with pairs only.
+    from primal2.planners import _mstar
+
+    grid = generate_maze(20, 0.7, 10, seed=1)
+    starts, goals = place_agents(grid, 8, 1)
+    v = grid.free_flat.size + 2
+    assert v > 128 and v**3 > _mstar.TRIPLE_MAX_ENTRIES
+    paths = solve(grid, starts, goals, 2.0, stats=(with_t := {}))
+    solve(grid, starts, goals, 2.0, triple_tables=False, stats=(pairs := {}))
+    assert with_t["triple_tables"] >= 1 and pairs["triple_tables"] == 0
+    assert with_t["expanded"] * 2 < pairs["expanded"]
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == with_t["cost"]
+
+
 def test_start_bound_is_a_lower_bound_and_exact_for_two_agents():
     from primal2.planners import _mstar
 
@@ -519,7 +537,7 @@ def test_start_bound_is_a_lower_bound_and_exact_for_two_agents():
 def test_the_race_takes_a_greedy_plan_only_within_eps_of_its_bound():
     # 8 agents in a 10x10 maze of one-wide corridors (density 0.6, seed 14): the sum of
     # distances is 99 and the plans cost 165-225, so the ε = 2 searches of both state spaces
-    # wander for more than 10^6 expansions. The race's greedy search (g + 3ε·h) finds a plan
+    # wander for some 230,000 expansions. The race's greedy search (g + 3ε·h) finds a plan
     # in a few thousand, and it is taken because it costs at most ε times a lower bound of the
     # optimum (here the sum of distances raised by the best pairing's pair-table excess).
     grid = generate_maze(10, 0.6, 10, seed=14)
