@@ -549,6 +549,22 @@ def test_the_race_takes_a_greedy_plan_only_within_eps_of_its_bound():
     assert true_soc(paths, goals) == stats["cost"]
 
 
+def test_a_rejected_greedy_plan_restarts_the_contestant_less_greedy():
+    # 13 x 13 maze, density 0.6, seed 8: the greedy plan at 3ε costs more than ε times any
+    # bound of the optimum and is rejected; the contestant then runs again at once at 2ε, and
+    # that plan is certified, long before the ε searches answer (49,000 expansions).
+    grid = generate_maze(13, 0.6, 10, seed=8)
+    starts, goals = place_agents(grid, 8, 8)
+    paths = solve(grid, starts, goals, 2.0, stats=(stats := {}))
+    assert stats["rejected"] == 1 and stats["model"] == "greedy"
+    assert stats["cost"] <= 2 * stats["bound"] and stats["expanded"] < 10_000
+    assert plan_violations(grid, paths, starts, goals) == []
+    assert true_soc(paths, goals) == stats["cost"]
+    # Without the greedy contestant the ε searches answer, after many more expansions.
+    solve(grid, starts, goals, 2.0, stats=(once := {}), greedy_factor=1.0)
+    assert once["model"] != "greedy" and once["expanded"] > 5 * stats["expanded"]
+
+
 @pytest.mark.slow
 def test_without_the_greedy_contestant_the_corridor_maze_runs_out_of_nodes():
     # The greedy contestant answers this corridor maze within 2,000 nodes; the two ε searches

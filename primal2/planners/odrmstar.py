@@ -100,6 +100,9 @@ TRIPLE_SLACK = 4
 #: Its plan is taken only if it costs at most ε times an admissible bound of the start's
 #: optimum (see :func:`solve`), so it keeps the ε guarantee; otherwise the race goes on without it.
 GREEDY_FACTOR = 3.0
+#: A greedy plan over its bound restarts the contestant in the next round with its factor
+#: halfway to 1, until the factor would fall below this; then the race goes on without it.
+GREEDY_MIN_FACTOR = 1.25
 #: Its place in each round of the race (0: before the two ε searches).
 GREEDY_POSITION = 1
 _MODEL_NAMES = {_mstar.CLASSIC: "parked", _mstar.COMMIT: "commit"}
@@ -180,8 +183,9 @@ def solve(
             ``L`` of the optimum from the starts: the sum of distances, or if that is not
             enough, the sum plus the best disjoint pairing's pair-table excess
             (:func:`primal2.planners._mstar.start_bound`). Then ``C <= ε·L <= ε·C*``: the
-            guarantee of an ε search. A plan over that bound drops the contestant from the race.
-            1 or less: no third contestant (the former race).
+            guarantee of an ε search. A plan over that bound restarts the contestant at once
+            with its factor halfway to 1, and drops it from the race once that factor would be
+            below ``GREEDY_MIN_FACTOR``. 1 or less: no third contestant (the former race).
         stats: if given, filled with search statistics of the search that answered
             (``expanded``, ``nodes``, ``planners``, ``searches``, ``per_planner``: agents,
             searches and expansions of each planner), ``tries`` (rounds of the race),
@@ -190,7 +194,7 @@ def solve(
             two ``parked`` shortcuts above, counted), ``pair_seconds`` (the pair-table builds,
             every search of the race, also filled when the call times out), ``model`` (the
             state space that answered: ``parked``, ``commit`` or ``greedy``, the certified third
-            contestant), ``rejected`` (plans of the greedy contestant over its bound, 0 or 1),
+            contestant), ``rejected`` (plans of the greedy contestant over its bound),
             ``bound`` (the lower bound that certified the greedy plan) and ``cost``, the
             solution's cost.
 
@@ -284,9 +288,10 @@ def solve(
     paused: dict[int, tuple] = {}
     pair_ns: dict[int, int] = {}
     rejected = 0
+    dropped = False
     bound = None
-    for who, budget in rounds:
-        if who == greedy and rejected:
+    for step, (who, budget) in enumerate(rounds):
+        if who == greedy and dropped:
             continue
         mdl, weight = contest[who]
         tries += 1
@@ -365,8 +370,15 @@ def solve(
             if stats is not None:
                 stats["pair_seconds"] = sum(pair_ns.values()) * 1e-9
             if bound is None:
-                # Over ε times the bound: the ε searches go on alone.
-                rejected = 1
+                # Over ε times the bound: a less greedy search next round, or the ε searches
+                # go on alone.
+                rejected += 1
+                factor = (1.0 + weight / inflation) / 2
+                dropped = factor < GREEDY_MIN_FACTOR
+                if not dropped:
+                    # At once, with this round's budget (the for loop reaches it next).
+                    contest[who] = (mdl, float(inflation * factor))
+                    rounds.insert(step + 1, (who, budget))
                 continue
         break
     else:
