@@ -501,8 +501,8 @@ def test_plans_with_triple_tables_from_the_first_search_stay_within_eps(costs, m
 
 def test_a_maze_of_more_than_128_vertices_builds_a_region_triple_table():
     # 20 x 20 maze, density 0.7, seed 1 (V = 266): a three-agent planner builds a table over
-    # its region (at most TRIPLE_MAX_ENTRIES joint vertices, not V^3), and the call expands a
-    # quarter of what it does with pairs only.
+    # its region (at most TRIPLE_MAX_ENTRIES joint vertices, not V^3), and the call expands
+    # under half of what it does with pairs only (52,000 against 234,000).
     from primal2.planners import _mstar
 
     grid = generate_maze(20, 0.7, 10, seed=1)

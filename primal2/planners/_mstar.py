@@ -311,8 +311,7 @@ def allocate(
         arrays[A_PSLOT][-1] = 0
     if arrays[A_TTAB] is None:
         # np.empty only reserves the pages: an instance that never builds a table never fills them.
-        per = min(v**3, TRIPLE_MAX_ENTRIES) + 3 * v
-        arrays[A_TTAB] = np.empty(max(1, triples * per), dtype=np.int32)
+        arrays[A_TTAB] = np.empty(max(1, triples * triple_table_room(v)), dtype=np.int32)
         arrays[A_TKEY] = np.zeros(TK * triples + 1, dtype=np.int64)
     state: list[int] = []
     for a in arrays:
@@ -1169,6 +1168,12 @@ TK = 5
 #: a larger region is not built (the build is linear in its entries; 2^19 and 2^21 made the
 #: benchmark grid's slowest instances slower, 17/0.3/13 at 560 ms against 258 ms).
 TRIPLE_MAX_ENTRIES = 1 << 18
+
+
+def triple_table_room(v: int) -> int:
+    """The pool entries one triple table may take at ``v`` vertices per agent: its ``(3, V)``
+    region indices, then at most :data:`TRIPLE_MAX_ENTRIES` entries."""
+    return min(v**3, TRIPLE_MAX_ENTRIES) + 3 * v
 
 
 @numba.njit(cache=True, inline="always")

@@ -98,13 +98,14 @@ TRIPLE_SLACK = 4
 #: ``g + w·h`` with ``w`` this many times ε. It is greedier, and where the heuristic misses much
 #: (agents that must make way in dense mazes) it often finds a plan with far fewer expansions.
 #: Its plan is taken only if it costs at most ε times an admissible bound of the start's
-#: optimum (see :func:`solve`), so it keeps the ε guarantee; otherwise the race goes on without it.
+#: optimum (see :func:`solve`), so it keeps the ε guarantee; otherwise it runs again, less
+#: greedy (GREEDY_MIN_FACTOR).
 GREEDY_FACTOR = 3.0
-#: A greedy plan over its bound restarts the contestant in the next round with its factor
-#: halfway to 1, until the factor would fall below this; then the race goes on without it.
-GREEDY_MIN_FACTOR = 1.25
 #: Its place in each round of the race (0: before the two ε searches).
 GREEDY_POSITION = 1
+#: A greedy plan over its bound restarts the contestant at once, in the same round, with its
+#: factor halfway to 1, until the factor would fall below this; then the race goes on without it.
+GREEDY_MIN_FACTOR = 1.25
 _MODEL_NAMES = {_mstar.CLASSIC: "parked", _mstar.COMMIT: "commit"}
 
 
@@ -273,8 +274,8 @@ def solve(
     if not pair_tables or v > PAIR_MAX_V or inflation == 1:
         ntab = 0
     pair_trigger = int(PAIR_TRIGGER * v * v)
-    # Triple tables, where pair tables are on and the maze is small.
-    per = min(v**3, _mstar.TRIPLE_MAX_ENTRIES) + 3 * v
+    # Triple tables, where pair tables are on.
+    per = _mstar.triple_table_room(v)
     ntri = min(m * (m - 1) * (m - 2) // 6, TRIPLE_BYTES // (4 * per)) if ntab and m >= 3 else 0
     # The true sum of costs only (the vanish costs of lifelong and one-shot calls keep the pairs).
     if v > TRIPLE_MAX_V or not triple_tables or costs not in ("classic", "parked", "commit"):
@@ -370,8 +371,8 @@ def solve(
             if stats is not None:
                 stats["pair_seconds"] = sum(pair_ns.values()) * 1e-9
             if bound is None:
-                # Over ε times the bound: a less greedy search next round, or the ε searches
-                # go on alone.
+                # Over ε times the bound: a less greedy search at once, or the ε searches go on
+                # alone.
                 rejected += 1
                 factor = (1.0 + weight / inflation) / 2
                 dropped = factor < GREEDY_MIN_FACTOR
